@@ -1,0 +1,123 @@
+"""Rotor thrust to body wrench: motor lag, thrust limits, yaw reaction.
+
+Thrust is applied as a world-frame wrench at each drone's centre of mass
+(mjData.xfrc_applied) rather than through MuJoCo actuators, whose site transmission
+costs grow with actuators x dofs; this path costs the same per drone at any swarm size.
+
+The per-step kernel is compiled with numba: it runs once per physics step (250 Hz) and
+numpy's per-call overhead on (n, 4) arrays would cost more than the physics itself.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from urbansim.vehicle import VehicleParams
+
+
+@numba.njit(cache=True, fastmath=False)
+def _rotor_step(command, thrust, alpha, max_thrust, alloc, qpos, failed, xfrc, impulse, dt):  # pragma: no cover - jitted
+    n = command.shape[0]
+    for i in range(n):
+        ok = not failed[i]
+        if ok:
+            for r in range(4):
+                if not math.isfinite(command[i, r]):
+                    ok = False
+            for r in range(7):
+                if not math.isfinite(qpos[i, r]):
+                    ok = False
+            if not ok:
+                failed[i] = True
+        total = 0.0
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        for r in range(4):
+            c = 0.0
+            if ok:
+                c = min(max(command[i, r], 0.0), max_thrust)
+            f = thrust[i, r] + alpha * (c - thrust[i, r])
+            if not ok:
+                f = 0.0  # a failed drone's rotors are cut at once
+            thrust[i, r] = f
+            total += alloc[0, r] * f
+            tx += alloc[1, r] * f
+            ty += alloc[2, r] * f
+            tz += alloc[3, r] * f
+        impulse[i] += total * dt
+        if not ok:
+            for k in range(6):
+                xfrc[i, k] = 0.0
+            continue
+        w = qpos[i, 3]
+        x = qpos[i, 4]
+        y = qpos[i, 5]
+        z = qpos[i, 6]
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        w /= norm
+        x /= norm
+        y /= norm
+        z /= norm
+        # rotation matrix columns of body->world
+        r00 = 1 - 2 * (y * y + z * z)
+        r01 = 2 * (x * y - w * z)
+        r02 = 2 * (x * z + w * y)
+        r10 = 2 * (x * y + w * z)
+        r11 = 1 - 2 * (x * x + z * z)
+        r12 = 2 * (y * z - w * x)
+        r20 = 2 * (x * z - w * y)
+        r21 = 2 * (y * z + w * x)
+        r22 = 1 - 2 * (x * x + y * y)
+        xfrc[i, 0] = r02 * total
+        xfrc[i, 1] = r12 * total
+        xfrc[i, 2] = r22 * total
+        xfrc[i, 3] = r00 * tx + r01 * ty + r02 * tz
+        xfrc[i, 4] = r10 * tx + r11 * ty + r12 * tz
+        xfrc[i, 5] = r20 * tx + r21 * ty + r22 * tz
+
+
+class RotorBank:
+    """The rotors of every drone: thrust state (n, 4) in N, lagging behind the commands.
+
+    `apply(command)` advances the motor lag by one physics step and writes the wrench;
+    call it once before every `mj_step`. A drone whose command or state is not finite is
+    marked failed and its rotors are cut for the rest of the run.
+    """
+
+    def __init__(self, params: VehicleParams, n_agents: int, timestep: float,
+                 qpos: np.ndarray, xfrc: np.ndarray) -> None:
+        self.params = params
+        self.timestep = timestep
+        # exact discretisation of the first-order lag for a command held over one step
+        self.alpha = 1.0 - math.exp(-timestep / params.motor_time_constant)
+        self.max_thrust = params.max_rotor_thrust
+        self.allocation = np.ascontiguousarray(params.allocation_matrix())
+        self.thrust = np.zeros((n_agents, 4))  # N, current rotor thrusts
+        self.failed = np.zeros(n_agents, dtype=np.bool_)  # rotors cut for good
+        self.impulse = np.zeros(n_agents)  # N s, time integral of total thrust (energy proxy)
+        self._qpos = qpos
+        self._xfrc = xfrc
+
+    def reset(self, thrust: float = 0.0) -> None:
+        self.thrust[:] = thrust
+        self.failed[:] = False
+        self.impulse[:] = 0.0
+        self._xfrc[:] = 0.0
+
+    def cut(self, mask: np.ndarray) -> None:
+        """Cut the rotors of the drones in `mask` for good."""
+        self.failed |= mask
+        self.thrust[mask] = 0.0
+        self._xfrc[mask] = 0.0
+
+    def apply(self, command: np.ndarray) -> None:
+        _rotor_step(command, self.thrust, self.alpha, self.max_thrust, self.allocation,
+                    self._qpos, self.failed, self._xfrc, self.impulse, self.timestep)
+
+    def wrench_body(self) -> np.ndarray:
+        """[collective thrust, tau_x, tau_y, tau_z] per drone, (n, 4), body frame."""
+        return self.thrust @ self.allocation.T

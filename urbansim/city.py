@@ -1,0 +1,233 @@
+"""A city is data: a frozen dataclass that round-trips to JSON exactly.
+
+Map frame: ENU, origin at the map's south-west corner, x in [0, L1], y in [0, L2], metres.
+The search space chi_free is the ground minus the buildings' footprints.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field, fields
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import shapely
+from shapely.geometry import Polygon, box
+from shapely.geometry.base import BaseGeometry
+
+from urbansim.errors import ConfigError
+
+JSON_FORMAT = "urbansim.city/1"
+
+
+@dataclass(frozen=True)
+class Building:
+    """A prism: a convex footprint polygon extruded from the ground to `height`."""
+
+    footprint: tuple[tuple[float, float], ...]  # counter-clockwise (x, y) vertices, m
+    height: float  # m above ground
+
+    @cached_property
+    def polygon(self) -> Polygon:
+        return Polygon(self.footprint)
+
+    @cached_property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max) of the footprint, m."""
+        return self.polygon.bounds
+
+    @cached_property
+    def is_axis_aligned_box(self) -> bool:
+        return len(self.footprint) == 4 and math.isclose(
+            self.polygon.area, box(*self.bounds).area, rel_tol=1e-12, abs_tol=1e-12)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"footprint": [list(v) for v in self.footprint], "height": self.height}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "building") -> "Building":
+        try:
+            footprint = tuple((float(x), float(y)) for x, y in data["footprint"])
+            height = float(data["height"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError(where, f"needs 'footprint' [[x, y], ...] and 'height' (m): {exc}") from None
+        return cls(footprint=footprint, height=height)
+
+
+@dataclass(frozen=True)
+class CityParams:
+    """The generator parameters a city was made from (kept for provenance and re-generation)."""
+
+    extent: tuple[float, float]           # (L1, L2) map size, m
+    n_buildings: int                      # exact number of buildings
+    height_range: tuple[float, float]     # (lowest, tallest) building height, m; one is the tallest
+    street_width: float = 6.0             # m, minimum gap between buildings (>= 4 m)
+    layout: str = "grid"                  # "grid", or "mixed" (districts of different classes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "CityParams":
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ConfigError("params", f"unknown keys {sorted(unknown)}; allowed: {sorted(known)}")
+        try:
+            kwargs = dict(data)
+            kwargs["extent"] = tuple(float(v) for v in data["extent"])
+            kwargs["height_range"] = tuple(float(v) for v in data["height_range"])
+            kwargs["n_buildings"] = int(data["n_buildings"])
+            if "street_width" in data:
+                kwargs["street_width"] = float(data["street_width"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ConfigError("params", f"malformed generator parameters: {exc}") from None
+        return cls(**kwargs)
+
+
+@dataclass(frozen=True)
+class City:
+    """A map extent, its buildings, and where they came from."""
+
+    name: str
+    extent: tuple[float, float]           # (L1, L2), m
+    buildings: tuple[Building, ...]
+    params: CityParams | None = None      # None for hand-made cities
+    seed: int | None = None
+
+    # -- geometry ---------------------------------------------------------------------
+    @cached_property
+    def map_polygon(self) -> Polygon:
+        return box(0.0, 0.0, self.extent[0], self.extent[1])
+
+    @cached_property
+    def footprints(self) -> BaseGeometry:
+        """Union of all building footprints."""
+        return shapely.union_all([b.polygon for b in self.buildings])
+
+    @cached_property
+    def free_space(self) -> BaseGeometry:
+        """chi_free: the ground inside the map that no building stands on."""
+        return self.map_polygon.difference(self.footprints)
+
+    @property
+    def free_area(self) -> float:
+        return float(self.free_space.area)
+
+    @property
+    def map_area(self) -> float:
+        return self.extent[0] * self.extent[1]
+
+    @property
+    def tallest(self) -> float:
+        return max((b.height for b in self.buildings), default=0.0)
+
+    # -- JSON -------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": JSON_FORMAT,
+            "name": self.name,
+            "extent": list(self.extent),
+            "seed": self.seed,
+            "params": None if self.params is None else self.params.to_dict(),
+            "buildings": [b.to_dict() for b in self.buildings],
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1)
+
+    @classmethod
+    def from_dict(cls, data: Any, where: str = "city") -> "City":
+        if not isinstance(data, dict):
+            raise ConfigError(where, "must be a JSON object with 'extent' and 'buildings'")
+        if data.get("format", JSON_FORMAT) != JSON_FORMAT:
+            raise ConfigError(f"{where}.format", f"expected {JSON_FORMAT!r}, got {data.get('format')!r}")
+        try:
+            extent = tuple(float(v) for v in data["extent"])
+        except (KeyError, TypeError, ValueError):
+            raise ConfigError(f"{where}.extent", "needs [L1, L2] in metres") from None
+        if len(extent) != 2:
+            raise ConfigError(f"{where}.extent", f"needs exactly two numbers [L1, L2], got {len(extent)}")
+        raw_buildings = data.get("buildings")
+        if not isinstance(raw_buildings, list):
+            raise ConfigError(f"{where}.buildings", "must be a list of {footprint, height}")
+        buildings = tuple(Building.from_dict(b, f"{where}.buildings[{i}]") if isinstance(b, dict)
+                          else _bad_building(where, i) for i, b in enumerate(raw_buildings))
+        params = data.get("params")
+        seed = data.get("seed")
+        if seed is not None and not isinstance(seed, int):
+            raise ConfigError(f"{where}.seed", f"must be an integer or null, got {seed!r}")
+        city = cls(
+            name=str(data.get("name", "custom")),
+            extent=extent,  # type: ignore[arg-type]
+            buildings=buildings,
+            params=None if params is None else CityParams.from_dict(params),
+            seed=seed,
+        )
+        city.validate(where)
+        return city
+
+    @classmethod
+    def from_json(cls, text: str, where: str = "city") -> "City":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(where, f"is not valid JSON: {exc}") from None
+        return cls.from_dict(data, where)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "City":
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ConfigError(str(path), f"cannot read city file: {exc.strerror}") from None
+        return cls.from_json(text, where=str(path))
+
+    # -- validation -------------------------------------------------------------------
+    def validate(self, where: str = "city", min_street_width: float = 0.0) -> None:
+        """Raise `ConfigError` unless the city is geometrically sound.
+
+        Checks: positive finite extent; every footprint a convex, counter-clockwise,
+        non-degenerate polygon inside the map; positive finite heights; footprints
+        pairwise disjoint and at least `min_street_width` apart.
+        """
+        l1, l2 = self.extent
+        if not all(math.isfinite(v) and v > 0 for v in (l1, l2)):
+            raise ConfigError(f"{where}.extent", f"must be two finite lengths > 0 m, got {list(self.extent)}")
+        map_poly = self.map_polygon
+        for i, b in enumerate(self.buildings):
+            name = f"{where}.buildings[{i}]"
+            if len(b.footprint) < 3 or not all(math.isfinite(c) for v in b.footprint for c in v):
+                raise ConfigError(f"{name}.footprint", "needs at least 3 finite (x, y) vertices in metres")
+            if not (math.isfinite(b.height) and b.height > 0):
+                raise ConfigError(f"{name}.height", f"must be a finite height > 0 m, got {b.height!r}")
+            poly = b.polygon
+            if not poly.is_valid or poly.area <= 1e-9:
+                raise ConfigError(f"{name}.footprint", "must be a simple polygon with positive area")
+            if not poly.exterior.is_ccw:
+                raise ConfigError(f"{name}.footprint", "vertices must be counter-clockwise")
+            if not math.isclose(poly.area, poly.convex_hull.area, rel_tol=1e-9):
+                raise ConfigError(f"{name}.footprint", "must be convex")
+            if not map_poly.buffer(1e-9).contains(poly):
+                raise ConfigError(f"{name}.footprint",
+                                  f"must lie inside the map [0, {l1}] x [0, {l2}] m")
+        polys = [b.polygon for b in self.buildings]
+        tree = shapely.STRtree(polys)
+        gap = max(min_street_width, 0.0)
+        for i, poly in enumerate(polys):
+            for j in tree.query(poly.buffer(gap - 1e-9) if gap > 0 else poly):
+                if j <= i:
+                    continue
+                distance = poly.distance(polys[j])
+                if poly.intersects(polys[j]) and poly.intersection(polys[j]).area > 0 or distance < gap - 1e-9:
+                    raise ConfigError(
+                        f"{where}.buildings[{j}]",
+                        f"overlaps or stands {distance:.3f} m from building {i}; "
+                        f"buildings must be disjoint and at least {gap} m apart")
+
+
+def _bad_building(where: str, index: int) -> Building:
+    raise ConfigError(f"{where}.buildings[{index}]", "must be an object {footprint, height}")

@@ -1,0 +1,83 @@
+"""The contracts the other packages implement; the simulation loop knows only these.
+
+Per-agent state is always arrays with the agent on axis 0: (n, ...). Units SI, ENU world
+frame, quaternions (w, x, y, z).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from urbansim.city import City
+    from urbansim.sim import TickState
+    from urbansim.world import World
+
+
+@dataclass
+class Targets:
+    """What each drone is asked to do until the next planner tick."""
+
+    position: np.ndarray                  # (n, 3) m, world frame
+    velocity: np.ndarray | None = None    # (n, 3) m/s feed-forward, None for zero
+    acceleration: np.ndarray | None = None  # (n, 3) m/s^2 feed-forward, None for zero
+    yaw: np.ndarray | None = None         # (n,) rad heading, None to hold the current one
+    observing: np.ndarray | None = None   # (n,) bool, the planner means to observe; None: all
+
+    @property
+    def n_agents(self) -> int:
+        return int(self.position.shape[0])
+
+    def copy(self) -> "Targets":
+        def c(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a.copy()
+        return Targets(self.position.copy(), c(self.velocity), c(self.acceleration), c(self.yaw),
+                       c(self.observing))
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A multi-agent coverage planner, closed loop on the drones' actual positions."""
+
+    def reset(self, city: "City", n_agents: int, start_positions: np.ndarray,
+              rng: np.random.Generator) -> None:
+        """Prepare for a new mission; all randomness comes from `rng`."""
+
+    def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
+        """Called once per planner tick with (n, 3) positions (m) and velocities (m/s)."""
+
+
+@runtime_checkable
+class FlightController(Protocol):
+    """Turns targets into rotor thrust commands for the whole swarm at once."""
+
+    def reset(self, world: "World") -> None:
+        """Bind to a world (vehicle parameters, timestep, n) and clear all loop state."""
+
+    def set_targets(self, targets: Targets) -> None:
+        """Take new targets; they hold until the next call."""
+
+    def step(self, step_index: int, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """Called before every physics step with (n, 7) qpos and (n, 6) qvel views.
+
+        Returns the (n, 4) rotor thrust commands in N. The controller runs each of its
+        loops on its own schedule, decided from `step_index` (physics steps since reset).
+        """
+
+
+@runtime_checkable
+class GroundSensor(Protocol):
+    """Decides, each tick, which sampled ground points some observing drone sees."""
+
+    def observe(self, positions: np.ndarray, quaternions: np.ndarray,
+                active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Returns (observing (n,) bool, seen (m,) bool) for drones whose `active` is True."""
+
+
+class TickObserver(Protocol):
+    """Receives the state after every tick, streamed: it must copy what it keeps."""
+
+    def on_tick(self, state: "TickState") -> None: ...

@@ -1,0 +1,227 @@
+"""The stepping loop: planner -> controller -> rotors -> physics -> sensing -> observers.
+
+`Simulation.step()` advances exactly one planner tick and returns its `TickState`, so the
+loop can be driven from outside (a dm_env task, a notebook) as well as by `run()`. The
+loop knows the planner, controller and sensor only through `urbansim.protocols`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Sequence
+
+import mujoco
+import numpy as np
+
+from urbansim import defaults
+from urbansim.errors import ConfigError
+from urbansim.protocols import FlightController, GroundSensor, Planner, Targets, TickObserver
+from urbansim.world import World
+
+MAX_SPEED = 60.0  # m/s; a drone faster than this has diverged
+
+
+@dataclass(frozen=True)
+class FailureEvent:
+    agent: int
+    time: float   # s
+    reason: str
+
+
+@dataclass(frozen=True)
+class ContactEvent:
+    """The start of a contact between a drone and something else."""
+
+    time: float   # s
+    agent: int
+    other: str    # "building", "ground" or "agent"
+    other_index: int  # building index, -1 for ground, or the other drone's index
+
+
+@dataclass
+class TickState:
+    """Everything observers may want after one tick. Arrays are live: copy to keep."""
+
+    tick: int                      # ticks completed, 1 after the first step
+    time: float                    # s, simulated time at the end of the tick
+    positions: np.ndarray          # (n, 3) m
+    quaternions: np.ndarray        # (n, 4) (w, x, y, z)
+    velocities: np.ndarray         # (n, 3) m/s
+    targets: Targets               # what the planner asked for this tick
+    observing: np.ndarray          # (n,) bool, camera in its band and level enough
+    seen: np.ndarray | None        # (m,) bool per sampled ground point, None without a sensor
+    rotor_thrust: np.ndarray       # (n, 4) N
+    impulse: np.ndarray            # (n,) N s, integral of total thrust since reset
+    failed: np.ndarray             # (n,) bool
+    new_contacts: list[ContactEvent]
+    new_failures: list[FailureEvent]
+
+
+class ContactMonitor:
+    """Counts contact *events*: a pair counts once when it starts touching."""
+
+    def __init__(self, world: World) -> None:
+        model = world.model
+        # geom id -> drone index / building index, -1 where it is neither
+        self.drone_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
+        self.drone_of_geom[world.drone_geom_ids] = np.arange(world.n_agents)
+        self.building_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
+        self.building_of_geom[world.building_geom_ids] = np.arange(len(world.building_geom_ids))
+        self.ground = world.ground_geom_id
+        self._active: set[tuple[int, int]] = set()
+
+    def reset(self) -> None:
+        self._active = set()
+
+    def update(self, data: mujoco.MjData, time: float, out: list[ContactEvent]) -> None:
+        if data.ncon == 0:
+            self._active = set()
+            return
+        geoms = data.contact.geom
+        pairs = {(int(min(a, b)), int(max(a, b))) for a, b in geoms}
+        for a, b in pairs - self._active:
+            da, db = self.drone_of_geom[a], self.drone_of_geom[b]
+            if da < 0 and db < 0:
+                continue
+            if da >= 0 and db >= 0:
+                out.append(ContactEvent(time, int(da), "agent", int(db)))
+                continue
+            agent, other = (da, b) if da >= 0 else (db, a)
+            if other == self.ground:
+                out.append(ContactEvent(time, int(agent), "ground", -1))
+            else:
+                out.append(ContactEvent(time, int(agent), "building", int(self.building_of_geom[other])))
+        self._active = pairs
+
+
+def steps_per_tick(tick: float, timestep: float) -> int:
+    """Physics steps in one tick; the tick must be a whole number of steps."""
+    if not (math.isfinite(tick) and tick > 0):
+        raise ConfigError("tick", f"must be a duration > 0 s, got {tick!r}")
+    ratio = tick / timestep
+    k = round(ratio)
+    if k < 1 or abs(ratio - k) > 1e-9 * max(1.0, ratio):
+        raise ConfigError("tick", f"must be a whole number of physics steps of {timestep} s, got {tick} s "
+                                  f"({ratio:.6g} steps)")
+    return int(k)
+
+
+class Simulation:
+    """One mission in one world, steppable a tick at a time."""
+
+    def __init__(self, world: World, planner: Planner, controller: FlightController,
+                 rng: np.random.Generator, sensor: GroundSensor | None = None,
+                 tick: float = defaults.TICK, observers: Sequence[TickObserver] = ()) -> None:
+        self.world = world
+        self.planner = planner
+        self.controller = controller
+        self.sensor = sensor
+        self.tick_length = tick
+        self.substeps = steps_per_tick(tick, world.timestep)
+        self.observers = list(observers)
+        self.rng = rng
+        self.contacts = ContactMonitor(world)
+        self.failures: list[FailureEvent] = []
+        self.tick = 0
+        self.step_index = 0
+        self._started = False
+
+    @property
+    def time(self) -> float:
+        return self.tick * self.tick_length
+
+    def reset(self) -> None:
+        w = self.world
+        w.reset()
+        self.contacts.reset()
+        self.failures = []
+        self.tick = 0
+        self.step_index = 0
+        self.controller.reset(w)
+        self.planner.reset(w.city, w.n_agents, w.positions.copy(), self.rng)
+        self._started = True
+
+    def step(self) -> TickState:
+        """Advance one tick: plan, fly `substeps` physics steps, check faults, sense."""
+        if not self._started:
+            self.reset()
+        w = self.world
+        model, data = w.model, w.data
+        qpos, qvel = w.qpos, w.qvel
+        targets = self.planner.plan(self.time, w.positions.copy(), w.velocities.copy())
+        self.controller.set_targets(targets)
+        contacts: list[ContactEvent] = []
+        controller_step = self.controller.step
+        apply = w.rotors.apply
+        base_time = self.time
+        for k in range(self.substeps):
+            apply(controller_step(self.step_index, qpos, qvel))
+            mujoco.mj_step(model, data)
+            self.step_index += 1
+            if data.ncon:
+                self.contacts.update(data, base_time + (k + 1) * w.timestep, contacts)
+        self.tick += 1
+        new_failures = self._check_faults()
+        active = ~w.rotors.failed
+        if self.sensor is not None:
+            observing, seen = self.sensor.observe(w.positions, w.quaternions, active)
+        else:
+            observing, seen = np.zeros(w.n_agents, dtype=bool), None
+        state = TickState(
+            tick=self.tick, time=self.time, positions=w.positions, quaternions=w.quaternions,
+            velocities=w.velocities, targets=targets, observing=observing, seen=seen,
+            rotor_thrust=w.rotors.thrust, impulse=w.rotors.impulse, failed=w.rotors.failed,
+            new_contacts=contacts, new_failures=new_failures)
+        for observer in self.observers:
+            observer.on_tick(state)
+        return state
+
+    def run(self, n_ticks: int, progress: Callable[[int], None] | None = None) -> TickState | None:
+        """Step `n_ticks` times; `progress(ticks_done)` is called after each tick."""
+        state = None
+        for _ in range(n_ticks):
+            state = self.step()
+            if progress is not None:
+                progress(self.tick)
+        return state
+
+    def _check_faults(self) -> list[FailureEvent]:
+        w = self.world
+        rotors = w.rotors
+        events: list[FailureEvent] = []
+        already = rotors.failed.copy()
+        speed2 = np.einsum("ij,ij->i", w.velocities, w.velocities)
+        bad_state = ~np.isfinite(w.qpos).all(axis=1) | ~np.isfinite(w.qvel).all(axis=1)
+        outside = w.outside()
+        too_fast = speed2 > MAX_SPEED ** 2
+        newly = (rotors.failed | bad_state | outside | too_fast) & ~self._reported_failed()
+        if newly.any():
+            for i in np.flatnonzero(newly):
+                if bad_state[i]:
+                    reason = "state not finite"
+                elif already[i]:
+                    reason = "controller command not finite"
+                elif outside[i]:
+                    reason = "left the world"
+                else:
+                    reason = f"diverged: speed above {MAX_SPEED} m/s"
+                events.append(FailureEvent(int(i), self.time, reason))
+            rotors.cut(newly)
+            if bad_state.any():
+                # park a diverged drone below the city, out of every collision and held
+                # against gravity, so its NaNs cannot reach the solver and stop the others
+                for i in np.flatnonzero(bad_state & newly):
+                    w.model.geom_contype[w.drone_geom_ids[i]] = 0
+                    w.model.geom_conaffinity[w.drone_geom_ids[i]] = 0
+                    w.model.body_gravcomp[w.drone_body_ids[i]] = 1.0
+                    w.qpos[i] = (0.0, 0.0, -50.0 - i, 1.0, 0.0, 0.0, 0.0)
+                    w.qvel[i] = 0.0
+            self.failures.extend(events)
+        return events
+
+    def _reported_failed(self) -> np.ndarray:
+        mask = np.zeros(self.world.n_agents, dtype=bool)
+        for f in self.failures:
+            mask[f.agent] = True
+        return mask

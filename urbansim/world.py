@@ -1,0 +1,294 @@
+"""The assembled world: a city, n quadrotors and the MuJoCo model that joins them.
+
+`build_world(city, WorldConfig(...))` is the one function from data to simulation. It
+builds the model through `mujoco.MjSpec` (the vehicle attached n times with a prefix),
+looks every MuJoCo id and address up once, and exposes per-drone state as (n, ...) views
+into mjData, so the step path never searches by name.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import shapely
+
+from urbansim import defaults
+from urbansim.actuation import RotorBank
+from urbansim.city import City
+from urbansim.errors import ConfigError, require_positive
+from urbansim.vehicle import GRAVITY, QUADROTOR_XML, VEHICLE_BODY, VehicleParams
+
+GROUP_GROUND = 0
+GROUP_VISUAL = 1
+GROUP_DRONE = 2
+GROUP_BUILDING = 3
+BUILDING_GEOMGROUP = np.array([0, 0, 0, 1, 0, 0], dtype=np.uint8)  # for mj_ray / mj_multiRay
+
+AIR_DENSITY = 1.225      # kg/m^3, sea level
+AIR_VISCOSITY = 1.8e-5   # Pa s
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """How to assemble a world around a city."""
+
+    n_agents: int = 10
+    seed: int = 0
+    start_altitude: float = defaults.SENSING_ALTITUDE  # m, drones start hovering here
+    start_clearance: float = 1.0   # m, free gap between a start pose and any building
+    start_separation: float = 3.0  # m, minimum distance between two start positions
+    timestep: float = defaults.PHYSICS_TIMESTEP  # s
+    drag: bool = True              # MuJoCo's fluid (inertia-box) drag on the drones
+    contacts: bool = True          # collisions between drones, buildings and ground
+    vehicle_xml: str = str(QUADROTOR_XML)
+    ceiling_margin: float = 20.0   # m above the tallest roof that still counts as inside
+
+    def validate(self) -> None:
+        if not isinstance(self.n_agents, int) or isinstance(self.n_agents, bool) or self.n_agents < 1:
+            raise ConfigError("agents", f"must be a whole number >= 1, got {self.n_agents!r}")
+        require_positive(self.timestep, "timestep", "s")
+        require_positive(self.start_altitude, "start_altitude", "m")
+        if self.start_separation < 1.5:
+            raise ConfigError("start_separation", f"must be >= 1.5 m (the drone is 1 m wide), got {self.start_separation}")
+
+
+@dataclass
+class World:
+    """A compiled model with cached ids and per-drone views into its state."""
+
+    city: City
+    config: WorldConfig
+    vehicle: VehicleParams
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    start_positions: np.ndarray          # (n, 3) m
+    drone_body_ids: np.ndarray           # (n,)
+    drone_geom_ids: np.ndarray           # (n,) collision hulls
+    camera_site_ids: np.ndarray          # (n,)
+    building_geom_ids: np.ndarray        # (n_buildings,) in city order
+    ground_geom_id: int
+    qpos: np.ndarray = field(repr=False)  # (n, 7) view: position (m), quaternion (w, x, y, z)
+    qvel: np.ndarray = field(repr=False)  # (n, 6) view: linear velocity world (m/s), body rates (rad/s)
+    xfrc: np.ndarray = field(repr=False)  # (n, 6) view: applied world force (N), torque (N m)
+    rotors: RotorBank = field(repr=False)
+    spec: mujoco.MjSpec | None = field(default=None, repr=False)
+
+    @property
+    def n_agents(self) -> int:
+        return self.config.n_agents
+
+    @property
+    def timestep(self) -> float:
+        return float(self.model.opt.timestep)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """(n, 3) view of body positions, m."""
+        return self.qpos[:, :3]
+
+    @property
+    def quaternions(self) -> np.ndarray:
+        """(n, 4) view of body orientations (w, x, y, z)."""
+        return self.qpos[:, 3:7]
+
+    @property
+    def velocities(self) -> np.ndarray:
+        """(n, 3) view of linear velocities in the world frame, m/s."""
+        return self.qvel[:, :3]
+
+    @property
+    def body_rates(self) -> np.ndarray:
+        """(n, 3) view of angular velocities in the body frame, rad/s."""
+        return self.qvel[:, 3:6]
+
+    @property
+    def ceiling(self) -> float:
+        return self.city.tallest + defaults.ROOF_CLEARANCE + self.config.ceiling_margin
+
+    def reset(self) -> None:
+        """Back to the start poses, level, at rest, rotors at hover thrust."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.qpos[:, :3] = self.start_positions
+        self.qpos[:, 3:7] = (1.0, 0.0, 0.0, 0.0)
+        self.qvel[:] = 0.0
+        self.rotors.reset(self.vehicle.hover_rotor_thrust)
+        mujoco.mj_forward(self.model, self.data)
+
+    def outside(self) -> np.ndarray:
+        """(n,) True where a drone has left the world box (map extent, ground to ceiling)."""
+        p = self.positions
+        l1, l2 = self.city.extent
+        margin = 5.0
+        return ((p[:, 0] < -margin) | (p[:, 0] > l1 + margin) | (p[:, 1] < -margin)
+                | (p[:, 1] > l2 + margin) | (p[:, 2] < -1.0) | (p[:, 2] > self.ceiling)
+                | ~np.isfinite(p).all(axis=1))
+
+    def save_xml(self, path: str | Path) -> None:
+        """Write the model as plain MJCF that `mujoco.MjModel.from_xml_path` loads alone."""
+        assert self.spec is not None, "world was built without keeping its spec"
+        write_text_atomic(Path(path), self.spec.to_xml())
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write via a temporary file and rename, so a killed process leaves no half file."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def sample_start_positions(city: City, config: WorldConfig, rng: np.random.Generator,
+                           half_diagonal: float) -> np.ndarray:
+    """Uniform start positions in free space, clear of buildings and of each other.
+
+    Clear means: the drone's whole body plus `start_clearance` stays off every footprint
+    and the map edge, and no two starts are closer than `start_separation`.
+    """
+    n = config.n_agents
+    margin = half_diagonal + config.start_clearance
+    region = city.free_space.buffer(-margin)
+    region = region.intersection(shapely.box(margin, margin, city.extent[0] - margin, city.extent[1] - margin))
+    if region.is_empty:
+        raise ConfigError("agents", "the city leaves no free ground wide enough to place a drone")
+    # the densest packing of discs of diameter s covers ~0.9069 of the area
+    capacity = int(region.area / (math.sqrt(3) / 2 * config.start_separation ** 2))
+    if n > capacity:
+        raise ConfigError("agents", f"{n} drones do not fit: this city's free space places at most "
+                                    f"about {capacity} at {config.start_separation} m apart")
+    x0, y0, x1, y1 = region.bounds
+    shapely.prepare(region)
+    chosen: list[np.ndarray] = []
+    min_d2 = config.start_separation ** 2
+    attempts = 0
+    while len(chosen) < n:
+        attempts += 1
+        if attempts > 2000:
+            raise ConfigError("agents", f"could place only {len(chosen)} of {n} drones "
+                                        f"{config.start_separation} m apart in this city's free space")
+        batch = rng.uniform((x0, y0), (x1, y1), size=(4 * n, 2))
+        batch = batch[shapely.contains_xy(region, batch[:, 0], batch[:, 1])]
+        for p in batch:
+            if chosen and np.min(np.sum((np.asarray(chosen) - p) ** 2, axis=1)) < min_d2:
+                continue
+            chosen.append(p)
+            if len(chosen) == n:
+                break
+    xy = np.asarray(chosen)
+    return np.column_stack([xy, np.full(n, config.start_altitude)])
+
+
+def _camera_framing_height(extent: tuple[float, float], fovy_deg: float, aspect: float) -> float:
+    half_v = math.radians(fovy_deg) / 2
+    needed = max(extent[1], extent[0] / aspect) / 2 * 1.08
+    return needed / math.tan(half_v)
+
+
+def build_spec(city: City, config: WorldConfig, start_positions: np.ndarray) -> mujoco.MjSpec:
+    """The whole scene as an MjSpec: ground, buildings, lights, cameras, n drones."""
+    l1, l2 = city.extent
+    spec = mujoco.MjSpec()
+    spec.modelname = f"urbansim_{city.name}"
+    spec.option.timestep = config.timestep
+    spec.option.gravity = (0.0, 0.0, -GRAVITY)
+    if config.drag:
+        spec.option.density = AIR_DENSITY
+        spec.option.viscosity = AIR_VISCOSITY
+    spec.visual.global_.offwidth = 1920
+    spec.visual.global_.offheight = 1080
+    spec.visual.map.zfar = 200.0
+    spec.stat.extent = float(max(l1, l2))
+    spec.stat.center = (l1 / 2, l2 / 2, 0.0)
+
+    ground_tex = spec.add_texture(name="ground", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                                  builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                                  rgb1=(0.42, 0.45, 0.40), rgb2=(0.38, 0.41, 0.36), width=512, height=512)
+    ground_mat = spec.add_material(name="ground", texrepeat=(l1 / 4, l2 / 4))
+    ground_mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = ground_tex.name
+    spec.add_material(name="building", rgba=(0.72, 0.70, 0.66, 1.0))
+
+    world = spec.worldbody
+    world.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=(l1 / 2, l2 / 2, 100),
+                    dir=(0.3, 0.2, -1.0), diffuse=(0.8, 0.8, 0.8), castshadow=True)
+    world.add_light(name="fill", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, pos=(l1 / 2, l2 / 2, 100),
+                    dir=(-0.3, -0.2, -1.0), diffuse=(0.3, 0.3, 0.3), castshadow=False)
+    # a plane is infinite for collisions; its size only sets how it is drawn
+    world.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=(l1 / 2, l2 / 2, 1.0),
+                   pos=(l1 / 2, l2 / 2, 0.0), material="ground", group=GROUP_GROUND)
+    contype = 1 if config.contacts else 0
+    for i, b in enumerate(city.buildings):
+        if b.is_axis_aligned_box:
+            x0, y0, x1, y1 = b.bounds
+            world.add_geom(name=f"building{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                           size=((x1 - x0) / 2, (y1 - y0) / 2, b.height / 2),
+                           pos=((x0 + x1) / 2, (y0 + y1) / 2, b.height / 2),
+                           material="building", group=GROUP_BUILDING, contype=contype, conaffinity=contype)
+        else:
+            vertices = [(x, y, z) for x, y in b.footprint for z in (0.0, b.height)]
+            spec.add_mesh(name=f"building{i}", uservert=np.asarray(vertices).ravel().tolist())
+            world.add_geom(name=f"building{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"building{i}",
+                           material="building", group=GROUP_BUILDING, contype=contype, conaffinity=contype)
+    aspect = 16 / 9
+    fovy = 45.0
+    height = _camera_framing_height(city.extent, fovy, aspect) + city.tallest
+    world.add_camera(name="top", pos=(l1 / 2, l2 / 2, height), quat=(1, 0, 0, 0), fovy=fovy)
+    world.add_camera(name="overview", pos=(l1 / 2, -0.6 * l2, 0.9 * max(l1, l2)),
+                     xyaxes=(1, 0, 0, 0, 0.8, 0.6), fovy=fovy)
+
+    vehicle_text = Path(config.vehicle_xml).read_text()
+    for i, p in enumerate(start_positions):
+        vehicle = mujoco.MjSpec.from_string(vehicle_text)
+        frame = world.add_frame(pos=tuple(float(v) for v in p))
+        body = frame.attach_body(vehicle.body(VEHICLE_BODY), f"drone{i}/", "")
+        if not config.contacts:
+            for geom in body.geoms:
+                geom.contype = 0
+                geom.conaffinity = 0
+    return spec
+
+
+def build_world(city: City, config: WorldConfig = WorldConfig(), keep_spec: bool = True) -> World:
+    """Compile `city` with `config.n_agents` drones; start poses drawn from `config.seed`."""
+    config.validate()
+    vehicle = VehicleParams.from_mjcf(config.vehicle_xml)
+    rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0x57A27]))
+    half_diagonal = math.hypot(vehicle.half_size[0], vehicle.half_size[1])
+    starts = sample_start_positions(city, config, rng, half_diagonal)
+    spec = build_spec(city, config, starts)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    n = config.n_agents
+
+    def ids(kind: mujoco.mjtObj, names: list[str]) -> np.ndarray:
+        out = np.array([mujoco.mj_name2id(model, kind, name) for name in names], dtype=np.int64)
+        assert (out >= 0).all(), f"missing {kind} in built model"
+        return out
+
+    body_ids = ids(mujoco.mjtObj.mjOBJ_BODY, [f"drone{i}/{VEHICLE_BODY}" for i in range(n)])
+    joint_ids = ids(mujoco.mjtObj.mjOBJ_JOINT, [f"drone{i}/root" for i in range(n)])
+    qpos_adr = model.jnt_qposadr[joint_ids]
+    qvel_adr = model.jnt_dofadr[joint_ids]
+    # the views below need each drone's state laid out back to back, in drone order
+    assert np.array_equal(qpos_adr, 7 * np.arange(n) + qpos_adr[0]) and model.nq == 7 * n
+    assert np.array_equal(qvel_adr, 6 * np.arange(n) + qvel_adr[0]) and model.nv == 6 * n
+    assert np.array_equal(body_ids, np.arange(n) + body_ids[0])
+    qpos = data.qpos.reshape(n, 7)
+    qvel = data.qvel.reshape(n, 6)
+    xfrc = data.xfrc_applied[body_ids[0]:body_ids[0] + n]
+    world = World(
+        city=city, config=config, vehicle=vehicle, model=model, data=data,
+        start_positions=starts,
+        drone_body_ids=body_ids,
+        drone_geom_ids=ids(mujoco.mjtObj.mjOBJ_GEOM, [f"drone{i}/hull" for i in range(n)]),
+        camera_site_ids=ids(mujoco.mjtObj.mjOBJ_SITE, [f"drone{i}/camera" for i in range(n)]),
+        building_geom_ids=ids(mujoco.mjtObj.mjOBJ_GEOM, [f"building{i}" for i in range(len(city.buildings))]),
+        ground_geom_id=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "ground")),
+        qpos=qpos, qvel=qvel, xfrc=xfrc,
+        rotors=RotorBank(vehicle, n, config.timestep, qpos, xfrc),
+        spec=spec if keep_spec else None,
+    )
+    world.reset()
+    return world
