@@ -2,6 +2,11 @@
 
 Map frame: ENU, origin at the map's south-west corner, x in [0, L1], y in [0, L2], metres.
 The search space chi_free is the ground minus the buildings' footprints.
+
+Buildings normally stand apart (the generator keeps at least a street width between any two).
+The exception is a building complex: buildings sharing a `complex_id` may touch along their
+walls, so that together they can close a ring around an enclosed courtyard, free ground that
+no street reaches.
 """
 
 from __future__ import annotations
@@ -24,10 +29,15 @@ JSON_FORMAT = "urbansim.city/1"
 
 @dataclass(frozen=True)
 class Building:
-    """A prism: a convex footprint polygon extruded from the ground to `height`."""
+    """A prism: a convex footprint polygon extruded from the ground to `height`.
+
+    `complex_id` groups buildings that are one built complex (e.g. the four wings around a
+    courtyard): members of one complex may touch each other, never overlap.
+    """
 
     footprint: tuple[tuple[float, float], ...]  # counter-clockwise (x, y) vertices, m
     height: float  # m above ground
+    complex_id: int | None = None  # buildings with the same id may share walls
 
     @cached_property
     def polygon(self) -> Polygon:
@@ -44,7 +54,11 @@ class Building:
             self.polygon.area, box(*self.bounds).area, rel_tol=1e-12, abs_tol=1e-12)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"footprint": [list(v) for v in self.footprint], "height": self.height}
+        out: dict[str, Any] = {"footprint": [list(v) for v in self.footprint], "height": self.height}
+        # written only when set, so files of cities without complexes keep their old form
+        if self.complex_id is not None:
+            out["complex_id"] = self.complex_id
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "building") -> "Building":
@@ -53,18 +67,27 @@ class Building:
             height = float(data["height"])
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError(where, f"needs 'footprint' [[x, y], ...] and 'height' (m): {exc}") from None
-        return cls(footprint=footprint, height=height)
+        complex_id = data.get("complex_id")
+        if complex_id is not None and (not isinstance(complex_id, int) or isinstance(complex_id, bool)):
+            raise ConfigError(f"{where}.complex_id", f"must be an integer or null, got {complex_id!r}")
+        return cls(footprint=footprint, height=height, complex_id=complex_id)
 
 
 @dataclass(frozen=True)
 class CityParams:
-    """The generator parameters a city was made from (kept for provenance and re-generation)."""
+    """The generator parameters a city was made from (kept for provenance and re-generation).
+
+    `urbansim.citygen.generate_city(params, seed)` turns these into a `City`; it documents
+    the ranges each field accepts.
+    """
 
     extent: tuple[float, float]           # (L1, L2) map size, m
-    n_buildings: int                      # exact number of buildings
+    n_buildings: int                      # exact number of buildings (courtyard wings included)
     height_range: tuple[float, float]     # (lowest, tallest) building height, m; one is the tallest
     street_width: float = 6.0             # m, minimum gap between buildings (>= 4 m)
     layout: str = "grid"                  # "grid", or "mixed" (districts of different classes)
+    courtyards: int = 0                   # enclosed courtyards, each a ring of 4 touching buildings
+    short_height_range: tuple[float, float] | None = None  # m, short districts of "mixed"; None: derived
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -82,6 +105,10 @@ class CityParams:
             kwargs["n_buildings"] = int(data["n_buildings"])
             if "street_width" in data:
                 kwargs["street_width"] = float(data["street_width"])
+            if "courtyards" in data:
+                kwargs["courtyards"] = int(data["courtyards"])
+            if data.get("short_height_range") is not None:
+                kwargs["short_height_range"] = tuple(float(v) for v in data["short_height_range"])
         except (KeyError, TypeError, ValueError) as exc:
             raise ConfigError("params", f"malformed generator parameters: {exc}") from None
         return cls(**kwargs)
@@ -123,6 +150,24 @@ class City:
     @property
     def tallest(self) -> float:
         return max((b.height for b in self.buildings), default=0.0)
+
+    @property
+    def lowest(self) -> float:
+        """Height of the lowest building, m (0 for a city without buildings)."""
+        return min((b.height for b in self.buildings), default=0.0)
+
+    @cached_property
+    def courtyards(self) -> tuple[Polygon, ...]:
+        """Enclosed courtyards: parts of chi_free that do not touch the map edge.
+
+        Disjoint convex buildings cannot enclose ground, so these only occur inside building
+        complexes. A drone at the sensing altitude can reach them only by flying over a roof.
+        """
+        free = self.free_space
+        parts = list(getattr(free, "geoms", [free]))
+        edge = self.map_polygon.exterior
+        return tuple(p for p in parts
+                     if isinstance(p, Polygon) and p.area > 1e-9 and p.distance(edge) > 1e-9)
 
     # -- JSON -------------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -192,7 +237,8 @@ class City:
 
         Checks: positive finite extent; every footprint a convex, counter-clockwise,
         non-degenerate polygon inside the map; positive finite heights; footprints
-        pairwise disjoint and at least `min_street_width` apart.
+        pairwise disjoint and at least `min_street_width` (m) apart, except members of one
+        complex (same `complex_id`), which may touch but not overlap.
         """
         l1, l2 = self.extent
         if not all(math.isfinite(v) and v > 0 for v in (l1, l2)):
@@ -221,8 +267,18 @@ class City:
             for j in tree.query(poly.buffer(gap - 1e-9) if gap > 0 else poly):
                 if j <= i:
                     continue
+                cid = self.buildings[i].complex_id
+                if cid is not None and cid == self.buildings[j].complex_id:
+                    # shared walls give an intersection of zero area up to rounding
+                    if poly.intersects(polys[j]) and poly.intersection(polys[j]).area > 1e-9:
+                        raise ConfigError(
+                            f"{where}.buildings[{j}]",
+                            f"overlaps building {i} of the same complex {cid}; "
+                            "members of a complex may touch but not overlap")
+                    continue
                 distance = poly.distance(polys[j])
-                if poly.intersects(polys[j]) and poly.intersection(polys[j]).area > 0 or distance < gap - 1e-9:
+                overlap = poly.intersects(polys[j]) and poly.intersection(polys[j]).area > 0
+                if overlap or distance < gap - 1e-9:
                     raise ConfigError(
                         f"{where}.buildings[{j}]",
                         f"overlaps or stands {distance:.3f} m from building {i}; "

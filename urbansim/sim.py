@@ -8,6 +8,7 @@ loop knows the planner, controller and sensor only through `urbansim.protocols`.
 from __future__ import annotations
 
 import math
+import time as _time
 from dataclasses import dataclass, field
 from typing import Callable, Iterable, Sequence
 
@@ -56,6 +57,23 @@ class TickState:
     failed: np.ndarray             # (n,) bool
     new_contacts: list[ContactEvent]
     new_failures: list[FailureEvent]
+
+
+@dataclass
+class StageTimes:
+    """Wall seconds spent per stage of the loop (filled only when profiling)."""
+
+    planner: float = 0.0
+    control: float = 0.0
+    physics: float = 0.0
+    sensing: float = 0.0
+    observers: float = 0.0
+    other: float = 0.0
+    ticks: int = 0
+
+    def as_dict(self) -> dict[str, float]:
+        return {"planner": self.planner, "control": self.control, "physics": self.physics,
+                "sensing": self.sensing, "metrics": self.observers, "other": self.other}
 
 
 class ContactMonitor:
@@ -112,7 +130,8 @@ class Simulation:
 
     def __init__(self, world: World, planner: Planner, controller: FlightController,
                  rng: np.random.Generator, sensor: GroundSensor | None = None,
-                 tick: float = defaults.TICK, observers: Sequence[TickObserver] = ()) -> None:
+                 tick: float = defaults.TICK, observers: Sequence[TickObserver] = (),
+                 profile: bool = False) -> None:
         self.world = world
         self.planner = planner
         self.controller = controller
@@ -126,6 +145,8 @@ class Simulation:
         self.tick = 0
         self.step_index = 0
         self._started = False
+        # per-stage wall times, for benchmarks; costs two clock reads per physics step
+        self.times: StageTimes | None = StageTimes() if profile else None
 
     @property
     def time(self) -> float:
@@ -147,27 +168,34 @@ class Simulation:
         if not self._started:
             self.reset()
         w = self.world
-        model, data = w.model, w.data
-        qpos, qvel = w.qpos, w.qvel
+        times = self.times
+        clock = _time.perf_counter
+        t0 = clock() if times is not None else 0.0
         targets = self.planner.plan(self.time, w.positions.copy(), w.velocities.copy())
         self.controller.set_targets(targets)
         contacts: list[ContactEvent] = []
-        controller_step = self.controller.step
-        apply = w.rotors.apply
-        base_time = self.time
-        for k in range(self.substeps):
-            apply(controller_step(self.step_index, qpos, qvel))
-            mujoco.mj_step(model, data)
-            self.step_index += 1
-            if data.ncon:
-                self.contacts.update(data, base_time + (k + 1) * w.timestep, contacts)
+        if times is None:
+            self._fly_tick(contacts)
+        else:
+            t1 = clock()
+            times.planner += t1 - t0
+            self._fly_tick_timed(contacts, times)
+            t0 = clock()
         self.tick += 1
         new_failures = self._check_faults()
         active = ~w.rotors.failed
+        if times is not None:
+            t1 = clock()
+            times.other += t1 - t0
+            t0 = t1
         if self.sensor is not None:
             observing, seen = self.sensor.observe(w.positions, w.quaternions, active)
         else:
             observing, seen = np.zeros(w.n_agents, dtype=bool), None
+        if times is not None:
+            t1 = clock()
+            times.sensing += t1 - t0
+            t0 = t1
         state = TickState(
             tick=self.tick, time=self.time, positions=w.positions, quaternions=w.quaternions,
             velocities=w.velocities, targets=targets, observing=observing, seen=seen,
@@ -175,7 +203,50 @@ class Simulation:
             new_contacts=contacts, new_failures=new_failures)
         for observer in self.observers:
             observer.on_tick(state)
+        if times is not None:
+            times.observers += clock() - t0
+            times.ticks += 1
         return state
+
+    def _fly_tick(self, contacts: list[ContactEvent]) -> None:
+        """The hot path: `substeps` of controller, rotors and physics."""
+        w = self.world
+        model, data, qpos, qvel = w.model, w.data, w.qpos, w.qvel
+        controller_step = self.controller.step
+        apply = w.rotors.apply
+        step = mujoco.mj_step
+        base_time = self.time
+        k0 = self.step_index
+        for k in range(self.substeps):
+            apply(controller_step(k0 + k, qpos, qvel))
+            step(model, data)
+            if data.ncon:
+                self.contacts.update(data, base_time + (k + 1) * w.timestep, contacts)
+        self.step_index = k0 + self.substeps
+
+    def _fly_tick_timed(self, contacts: list[ContactEvent], times: StageTimes) -> None:
+        """`_fly_tick` with the controller and physics timed apart."""
+        w = self.world
+        model, data, qpos, qvel = w.model, w.data, w.qpos, w.qvel
+        controller_step = self.controller.step
+        apply = w.rotors.apply
+        step = mujoco.mj_step
+        clock = _time.perf_counter
+        base_time = self.time
+        k0 = self.step_index
+        control = physics = 0.0
+        for k in range(self.substeps):
+            t0 = clock()
+            apply(controller_step(k0 + k, qpos, qvel))
+            t1 = clock()
+            step(model, data)
+            if data.ncon:
+                self.contacts.update(data, base_time + (k + 1) * w.timestep, contacts)
+            physics += clock() - t1
+            control += t1 - t0
+        times.control += control
+        times.physics += physics
+        self.step_index = k0 + self.substeps
 
     def run(self, n_ticks: int, progress: Callable[[int], None] | None = None) -> TickState | None:
         """Step `n_ticks` times; `progress(ticks_done)` is called after each tick."""

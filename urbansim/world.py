@@ -9,7 +9,6 @@ into mjData, so the step path never searches by name.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import shapely
 
 from urbansim import defaults
 from urbansim.actuation import RotorBank
+from urbansim.atomic import write_atomic
 from urbansim.city import City
 from urbansim.errors import ConfigError, require_positive
 from urbansim.vehicle import GRAVITY, QUADROTOR_XML, VEHICLE_BODY, VehicleParams
@@ -131,14 +131,7 @@ class World:
     def save_xml(self, path: str | Path) -> None:
         """Write the model as plain MJCF that `mujoco.MjModel.from_xml_path` loads alone."""
         assert self.spec is not None, "world was built without keeping its spec"
-        write_text_atomic(Path(path), self.spec.to_xml())
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so a killed process leaves no half file."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+        write_atomic(path, self.spec.to_xml())
 
 
 def sample_start_positions(city: City, config: WorldConfig, rng: np.random.Generator,
@@ -151,6 +144,9 @@ def sample_start_positions(city: City, config: WorldConfig, rng: np.random.Gener
     n = config.n_agents
     margin = half_diagonal + config.start_clearance
     region = city.free_space.buffer(-margin)
+    if city.courtyards:
+        # an enclosed courtyard is no place to start: a drone there must climb out first
+        region = region.difference(shapely.union_all(city.courtyards).buffer(margin))
     region = region.intersection(shapely.box(margin, margin, city.extent[0] - margin, city.extent[1] - margin))
     if region.is_empty:
         raise ConfigError("agents", "the city leaves no free ground wide enough to place a drone")

@@ -1,0 +1,549 @@
+"""Standard manoeuvres on the real MuJoCo model, their metrics, requirements and a gain search.
+
+Every manoeuvre flies one drone, headless, in an empty 100 m x 100 m city with motor lag,
+rotor thrust limits, drag and ground contact on, driven exactly like `urbansim.sim`
+drives a mission (`rotors.apply(controller.step(k, qpos, qvel)); mj_step`), except that
+trajectory references are sampled at the controller's outer rate instead of the planner
+tick:
+
+    hover          10 s hold at 20 m
+    lateral_step   5 m step in x at 20 m, 8 s
+    climb          5 m step up from 20 m, 8 s
+    yaw_step       90 deg heading step, 6 s
+    circle         5 m radius at 3 m/s, position + velocity + acceleration reference, 2 laps
+    figure_eight   lemniscate 10 m x 5 m, 3 m/s peak, same feed-forward, 2 laps
+    tilt_recovery  released at rest, 45 deg roll, 5 m up: hold the release point, 5 s
+
+Metrics per manoeuvre (`ManoeuvreMetrics`): 10-90 % rise time, overshoot %, 2 % settling
+time, steady-state error (mean over the last second), RMS tracking error (after the first
+lap for trajectories), peak tilt, rotor saturation (share of steps with a rotor command at
+0 or at its limit, and the peak command over the limit).
+
+`optimize` searches a few gains with bounded Nelder-Mead on `cost` (defined there).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Callable, Sequence
+
+import mujoco
+import numpy as np
+
+from controllers.cascade import CascadeController
+from controllers.gains import ControllerGains
+from urbansim.protocols import Targets
+
+MANOEUVRES = ("hover", "lateral_step", "climb", "yaw_step", "circle", "figure_eight", "tilt_recovery")
+ALTITUDE = 20.0          # m, start altitude of every manoeuvre but tilt_recovery
+TILT_ALTITUDE = 5.0      # m, release altitude of tilt_recovery
+TILT_DEG = 45.0          # deg, initial roll of tilt_recovery
+STEP = 5.0               # m, lateral and climb step size
+YAW_STEP = math.pi / 2   # rad
+RADIUS = 5.0             # m, circle
+SPEED = 3.0              # m/s, circle and figure-eight peak speed
+EIGHT_A = 5.0            # m, figure-eight half length (the width is half of it)
+LEVEL_DEG = 2.0          # deg, "level" for tilt_recovery
+START_XY = (50.0, 50.0)  # m
+DURATIONS = {"hover": 10.0, "lateral_step": 8.0, "climb": 8.0, "yaw_step": 6.0,
+             "circle": 2 * 2 * math.pi * RADIUS / SPEED,
+             "figure_eight": 2 * 2 * math.pi * EIGHT_A * math.sqrt(2) / SPEED,
+             "tilt_recovery": 5.0}
+
+
+@dataclass
+class Trace:
+    """What one manoeuvre recorded, one row per physics step (after the step)."""
+
+    name: str
+    t: np.ndarray            # (m,) s
+    pos: np.ndarray          # (m, 3) m
+    ref: np.ndarray          # (m, 3) m, the reference position at that time
+    yaw: np.ndarray          # (m,) rad, unwrapped
+    ref_yaw: np.ndarray      # (m,) rad
+    tilt: np.ndarray         # (m,) deg, angle of body z from vertical
+    vel: np.ndarray          # (m, 3) m/s, world frame
+    command: np.ndarray      # (m, 4) N, rotor commands
+    max_rotor: float         # N, the rotor limit
+    ground_contact: bool     # any contact with the ground
+    lap: float = 0.0         # s, first lap length (trajectories), 0 otherwise
+    start: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass
+class ManoeuvreMetrics:
+    """Step-response and tracking numbers of one manoeuvre (SI; tilt in deg)."""
+
+    name: str
+    rise_time: float = math.nan          # s, 10 % -> 90 % of the step
+    overshoot_pct: float = math.nan      # % of the step size
+    settling_time: float = math.nan      # s, last exit from the 2 % band (inf: never settled)
+    inside_0p1_time: float = math.nan    # s, last time the position error was above 0.1 m
+    steady_state_error: float = math.nan  # m (rad for yaw_step), mean over the last 1 s
+    rms_error: float = math.nan          # m, RMS position error (after the first lap for trajectories)
+    position_std: float = math.nan       # m, sqrt of the summed per-axis variances (hover)
+    peak_tilt_deg: float = math.nan      # deg
+    saturation_fraction: float = math.nan  # share of steps with a rotor at 0 or at its limit
+    peak_command_ratio: float = math.nan   # max rotor command / rotor limit
+    min_altitude: float = math.nan       # m, lowest body height
+    level_time: float = math.nan         # s, last time the tilt was above LEVEL_DEG
+    final_tilt_deg: float = math.nan     # deg, at the end
+    final_speed: float = math.nan        # m/s, at the end
+    peak_speed: float = math.nan         # m/s, along the step (horizontal or vertical)
+    ground_contact: bool = False
+
+    def summary(self) -> str:
+        parts = []
+        for key, label, unit in (("rise_time", "rise", "s"), ("overshoot_pct", "overshoot", "%"),
+                                 ("settling_time", "settle2%", "s"), ("inside_0p1_time", "in0.1m", "s"),
+                                 ("steady_state_error", "sse", ""), ("rms_error", "rms", "m"),
+                                 ("position_std", "std", "m"), ("peak_tilt_deg", "tilt", "deg"),
+                                 ("saturation_fraction", "sat", ""), ("peak_command_ratio", "cmd/max", ""),
+                                 ("peak_speed", "vmax", "m/s"), ("min_altitude", "min_z", "m"),
+                                 ("level_time", "level", "s")):
+            v = getattr(self, key)
+            if isinstance(v, float) and math.isnan(v):
+                continue
+            parts.append(f"{label} {v:.3g}{unit}")
+        return ", ".join(parts)
+
+
+@dataclass(frozen=True)
+class Requirement:
+    """One performance requirement and how a run did against it."""
+
+    name: str
+    value: float
+    limit: float
+    unit: str
+    passed: bool
+
+    def line(self) -> str:
+        verdict = "PASS" if self.passed else "FAIL"
+        return f"{verdict}  {self.name}: {self.value:.4g} {self.unit} (limit {self.limit:g} {self.unit})"
+
+
+@dataclass
+class Evaluation:
+    gains: ControllerGains
+    traces: dict[str, Trace]
+    metrics: dict[str, ManoeuvreMetrics]
+    requirements: list[Requirement]
+
+    @property
+    def passed(self) -> bool:
+        return all(r.passed for r in self.requirements)
+
+
+# -- flying -------------------------------------------------------------------------------
+
+@lru_cache(maxsize=1)
+def tuning_world():
+    """One drone in an empty city: drag, motor lag, thrust limits, contacts on (cached)."""
+    from urbansim.city import City
+    from urbansim.world import WorldConfig, build_world
+
+    return build_world(City("open", (100.0, 100.0), ()),
+                       WorldConfig(n_agents=1, seed=0, start_altitude=ALTITUDE), keep_spec=False)
+
+
+def _reference(name: str, start: np.ndarray, yaw0: float) -> Callable[[float], Targets] | None:
+    """A function of time giving the manoeuvre's targets, or None for a fixed target."""
+    if name == "circle":
+        w = SPEED / RADIUS
+        centre = start - (RADIUS, 0.0, 0.0)
+
+        def circle(t: float) -> Targets:
+            c, s = math.cos(w * t), math.sin(w * t)
+            return Targets(position=(centre + (RADIUS * c, RADIUS * s, 0.0))[None],
+                           velocity=np.array([[-RADIUS * w * s, RADIUS * w * c, 0.0]]),
+                           acceleration=np.array([[-RADIUS * w * w * c, -RADIUS * w * w * s, 0.0]]),
+                           yaw=np.array([yaw0]))
+        return circle
+    if name == "figure_eight":
+        a = EIGHT_A
+        w = SPEED / (a * math.sqrt(2.0))
+
+        def eight(t: float) -> Targets:
+            s1, c1 = math.sin(w * t), math.cos(w * t)
+            s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
+            return Targets(position=(start + (a * s1, 0.5 * a * s2, 0.0))[None],
+                           velocity=np.array([[a * w * c1, a * w * c2, 0.0]]),
+                           acceleration=np.array([[-a * w * w * s1, -2 * a * w * w * s2, 0.0]]),
+                           yaw=np.array([yaw0]))
+        return eight
+    return None
+
+
+def _fixed_target(name: str, start: np.ndarray, yaw0: float) -> tuple[np.ndarray, float]:
+    if name == "lateral_step":
+        return start + (STEP, 0.0, 0.0), yaw0
+    if name == "climb":
+        return start + (0.0, 0.0, STEP), yaw0
+    if name == "yaw_step":
+        return start.copy(), yaw0 + YAW_STEP
+    return start.copy(), yaw0
+
+
+def fly(name: str, gains: ControllerGains) -> Trace:
+    """Fly one manoeuvre with `gains` and record it."""
+    if name not in MANOEUVRES:
+        from urbansim.errors import ConfigError
+        raise ConfigError("manoeuvres", f"unknown manoeuvre {name!r}; known: {', '.join(MANOEUVRES)}")
+    world = tuning_world()
+    model, data = world.model, world.data
+    world.reset()
+    if name == "tilt_recovery":
+        start = np.array([*START_XY, TILT_ALTITUDE])
+        half = math.radians(TILT_DEG) / 2
+        world.qpos[0, 3:7] = (math.cos(half), math.sin(half), 0.0, 0.0)
+    else:
+        start = np.array([*START_XY, ALTITUDE])
+    world.qpos[0, :3] = start
+    mujoco.mj_forward(model, data)
+    yaw0 = 0.0
+    controller = CascadeController(gains)
+    controller.reset(world)
+    div_out = gains.divisors(world.timestep)[0]
+    dt = world.timestep
+    steps = int(round(DURATIONS[name] / dt))
+    ref_fn = _reference(name, start, yaw0)
+    pos = np.empty((steps, 3))
+    quat = np.empty((steps, 4))
+    vel = np.empty((steps, 3))
+    cmd = np.empty((steps, 4))
+    ref = np.empty((steps, 3))
+    ref_yaw = np.empty(steps)
+    target, target_yaw = _fixed_target(name, start, yaw0)
+    if ref_fn is None:
+        controller.set_targets(Targets(position=target[None], yaw=np.array([target_yaw])))
+        ref[:] = target
+        ref_yaw[:] = target_yaw
+    qpos, qvel = world.qpos, world.qvel
+    apply = world.rotors.apply
+    step = controller.step
+    mj_step = mujoco.mj_step
+    ground = world.ground_geom_id
+    contact = False
+    current = target
+    for k in range(steps):
+        if ref_fn is not None and k % div_out == 0:
+            tg = ref_fn(k * dt)
+            controller.set_targets(tg)
+            current = tg.position[0]
+        c = step(k, qpos, qvel)
+        cmd[k] = c[0]
+        apply(c)
+        mj_step(model, data)
+        if data.ncon and not contact:
+            contact = bool(np.any(data.contact.geom == ground))
+        pos[k] = qpos[0, :3]
+        quat[k] = qpos[0, 3:7]
+        vel[k] = qvel[0, :3]
+        if ref_fn is not None:
+            ref[k] = current
+    if ref_fn is not None:  # the reference the controller saw, held between outer updates
+        ref_yaw[:] = yaw0
+    w, x, y, z = quat.T
+    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    tilt = np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0)))
+    lap = 0.0
+    if name == "circle":
+        lap = 2 * math.pi * RADIUS / SPEED
+    elif name == "figure_eight":
+        lap = 2 * math.pi * EIGHT_A * math.sqrt(2) / SPEED
+    return Trace(name=name, t=(np.arange(steps) + 1) * dt, pos=pos, ref=ref, yaw=yaw, ref_yaw=ref_yaw,
+                 tilt=tilt, vel=vel, command=cmd,
+                 max_rotor=world.vehicle.max_rotor_thrust, ground_contact=contact, lap=lap, start=start)
+
+
+# -- metrics ------------------------------------------------------------------------------
+
+def _last_exit(t: np.ndarray, outside: np.ndarray) -> float:
+    """Time after which `outside` stays False (0 if never outside, inf if outside at the end)."""
+    idx = np.flatnonzero(outside)
+    if idx.size == 0:
+        return 0.0
+    if idx[-1] == len(t) - 1:
+        return math.inf
+    return float(t[idx[-1]])
+
+
+def _step_numbers(t: np.ndarray, y: np.ndarray, size: float) -> tuple[float, float, float]:
+    """(rise 10-90 %, overshoot %, 2 % settling) of response y toward `size`."""
+    frac = y / size
+    above10 = np.flatnonzero(frac >= 0.1)
+    above90 = np.flatnonzero(frac >= 0.9)
+    rise = float(t[above90[0]] - t[above10[0]]) if above10.size and above90.size else math.inf
+    overshoot = max(0.0, float(frac.max()) - 1.0) * 100.0
+    settle = _last_exit(t, np.abs(frac - 1.0) > 0.02)
+    return rise, overshoot, settle
+
+
+def measure(trace: Trace) -> ManoeuvreMetrics:
+    """The metrics of one recorded manoeuvre."""
+    t = trace.t
+    m = ManoeuvreMetrics(trace.name, ground_contact=trace.ground_contact)
+    err = np.linalg.norm(trace.pos - trace.ref, axis=1)
+    last = t > t[-1] - 1.0
+    m.peak_tilt_deg = float(trace.tilt.max())
+    limit = trace.max_rotor
+    at_limit = (trace.command >= limit * (1 - 1e-6)) | (trace.command <= limit * 1e-6)
+    m.saturation_fraction = float(at_limit.any(axis=1).mean())
+    m.peak_command_ratio = float(trace.command.max() / limit)
+    m.min_altitude = float(trace.pos[:, 2].min())
+    if trace.name in ("lateral_step", "climb"):
+        axis = 0 if trace.name == "lateral_step" else 2
+        y = trace.pos[:, axis] - trace.start[axis]
+        m.rise_time, m.overshoot_pct, m.settling_time = _step_numbers(t, y, STEP)
+        m.inside_0p1_time = _last_exit(t, err > 0.1)
+        m.steady_state_error = float(err[last].mean())
+        m.rms_error = float(np.sqrt(np.mean(err ** 2)))
+        m.peak_speed = float(np.linalg.norm(trace.vel[:, :2], axis=1).max() if axis == 0
+                             else np.abs(trace.vel[:, 2]).max())
+    elif trace.name == "yaw_step":
+        y = trace.yaw - trace.yaw[0]
+        m.rise_time, m.overshoot_pct, m.settling_time = _step_numbers(t, y, YAW_STEP)
+        m.steady_state_error = float(np.abs(y[last] - YAW_STEP).mean())
+        m.rms_error = float(np.sqrt(np.mean(err ** 2)))
+    elif trace.name in ("circle", "figure_eight"):
+        after = t > trace.lap
+        m.rms_error = float(np.sqrt(np.mean(err[after] ** 2)))
+        m.steady_state_error = float(err[last].mean())
+    elif trace.name == "hover":
+        m.position_std = float(np.sqrt(trace.pos.var(axis=0).sum()))
+        m.rms_error = float(np.sqrt(np.mean(err ** 2)))
+        m.steady_state_error = float(err[last].mean())
+    elif trace.name == "tilt_recovery":
+        m.level_time = _last_exit(t, trace.tilt > LEVEL_DEG)
+        m.final_tilt_deg = float(trace.tilt[-1])
+        m.final_speed = float(np.linalg.norm(trace.vel[-1]))
+        m.steady_state_error = float(err[last].mean())
+        m.rms_error = float(np.sqrt(np.mean(err ** 2)))
+    return m
+
+
+def requirements(metrics: dict[str, ManoeuvreMetrics]) -> list[Requirement]:
+    """The required performance, for the manoeuvres that were flown."""
+    out: list[Requirement] = []
+    for name, label in (("lateral_step", "5 m lateral step"), ("climb", "5 m climb")):
+        if name in metrics:
+            m = metrics[name]
+            out.append(Requirement(f"{label} overshoot", m.overshoot_pct, 10.0, "%", m.overshoot_pct <= 10.0))
+            out.append(Requirement(f"{label} inside 0.1 m after", m.inside_0p1_time, 4.0, "s",
+                                   m.inside_0p1_time <= 4.0))
+    if "circle" in metrics:
+        m = metrics["circle"]
+        out.append(Requirement("circle r=5 m at 3 m/s RMS error after lap 1", m.rms_error, 0.25, "m",
+                               m.rms_error <= 0.25))
+    if "hover" in metrics:
+        m = metrics["hover"]
+        out.append(Requirement("hover 10 s position std", m.position_std, 0.02, "m", m.position_std <= 0.02))
+    if "tilt_recovery" in metrics:
+        m = metrics["tilt_recovery"]
+        out.append(Requirement("45 deg tilt at 5 m: ground contacts", float(m.ground_contact), 0.0, "",
+                               not m.ground_contact))
+        out.append(Requirement("45 deg tilt at 5 m: tilt at 5 s", m.final_tilt_deg, LEVEL_DEG, "deg",
+                               m.final_tilt_deg <= LEVEL_DEG))
+        out.append(Requirement("45 deg tilt at 5 m: speed at 5 s", m.final_speed, 0.1, "m/s",
+                               m.final_speed <= 0.1))
+    return out
+
+
+def evaluate(gains: ControllerGains, names: Sequence[str] = MANOEUVRES) -> Evaluation:
+    """Fly `names`, measure them, check the requirements."""
+    traces = {name: fly(name, gains) for name in names}
+    metrics = {name: measure(tr) for name, tr in traces.items()}
+    return Evaluation(gains, traces, metrics, requirements(metrics))
+
+
+# -- cost and search ----------------------------------------------------------------------
+
+# the manoeuvres the search flies (the figure eight is left out: long, and the circle
+# already exercises the same feed-forward path)
+OPTIMIZE_MANOEUVRES = ("hover", "lateral_step", "climb", "yaw_step", "circle", "tilt_recovery")
+
+# (field, low, high): the searched gains, each in log space between its bounds; roll and
+# pitch share their gains (the vehicle is symmetric)
+SEARCH_SPACE: tuple[tuple[str, float, float], ...] = (
+    ("xy_p", 0.5, 6.0),
+    ("xy_acc", 1.0, 5.5),
+    ("xy_vel_p", 0.5, 10.0),
+    ("xy_vel_i", 0.01, 3.0),
+    ("z_p", 0.5, 6.0),
+    ("z_acc", 1.0, 8.0),
+    ("z_vel_p", 1.0, 12.0),
+    ("xy_jerk", 5.0, 200.0),
+    ("z_jerk", 5.0, 200.0),
+    ("roll_p", 2.0, 16.0),
+    ("rollrate_p", 4.0, 40.0),
+    ("rollrate_d", 0.005, 0.5),
+    ("yaw_p", 0.5, 8.0),
+)
+_SHARED = {"roll_p": ("pitch_p",), "rollrate_p": ("pitchrate_p",), "rollrate_d": ("pitchrate_d",)}
+
+
+def cost(evaluation: Evaluation) -> float:
+    """The scalar the search minimises; lower is better, about 1 per manoeuvre when good.
+
+    J = sum over the 5 m steps (lateral, climb) of  t_0.1m / 4 s + overshoot / 10 %
+            + 10 * (peak speed / its limit - 1, if above: u_max, climb_rate)
+        + circle RMS error after lap 1 / 0.25 m
+        + 0.5 * yaw-step 2 % settling time / 6 s
+        + 0.3 * tilt-recovery time to level / 5 s
+        + 0.1 * hover std / 0.02 m
+        + 0.5 * mean rotor saturation share
+        + 10 + 10 * (value / limit - 1)  for every failed requirement
+    (an infinite time counts as the manoeuvre's duration).
+    """
+    m = evaluation.metrics
+
+    def finite(v: float, cap: float) -> float:
+        return cap if not math.isfinite(v) else v
+
+    j = 0.0
+    for name in ("lateral_step", "climb"):
+        if name in m:
+            j += finite(m[name].inside_0p1_time, DURATIONS[name]) / 4.0 + m[name].overshoot_pct / 10.0
+            limit = evaluation.gains.u_max if name == "lateral_step" else evaluation.gains.climb_rate
+            j += 10.0 * max(0.0, m[name].peak_speed / limit - 1.0)
+    if "circle" in m:
+        j += m["circle"].rms_error / 0.25
+    if "yaw_step" in m:
+        j += 0.5 * finite(m["yaw_step"].settling_time, DURATIONS["yaw_step"]) / DURATIONS["yaw_step"]
+    if "tilt_recovery" in m:
+        j += 0.3 * finite(m["tilt_recovery"].level_time, DURATIONS["tilt_recovery"]) / 5.0
+    if "hover" in m:
+        j += 0.1 * m["hover"].position_std / 0.02
+    if m:
+        j += 0.5 * float(np.mean([x.saturation_fraction for x in m.values()]))
+    for r in evaluation.requirements:
+        if not r.passed:
+            excess = (r.value / r.limit - 1.0) if r.limit > 0 and math.isfinite(r.value) else 1.0
+            j += 10.0 + 10.0 * min(max(excess, 0.0), 10.0)
+    return float(j) if math.isfinite(j) else 1e6
+
+
+def _to_unit(gains: ControllerGains) -> np.ndarray:
+    u = []
+    for name, lo, hi in SEARCH_SPACE:
+        v = min(max(getattr(gains, name), lo), hi)
+        u.append((math.log(v) - math.log(lo)) / (math.log(hi) - math.log(lo)))
+    return np.array(u)
+
+
+def _from_unit(base: ControllerGains, u: np.ndarray) -> ControllerGains:
+    values: dict[str, float] = {}
+    for (name, lo, hi), x in zip(SEARCH_SPACE, np.clip(u, 0.0, 1.0)):
+        v = float(math.exp(math.log(lo) + x * (math.log(hi) - math.log(lo))))
+        v = float(f"{v:.4g}")  # what the TOML will say is what was evaluated
+        values[name] = v
+        for other in _SHARED.get(name, ()):
+            values[other] = v
+    return base.with_values(**values)
+
+
+@dataclass
+class SearchResult:
+    gains: ControllerGains
+    cost: float
+    start_cost: float
+    evaluations: int
+    evaluation: Evaluation
+
+
+def optimize(start: ControllerGains, iterations: int = 200,
+             progress: Callable[[str], None] | None = print) -> SearchResult:
+    """Bounded Nelder-Mead over SEARCH_SPACE (log-scaled to [0, 1]) minimising `cost`.
+
+    `iterations` caps the number of cost evaluations (each flies OPTIMIZE_MANOEUVRES,
+    about 60 s simulated). One progress line per evaluation.
+    """
+    from scipy.optimize import minimize
+
+    best: dict[str, object] = {"cost": math.inf, "gains": start, "eval": None}
+    count = [0]
+
+    def objective(u: np.ndarray) -> float:
+        gains = _from_unit(start, u)
+        ev = evaluate(gains, OPTIMIZE_MANOEUVRES)
+        j = cost(ev)
+        count[0] += 1
+        if j < best["cost"]:  # type: ignore[operator]
+            best.update(cost=j, gains=gains, eval=ev)
+        if progress is not None:
+            m = ev.metrics
+            progress(f"eval {count[0]:4d}/{iterations}  cost {j:8.4f}  best {best['cost']:8.4f}  "
+                     f"lateral {m['lateral_step'].inside_0p1_time:.2f} s/{m['lateral_step'].overshoot_pct:.1f} %  "
+                     f"climb {m['climb'].inside_0p1_time:.2f} s/{m['climb'].overshoot_pct:.1f} %  "
+                     f"circle {m['circle'].rms_error:.3f} m  "
+                     f"{'all pass' if ev.passed else 'FAIL'}")
+        return j
+
+    u0 = _to_unit(start)
+    start_cost = objective(u0)
+    d = len(u0)
+    simplex = np.empty((d + 1, d))
+    simplex[0] = u0
+    for k in range(d):
+        v = u0.copy()
+        v[k] = v[k] + 0.12 if v[k] + 0.12 <= 1.0 else v[k] - 0.12
+        simplex[k + 1] = v
+    if iterations > 1:
+        minimize(objective, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
+                 options={"maxfev": iterations - 1, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-4})
+    ev = best["eval"] if best["eval"] is not None else evaluate(start, OPTIMIZE_MANOEUVRES)
+    return SearchResult(gains=best["gains"], cost=float(best["cost"]), start_cost=start_cost,  # type: ignore[arg-type]
+                        evaluations=count[0], evaluation=ev)  # type: ignore[arg-type]
+
+
+# -- plots --------------------------------------------------------------------------------
+
+def plot(evaluation: Evaluation, out_dir: str | Path) -> list[Path]:
+    """One PNG per manoeuvre (response against reference, tilt, rotor commands)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, tr in evaluation.traces.items():
+        fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=False)
+        ax = axes[0]
+        if name in ("circle", "figure_eight"):
+            ax.plot(tr.ref[:, 0], tr.ref[:, 1], "k--", lw=1, label="reference")
+            ax.plot(tr.pos[:, 0], tr.pos[:, 1], lw=1.2, label="flown")
+            ax.set_xlabel("x (m)")
+            ax.set_ylabel("y (m)")
+            ax.set_aspect("equal", adjustable="datalim")
+        elif name == "yaw_step":
+            ax.plot(tr.t, np.degrees(tr.ref_yaw - tr.yaw[0]), "k--", lw=1, label="reference")
+            ax.plot(tr.t, np.degrees(tr.yaw - tr.yaw[0]), lw=1.2, label="yaw")
+            ax.set_ylabel("yaw change (deg)")
+        else:
+            for k, axis in enumerate("xyz"):
+                ax.plot(tr.t, tr.pos[:, k] - tr.start[k], lw=1.2, label=f"{axis} flown")
+                ax.plot(tr.t, tr.ref[:, k] - tr.start[k], "--", lw=0.8, label=f"{axis} reference")
+            ax.set_ylabel("offset from start (m)")
+        ax.legend(loc="best", fontsize=7)
+        ax.set_title(f"{name}: {evaluation.metrics[name].summary()}", fontsize=8)
+        err = np.linalg.norm(tr.pos - tr.ref, axis=1)
+        axes[1].plot(tr.t, err, lw=1, label="position error (m)")
+        axes[1].plot(tr.t, tr.tilt / 10.0, lw=1, label="tilt (10 deg)")
+        axes[1].legend(loc="best", fontsize=7)
+        axes[1].set_ylabel("error / tilt")
+        axes[2].plot(tr.t, tr.command / tr.max_rotor, lw=0.8)
+        axes[2].set_ylabel("rotor command / limit")
+        axes[2].set_xlabel("time (s)")
+        axes[2].set_ylim(-0.05, 1.05)
+        fig.tight_layout()
+        path = out / f"{name}.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        written.append(path)
+    return written

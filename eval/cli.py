@@ -1,0 +1,194 @@
+"""The `urbansim` command line.
+
+Bad input of any kind ends with one line `urbansim: error: FIELD: what is allowed` on
+stderr and exit code 2, before anything is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+from urbansim import defaults
+from urbansim.errors import ConfigError
+
+EXIT_BAD_INPUT = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse's own errors: same shape, exit 2
+        self.print_usage(sys.stderr)
+        print(f"urbansim: error: {message}", file=sys.stderr)
+        raise SystemExit(EXIT_BAD_INPUT)
+
+
+def _formatter(prog: str) -> argparse.HelpFormatter:
+    return argparse.ArgumentDefaultsHelpFormatter(prog, max_help_position=32, width=100)
+
+
+def _add_city(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("city", formatter_class=_formatter,
+                       help="generate a city and write city.json, city.xml, city.glb, city.png",
+                       description="Generate a procedural city (a preset, or explicit parameters) and write "
+                                   "city.json (the data), city.xml (the MuJoCo world with its drones), "
+                                   "city.glb (a mesh) and city.png (a top-down map) into --out.")
+    p.add_argument("--preset", default="tall-dense",
+                   help="city preset name (tall-dense, tall-sparse, short-dense, short-sparse, mixed); "
+                        "ignored when --extent is given")
+    p.add_argument("--seed", type=int, default=0, help="generator seed (integer >= 0)")
+    p.add_argument("--out", default="out/city", help="output directory (created if missing)")
+    p.add_argument("--agents", type=int, default=10, help="drones placed in city.xml (>= 1)")
+    p.add_argument("--extent", type=float, nargs=2, metavar=("L1", "L2"),
+                   help="explicit city: map size in metres (x, y); with --buildings and --heights")
+    p.add_argument("--buildings", type=int, default=20, help="explicit city: number of buildings")
+    p.add_argument("--heights", type=float, nargs=2, metavar=("MIN", "MAX"), default=(3.0, 15.0),
+                   help="explicit city: building height range in metres (tallest = MAX)")
+    p.add_argument("--street-width", type=float, default=6.0,
+                   help=f"explicit city: minimum street width in metres (>= {defaults.MIN_STREET_WIDTH})")
+    p.set_defaults(func=cmd_city)
+
+
+def cmd_city(args: argparse.Namespace) -> int:
+    from urbansim.citygen import custom_city, preset_city
+    from urbansim.export import city_summary, export_glb, export_map_png
+    from urbansim.world import WorldConfig, build_world
+
+    if args.seed < 0:
+        raise ConfigError("--seed", f"must be a whole number >= 0, got {args.seed}")
+    if args.extent is not None:
+        city = custom_city(tuple(args.extent), seed=args.seed, n_buildings=args.buildings,
+                           height_range=tuple(args.heights), street_width=args.street_width)
+    else:
+        city = preset_city(args.preset, args.seed)
+    world = build_world(city, WorldConfig(n_agents=args.agents, seed=args.seed))
+    out = _prepare_out(args.out)
+    # write everything into a staging folder first: DIR gets all four files or none
+    staging = Path(tempfile.mkdtemp(dir=out, prefix=".staging-"))
+    try:
+        (staging / "city.json").write_text(city.to_json())
+        world.save_xml(staging / "city.xml")
+        export_glb(city, staging / "city.glb")
+        export_map_png(city, staging / "city.png")
+        for name in ("city.json", "city.xml", "city.glb", "city.png"):
+            (staging / name).replace(out / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    print(city_summary(city))
+    print(f"drones in city.xml: {args.agents}")
+    print(f"wrote {out}/city.json, city.xml, city.glb, city.png")
+    return 0
+
+
+def _prepare_out(path: str) -> Path:
+    from eval.mission import prepare_out_dir
+    return prepare_out_dir(path)
+
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", formatter_class=_formatter, help="fly a coverage mission and write its metrics",
+                       description="Fly a coverage mission: a planner's targets tracked by the cascaded "
+                                   "controller on MuJoCo physics, downward cameras ray-cast against the "
+                                   "buildings, and the paper's four metrics. Writes DIR/metrics.json and "
+                                   "DIR/timeseries.csv atomically.")
+    p.add_argument("--city", default="tall-dense", help="a preset name or a path to a city JSON file")
+    p.add_argument("--city-seed", type=int, default=0, help="seed of a preset city's map (integer >= 0)")
+    p.add_argument("--planner", default="ergodic",
+                   help="lawnmower, ergodic, biased-ergodic, avoiding-ergodic, voronoi or rectangular")
+    p.add_argument("--agents", type=int, default=10, help="number of drones (>= 1)")
+    p.add_argument("--steps", type=int, default=600,
+                   help="mission length in ticks (one tick = --tick seconds; 600 = 60 s)")
+    p.add_argument("--seed", type=int, default=0, help="trial seed: start poses, points, planner (>= 0)")
+    p.add_argument("--tick", type=float, default=defaults.TICK,
+                   help="planner, sensor and metric period in seconds (whole number of physics steps)")
+    p.add_argument("--timestep", type=float, default=defaults.PHYSICS_TIMESTEP, help="physics timestep in seconds")
+    p.add_argument("--points", type=int, default=10000, help="ground points sampled for the metrics")
+    p.add_argument("--log-every", type=int, default=10, help="ticks between rows of timeseries.csv")
+    p.add_argument("--no-separation", action="store_true",
+                   help="switch the drone-drone separation layer off (contacts are still counted)")
+    p.add_argument("--out", default="out/run", help="output directory (created if missing)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_run)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from eval.mission import MissionConfig, run_mission
+    from eval.report import summary_table
+
+    config = MissionConfig(city=args.city, city_seed=args.city_seed, planner=args.planner,
+                           agents=args.agents, steps=args.steps, seed=args.seed, tick=args.tick,
+                           timestep=args.timestep, points=args.points, log_every=args.log_every,
+                           separation=not args.no_separation)
+    config.validate()
+    out = Path(args.out)
+    progress = None if args.quiet else _progress_bar(config.steps, config.tick)
+    try:
+        result = run_mission(config, out_dir=out, progress=progress)
+    finally:
+        if progress is not None:
+            progress.close()  # type: ignore[attr-defined]
+    print(summary_table(result))
+    print(f"wrote {out / 'metrics.json'} and {out / 'timeseries.csv'}")
+    return 0
+
+
+def _progress_bar(total: int, tick: float) -> Callable[[int, float], None]:
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, unit="tick", file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
+    state = {"last": 0.0}
+
+    def update(done: int, wall: float) -> None:
+        bar.update(done - bar.n)
+        if wall - state["last"] > 0.5 or done == total:
+            state["last"] = wall
+            bar.set_postfix_str(f"sim/wall {done * tick / max(wall, 1e-9):.0f}x", refresh=False)
+
+    update.close = bar.close  # type: ignore[attr-defined]
+    return update
+
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    from eval import bench
+    bench.add_parser(sub, _formatter)
+
+
+def _add_tune(sub: argparse._SubParsersAction) -> None:
+    from eval import tune
+    tune.add_parser(sub)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="urbansim", formatter_class=_formatter,
+                     description="MuJoCo testbed for quadrotor swarms doing multi-agent coverage of cities. "
+                                 "Units are SI (m, s, rad unless a flag says deg); world frame ENU.")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    _add_city(sub)
+    _add_run(sub)
+    _add_tune(sub)
+    _add_bench(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return EXIT_BAD_INPUT
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as exc:
+        print(f"urbansim: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("urbansim: interrupted; no partial results were written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,141 @@
+"""`urbansim tune`: fly the standard manoeuvres, check the requirements, optionally search gains.
+
+The work is in `controllers.tuning`; this module is only the command line around it.
+Exit codes: 0 all requirements pass, 1 a requirement fails, 2 bad input (one line
+`urbansim: error: FIELD: message` on stderr, nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+from urbansim.errors import ConfigError
+
+DEFAULT_OUT = "out/tune"
+DEFAULT_ITERATIONS = 200
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Register the `tune` subcommand on `subparsers`."""
+    from controllers.gains import GAINS_TOML
+    from controllers.tuning import MANOEUVRES
+
+    p = subparsers.add_parser(
+        "tune", help="fly the controller's standard manoeuvres, print metrics and PASS/FAIL, search gains",
+        description="Fly the standard manoeuvres (one drone, empty city, motor lag, thrust limits, drag on), "
+                    "print rise time, overshoot, settling, tracking errors, tilt and rotor saturation, check "
+                    "the required performance (PASS/FAIL per requirement) and write step-response plots. "
+                    "With --optimize, first search the gains with bounded Nelder-Mead and write them as TOML. "
+                    "Exit code 0: all requirements pass; 1: one fails; 2: bad input.")
+    p.add_argument("--manoeuvres", default="all", metavar="LIST",
+                   help=f"comma-separated manoeuvres to fly, from {', '.join(MANOEUVRES)}; "
+                        "default: all")
+    p.add_argument("--optimize", action="store_true",
+                   help="search the gains first (about 0.2 s of wall time per evaluation), write them to --save, "
+                        "then fly the manoeuvres with them; default: off")
+    p.add_argument("--gains", default=str(GAINS_TOML), metavar="PATH",
+                   help="gains TOML to fly (with --optimize: the search's start point); "
+                        f"default: {GAINS_TOML}")
+    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                   help=f"directory for the plots (one PNG per manoeuvre), created if missing; default: {DEFAULT_OUT}")
+    p.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS, metavar="N",
+                   help="with --optimize: most cost evaluations of the search (count, >= 1); "
+                        f"default: {DEFAULT_ITERATIONS}")
+    p.add_argument("--save", default=None, metavar="PATH",
+                   help="with --optimize: where to write the tuned gains TOML (written atomically); "
+                        "default: DIR/gains.toml under --out")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots; default: plots on")
+    p.set_defaults(func=run)
+    return p
+
+
+def _manoeuvres(text: str) -> tuple[str, ...]:
+    from controllers.tuning import MANOEUVRES
+
+    if text.strip() == "all":
+        return MANOEUVRES
+    names = tuple(s.strip() for s in text.split(",") if s.strip())
+    if not names:
+        raise ConfigError("--manoeuvres", f"needs at least one of {', '.join(MANOEUVRES)} (or 'all')")
+    for name in names:
+        if name not in MANOEUVRES:
+            raise ConfigError("--manoeuvres", f"unknown manoeuvre {name!r}; known: {', '.join(MANOEUVRES)}")
+    return names
+
+
+def _check_dir(path: Path, flag: str) -> None:
+    if path.exists() and not path.is_dir():
+        raise ConfigError(flag, f"{path} exists and is not a directory")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run `urbansim tune` from parsed arguments; returns the exit code."""
+    try:
+        return _run(args)
+    except ConfigError as exc:
+        print(f"urbansim: error: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
+    from controllers.gains import load_gains, save_gains
+    from controllers.tuning import evaluate, optimize, plot
+
+    # all input checks first: nothing is written before they pass
+    names = _manoeuvres(args.manoeuvres)
+    gains = load_gains(args.gains)
+    out = Path(args.out)
+    _check_dir(out, "--out")
+    save = Path(args.save) if args.save else out / "gains.toml"
+    if args.optimize:
+        if not isinstance(args.iterations, int) or args.iterations < 1:
+            raise ConfigError("--iterations", f"must be a whole number >= 1, got {args.iterations!r}")
+        if save.exists() and save.is_dir():
+            raise ConfigError("--save", f"{save} is a directory; give a file path")
+        _check_dir(save.parent, "--save")
+
+    if args.optimize:
+        t0 = time.perf_counter()
+        print(f"searching gains from {args.gains}: at most {args.iterations} evaluations", flush=True)
+        result = optimize(gains, args.iterations, progress=lambda line: print(line, flush=True))
+        wall = time.perf_counter() - t0
+        command = ("urbansim tune --optimize "
+                   f"--iterations {args.iterations} --gains {args.gains} --save {save}")
+        header = (f"Cascade controller gains (controllers/cascade.py), SI units; see controllers/gains.py.\n"
+                  f"Produced by: {command}\n"
+                  f"Search: bounded Nelder-Mead on controllers.tuning.cost, {result.evaluations} evaluations, "
+                  f"{wall:.0f} s; cost {result.start_cost:.4f} -> {result.cost:.4f}.")
+        save.parent.mkdir(parents=True, exist_ok=True)
+        save_gains(result.gains, save, header=header)
+        print(f"cost {result.start_cost:.4f} -> {result.cost:.4f} in {result.evaluations} evaluations "
+              f"({wall:.0f} s); gains written to {save}")
+        gains = result.gains
+
+    evaluation = evaluate(gains, names)
+    print(f"{'manoeuvre':<14} metrics")
+    for name, m in evaluation.metrics.items():
+        print(f"{name:<14} {m.summary()}")
+    print()
+    for r in evaluation.requirements:
+        print(r.line())
+    if not args.no_plots:
+        written = plot(evaluation, out)
+        print(f"plots: {len(written)} PNG in {out}")
+    return 0 if evaluation.passed else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Stand-alone entry: `python -m eval.tune ...` (the same as `urbansim tune ...`)."""
+    parser = argparse.ArgumentParser(prog="urbansim")
+    sub = parser.add_subparsers(dest="command")
+    add_parser(sub)
+    args = parser.parse_args(["tune", *(sys.argv[1:] if argv is None else argv)])
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,447 @@
+"""Multi-agent ergodic coverage (spectral multiscale coverage, Mathew and Mezic), three ways.
+
+Shared control law, per drone j, with coefficients shared by the team:
+
+    f_k(x) = cos(k1 x1) cos(k2 x2) / h_k,  k1 = K1 pi / L1, k2 = K2 pi / L2, K1, K2 = 0..K-1
+    h_k    = (integral over the map of cos^2(k1 x1) cos^2(k2 x2))^(1/2)
+    C_k(t) = sum_j integral_0^t f_k(x_j) dtau     (accumulated from the drones' *actual*
+                                                   positions each tick: closed loop)
+    S_k    = C_k - N t mu_k,  mu_k = <mu, f_k>,  Lambda_k = (1 + |k|^2)^(-3/2)
+    B_j    = sum_k Lambda_k S_k grad f_k(x_j),   u_j = -u_max B_j / |B_j|
+
+The target is x_j + u_j * lookahead at the sensing altitude, with u_j as velocity
+feed-forward. The ergodic metric sum_k Lambda_k (C_k / (N t) - mu_k)^2 is `metric()`.
+
+* ergodic: mu uniform over the whole rectangle (f_vacant), then flyOverBuildings.
+* biased-ergodic: mu uniform over free space only (f_free): mu_k is the integral of f_k
+  over the map minus its integrals over the footprints, divided by the free area; exact
+  for axis-aligned box footprints, midpoint quadrature on a `quadrature` grid for other
+  convex footprints. Then flyOverBuildings where still needed.
+* avoiding-ergodic: f_free, blended with a repulsive field and never climbing (below).
+
+Avoidance (avoiding-ergodic only). The obstacles are the buildings too tall to pass over
+at h~ with `clearance`. With V the ergodic unit direction (-B / |B|; the paper's signs are
+read so that alpha = 1 is plain ergodic control), each obstacle b within `influence` of
+the drone contributes beta_b n_b, n_b the unit vector from its nearest footprint point to
+the drone and beta_b falling linearly from 1 at the wall distance d_wall = half-width
+0.5 m + `wall_margin` to 0 at `influence`; F_o = sum_b beta_b n_b (opposite walls of a
+street cancel), alpha = 1 - min(|F_o|, 1) (1 far away, 0 at a wall), and
+
+    V* = alpha V + (1 - alpha) F_o / |F_o|,    u = u_max V* / |V*|.
+
+The hard guard (`AvoidanceGuard`, the last layer, after separation) then limits the
+speed toward every obstacle to sqrt(2 a_brake (d - d_wall)), and projects any target
+inside a footprint inflated by d_wall back onto its boundary; the altitude stays h~.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import shapely
+
+from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PackedPolygons, PlannerConfig, PlannerEntry,
+                           HALF_WIDTH, convex_sdist, pack_buildings, param, standard_layers)
+from planners.flyover import FlyOver
+from urbansim.city import City
+from urbansim.protocols import Targets
+
+GUARD_LATENCY = 0.15   # s, controller reaction assumed by the avoidance guard
+
+
+@dataclass(frozen=True)
+class ErgodicConfig(FlyoverConfig):
+    """Ergodic: SMC toward the uniform density over the whole map, then flyOverBuildings."""
+
+    K: int = param(10, "terms per axis", low=1, high=64, doc="Fourier basis terms per axis")
+    lookahead: float = param(0.05, "s", low=0.0, high=5.0,
+                             doc="target = reference position + velocity x lookahead")
+    accel: float = param(4.0, "m/s^2", low=0.0, low_open=True, high=100.0,
+                         doc="the velocity command turns toward u_j at most this fast")
+    leash: float = param(0.5, "m", low=0.0, high=10.0,
+                         doc="the reference position is kept this close to the drone's actual one")
+
+
+@dataclass(frozen=True)
+class BiasedErgodicConfig(ErgodicConfig):
+    """Biased ergodic: SMC toward the uniform density over free space, then flyOverBuildings."""
+
+    quadrature: float = param(0.05, "m", low=0.005, high=1.0,
+                              doc="grid step for mu_k over footprints that are not axis-aligned boxes")
+
+
+@dataclass(frozen=True)
+class AvoidingErgodicConfig(PlannerConfig):
+    """Obstacle-avoiding ergodic: SMC toward free space blended with a repulsive field."""
+
+    K: int = param(10, "terms per axis", low=1, high=64, doc="Fourier basis terms per axis")
+    lookahead: float = param(0.05, "s", low=0.0, high=5.0,
+                             doc="target = reference position + velocity x lookahead")
+    accel: float = param(4.0, "m/s^2", low=0.0, low_open=True, high=100.0,
+                         doc="the velocity command turns toward u_j at most this fast")
+    leash: float = param(0.5, "m", low=0.0, high=10.0,
+                         doc="the reference position is kept this close to the drone's actual one")
+    quadrature: float = param(0.05, "m", low=0.005, high=1.0,
+                              doc="grid step for mu_k over footprints that are not axis-aligned boxes")
+    influence: float = param(3.5, "m", low=0.5, high=50.0,
+                             doc="distance from a footprint where the repulsive field starts (alpha = 1)")
+    wall_margin: float = param(0.5, "m", low=0.0, high=5.0,
+                               doc="gap beyond the 0.5 m half-width where alpha reaches 0")
+
+    def check(self) -> None:
+        from urbansim.errors import ConfigError
+
+        if self.influence <= HALF_WIDTH + self.wall_margin:
+            raise ConfigError("influence", f"must exceed the wall distance {HALF_WIDTH + self.wall_margin} m, "
+                                           f"got {self.influence}")
+
+
+# -- Fourier terms ---------------------------------------------------------------------
+def wavenumbers(extent: tuple[float, float], K: int) -> tuple[np.ndarray, np.ndarray]:
+    l1, l2 = extent
+    return np.arange(K) * math.pi / l1, np.arange(K) * math.pi / l2
+
+
+def normalisers(extent: tuple[float, float], K: int) -> np.ndarray:
+    """h_k, (K, K)."""
+    l1, l2 = extent
+    a = np.where(np.arange(K) == 0, 1.0, 0.5)
+    return np.sqrt(np.outer(l1 * a, l2 * a))
+
+
+def sobolev_weights(extent: tuple[float, float], K: int) -> np.ndarray:
+    k1, k2 = wavenumbers(extent, K)
+    return (1.0 + k1[:, None] ** 2 + k2[None, :] ** 2) ** -1.5
+
+
+def _cos_integral(k: np.ndarray, a: float, b: float) -> np.ndarray:
+    """integral_a^b cos(k x) dx for every k."""
+    out = np.full(k.shape, b - a, dtype=float)
+    nz = k != 0
+    out[nz] = (np.sin(k[nz] * b) - np.sin(k[nz] * a)) / k[nz]
+    return out
+
+
+def footprint_integrals(city: City, K: int, quadrature: float = 0.05) -> np.ndarray:
+    """sum over buildings of integral over the footprint of cos(k1 x) cos(k2 y), (K, K)."""
+    k1, k2 = wavenumbers(city.extent, K)
+    total = np.zeros((K, K))
+    for b in city.buildings:
+        x0, y0, x1, y1 = b.bounds
+        if b.is_axis_aligned_box:
+            total += np.outer(_cos_integral(k1, x0, x1), _cos_integral(k2, y0, y1))
+            continue
+        xs = np.arange(x0 + quadrature / 2, x1, quadrature)
+        ys = np.arange(y0 + quadrature / 2, y1, quadrature)
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        inside = shapely.contains_xy(b.polygon, gx.ravel(), gy.ravel())
+        px, py = gx.ravel()[inside], gy.ravel()[inside]
+        total += (np.cos(np.outer(k1, px)) @ np.cos(np.outer(py, k2))) * quadrature ** 2
+    return total
+
+
+def target_coefficients(city: City, K: int, density: str, quadrature: float = 0.05) -> np.ndarray:
+    """mu_k = <mu, f_k> for the uniform density over the map ("vacant") or free space ("free")."""
+    l1, l2 = city.extent
+    h = normalisers(city.extent, K)
+    whole = np.zeros((K, K))
+    whole[0, 0] = l1 * l2
+    if density == "vacant":
+        return whole / h / (l1 * l2)
+    if density != "free":
+        raise ValueError(f"unknown density {density!r}")
+    built_area = sum(b.polygon.area for b in city.buildings)
+    free_area = l1 * l2 - built_area
+    return (whole - footprint_integrals(city, K, quadrature)) / h / free_area
+
+
+@numba.njit(cache=True)
+def _ergodic_step(xy, dt, t_total, k1, k2, inv_h, lam, mu, C, prev_dir, out_dir):  # pragma: no cover - jitted
+    n = xy.shape[0]
+    K1 = k1.shape[0]
+    K2 = k2.shape[0]
+    cx = np.empty((n, K1))
+    sx = np.empty((n, K1))
+    cy = np.empty((n, K2))
+    sy = np.empty((n, K2))
+    for i in range(n):
+        for a in range(K1):
+            cx[i, a] = math.cos(k1[a] * xy[i, 0])
+            sx[i, a] = math.sin(k1[a] * xy[i, 0])
+        for b in range(K2):
+            cy[i, b] = math.cos(k2[b] * xy[i, 1])
+            sy[i, b] = math.sin(k2[b] * xy[i, 1])
+    W = np.empty((K1, K2))
+    for a in range(K1):
+        for b in range(K2):
+            acc = 0.0
+            for i in range(n):
+                acc += cx[i, a] * cy[i, b]
+            C[a, b] += dt * acc * inv_h[a, b]
+            W[a, b] = lam[a, b] * (C[a, b] - n * t_total * mu[a, b]) * inv_h[a, b]
+    for i in range(n):
+        bx = 0.0
+        by = 0.0
+        for a in range(K1):
+            ka = k1[a] * sx[i, a]
+            ca = cx[i, a]
+            for b in range(K2):
+                w = W[a, b]
+                bx -= w * ka * cy[i, b]
+                by -= w * k2[b] * ca * sy[i, b]
+        nb = math.sqrt(bx * bx + by * by)
+        if nb > 1e-300:
+            out_dir[i, 0] = -bx / nb
+            out_dir[i, 1] = -by / nb
+        else:
+            out_dir[i, 0] = prev_dir[i, 0]
+            out_dir[i, 1] = prev_dir[i, 1]
+
+
+@numba.njit(cache=True)
+def _outward(px, py, sd, qx, qy, verts, nv):  # pragma: no cover - jitted
+    """Unit vector out of a footprint at a point with signed distance sd and nearest point q."""
+    if sd > 1e-9:
+        return (px - qx) / sd, (py - qy) / sd
+    if sd < -1e-9:
+        return (qx - px) / -sd, (qy - py) / -sd
+    cx = 0.0
+    cy = 0.0
+    for e in range(nv):
+        cx += verts[e, 0]
+        cy += verts[e, 1]
+    dx = px - cx / nv
+    dy = py - cy / nv
+    d = math.sqrt(dx * dx + dy * dy)
+    if d < 1e-12:
+        return 1.0, 0.0
+    return dx / d, dy / d
+
+
+@numba.njit(cache=True)
+def _bbox_distance(px, py, bounds):  # pragma: no cover - jitted
+    dx = max(bounds[0] - px, 0.0, px - bounds[2])
+    dy = max(bounds[1] - py, 0.0, py - bounds[3])
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@numba.njit(cache=True)
+def _avoid_blend(pos, V, verts, counts, bounds, d_wall, d_inf, out):  # pragma: no cover - jitted
+    for i in range(pos.shape[0]):
+        px = pos[i, 0]
+        py = pos[i, 1]
+        fx = 0.0
+        fy = 0.0
+        for b in range(counts.shape[0]):
+            if _bbox_distance(px, py, bounds[b]) >= d_inf:
+                continue
+            sd, qx, qy = convex_sdist(px, py, verts[b], counts[b])
+            if sd >= d_inf:
+                continue
+            nx, ny = _outward(px, py, sd, qx, qy, verts[b], counts[b])
+            beta = min(max((d_inf - sd) / (d_inf - d_wall), 0.0), 1.0)
+            fx += beta * nx
+            fy += beta * ny
+        fn = math.sqrt(fx * fx + fy * fy)
+        if fn < 1e-12:
+            out[i, 0] = V[i, 0]
+            out[i, 1] = V[i, 1]
+            continue
+        alpha = 1.0 - min(fn, 1.0)
+        vx = alpha * V[i, 0] + (1.0 - alpha) * fx / fn
+        vy = alpha * V[i, 1] + (1.0 - alpha) * fy / fn
+        nv = math.sqrt(vx * vx + vy * vy)
+        if nv > 1e-6:
+            out[i, 0] = vx / nv
+            out[i, 1] = vy / nv
+        else:  # the two cancel: slide along the wall
+            out[i, 0] = -fy / fn
+            out[i, 1] = fx / fn
+
+
+@numba.njit(cache=True)
+def _guard(pos, vel, tpos, tvel, verts, counts, bounds, d_wall, brake, latency, lookahead, reach,
+           altitude):  # pragma: no cover - jitted
+    for i in range(pos.shape[0]):
+        px = pos[i, 0]
+        py = pos[i, 1]
+        ax_ = vel[i, 0]
+        ay_ = vel[i, 1]
+        mx = tpos[i, 0] - px
+        my = tpos[i, 1] - py
+        vx = tvel[i, 0]
+        vy = tvel[i, 1]
+        for _ in range(2):
+            for b in range(counts.shape[0]):
+                if _bbox_distance(px, py, bounds[b]) > reach:
+                    continue
+                sd, qx, qy = convex_sdist(px, py, verts[b], counts[b])
+                if sd > reach:
+                    continue
+                nx, ny = _outward(px, py, sd, qx, qy, verts[b], counts[b])
+                act_in = -(ax_ * nx + ay_ * ny)          # the drone's own speed toward the wall
+                room = sd - d_wall - max(act_in, 0.0) * latency
+                vmax = math.sqrt(2.0 * brake * max(room, 0.0))
+                if act_in > vmax:
+                    # already too fast: brake first, asking for no change along the wall
+                    want = vmax - (act_in - vmax)
+                    tx_ = ax_ + act_in * nx
+                    ty_ = ay_ + act_in * ny
+                    vx = tx_ - want * nx
+                    vy = ty_ - want * ny
+                    mx = vx * lookahead
+                    my = vy * lookahead
+                    continue
+                vin = -(vx * nx + vy * ny)
+                if vin > vmax:
+                    vx += (vin - vmax) * nx
+                    vy += (vin - vmax) * ny
+                lim = vmax * lookahead
+                min_ = -(mx * nx + my * ny)
+                if min_ > lim:
+                    mx += (min_ - lim) * nx
+                    my += (min_ - lim) * ny
+        tx = px + mx
+        ty = py + my
+        keep = d_wall + 0.05
+        for _ in range(3):
+            moved = False
+            for b in range(counts.shape[0]):
+                if _bbox_distance(tx, ty, bounds[b]) >= keep:
+                    continue
+                sd, qx, qy = convex_sdist(tx, ty, verts[b], counts[b])
+                if sd < keep:
+                    nx, ny = _outward(tx, ty, sd, qx, qy, verts[b], counts[b])
+                    tx = qx + nx * keep
+                    ty = qy + ny * keep
+                    moved = True
+            if not moved:
+                break
+        tpos[i, 0] = tx
+        tpos[i, 1] = ty
+        tpos[i, 2] = altitude
+        tvel[i, 0] = vx
+        tvel[i, 1] = vy
+        tvel[i, 2] = 0.0
+
+
+class ErgodicCore:
+    """SMC for the team; `density` "vacant" or "free"; `avoid` adds the repulsive blend."""
+
+    def __init__(self, config: ErgodicConfig | BiasedErgodicConfig | AvoidingErgodicConfig, density: str,
+                 avoid: bool = False) -> None:
+        self.config = config
+        self.density = density
+        self.avoid = avoid
+
+    def reset(self, city: City, n_agents: int, start_positions: np.ndarray, rng: np.random.Generator) -> None:
+        c = self.config
+        self.n = n_agents
+        self.k1, self.k2 = wavenumbers(city.extent, c.K)
+        self.inv_h = 1.0 / normalisers(city.extent, c.K)
+        self.lam = sobolev_weights(city.extent, c.K)
+        self.mu = target_coefficients(city, c.K, self.density, getattr(c, "quadrature", 0.05))
+        self.C = np.zeros((c.K, c.K))
+        self.time = 0.0
+        self.t_last: float | None = None
+        ang = rng.uniform(0.0, 2 * math.pi, n_agents)
+        self.direction = np.column_stack([np.cos(ang), np.sin(ang)])
+        self._dir = np.zeros((n_agents, 2))
+        self.reference = np.asarray(start_positions, dtype=float)[:, :2].copy()
+        self.velocity = np.zeros((n_agents, 2))
+        self._blend = np.zeros((n_agents, 2))
+        self.obstacles: PackedPolygons | None = None
+        if self.avoid:
+            assert isinstance(c, AvoidingErgodicConfig)
+            self.obstacles = pack_buildings(city, min_height=c.altitude - c.clearance)
+            self.d_wall = HALF_WIDTH + c.wall_margin
+
+    def metric(self) -> float:
+        """The ergodic metric sum_k Lambda_k (C_k / (N t) - mu_k)^2 so far."""
+        if self.time <= 0:
+            return math.inf
+        return float(np.sum(self.lam * (self.C / (self.n * self.time) - self.mu) ** 2))
+
+    def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
+        c = self.config
+        dt = c.tick if self.t_last is None else max(t - self.t_last, 0.0)
+        self.t_last = t
+        self.time += dt
+        xy = np.ascontiguousarray(positions[:, :2])
+        _ergodic_step(xy, dt, self.time, self.k1, self.k2, self.inv_h, self.lam, self.mu, self.C,
+                      self.direction, self._dir)
+        direction = self._dir
+        if self.obstacles is not None and self.obstacles.size:
+            o = self.obstacles
+            _avoid_blend(xy, direction, o.vertices, o.counts, o.bounds, self.d_wall, c.influence, self._blend)
+            direction = self._blend
+        self.direction = direction.copy()
+        n = self.n
+        # the command: a reference point moving at a velocity that turns toward u_j with a
+        # bounded acceleration, leashed to the drone, so the controller can follow it
+        step = c.u_max * direction - self.velocity
+        norm = np.sqrt(np.einsum("ij,ij->i", step, step))
+        limit = c.accel * dt
+        scale = np.where(norm > limit, limit / np.maximum(norm, 1e-300), 1.0)
+        self.velocity = self.velocity + step * scale[:, None]
+        lag = self.reference - xy
+        lag_norm = np.sqrt(np.einsum("ij,ij->i", lag, lag))
+        over = lag_norm > c.leash
+        if over.any():
+            self.reference[over] = xy[over] + lag[over] * (c.leash / lag_norm[over])[:, None]
+        velocity = np.zeros((n, 3))
+        velocity[:, :2] = self.velocity
+        position = np.empty((n, 3))
+        position[:, :2] = self.reference + self.velocity * c.lookahead
+        position[:, 2] = c.altitude
+        self.reference = self.reference + self.velocity * dt
+        return Targets(position=position, velocity=velocity, yaw=np.full(n, c.yaw),
+                       observing=np.ones(n, dtype=bool))
+
+
+class AvoidanceGuard:
+    """The hard guard of avoiding-ergodic (see the module docstring)."""
+
+    def __init__(self, config: AvoidingErgodicConfig) -> None:
+        self.config = config
+        self.obstacles: PackedPolygons | None = None
+
+    def reset(self, city: City, n_agents: int) -> None:
+        c = self.config
+        self.obstacles = pack_buildings(city, min_height=c.altitude - c.clearance)
+        self.d_wall = HALF_WIDTH + c.wall_margin
+        self.reach = self.d_wall + c.u_max ** 2 / (2 * c.brake_accel) + 1.0
+
+    def apply(self, t: float, positions: np.ndarray, velocities: np.ndarray, targets: Targets) -> Targets:
+        o = self.obstacles
+        assert o is not None, "reset() first"
+        c = self.config
+        if o.size:
+            _guard(positions, velocities, targets.position, targets.velocity, o.vertices, o.counts, o.bounds,
+                   self.d_wall, c.brake_accel, GUARD_LATENCY, c.lookahead, self.reach, c.altitude)
+        else:
+            targets.position[:, 2] = c.altitude
+        return targets
+
+
+def _build(name: str, density: str):
+    def build(config: ErgodicConfig) -> LayeredPlanner:
+        core = ErgodicCore(config, density)
+        return LayeredPlanner(name, config, core, standard_layers(config, FlyOver(config) if config.flyover else None))
+    return build
+
+
+def _build_avoiding(config: AvoidingErgodicConfig) -> LayeredPlanner:
+    core = ErgodicCore(config, "free", avoid=True)
+    return LayeredPlanner("avoiding-ergodic", config, core, standard_layers(config, AvoidanceGuard(config)))
+
+
+PLANNERS.register("ergodic", PlannerEntry(ErgodicConfig, _build("ergodic", "vacant"),
+                                          "SMC toward the uniform density over the whole map + flyOverBuildings"))
+PLANNERS.register("biased-ergodic", PlannerEntry(BiasedErgodicConfig, _build("biased-ergodic", "free"),
+                                                 "SMC toward the uniform density over free space + flyOverBuildings"))
+PLANNERS.register("avoiding-ergodic", PlannerEntry(AvoidingErgodicConfig, _build_avoiding,
+                                                   "SMC toward free space blended with a repulsive field, at h~"))

@@ -1,0 +1,210 @@
+"""Multi-agent lawnmower (paper Algorithm 1): one boustrophedon cycle, n rotated copies.
+
+* `boustrophedon(extent, swath, axis)` is the single-agent cycle over the vacant rectangle:
+  straight passes along the longer side (or `axis`), `swath` = 2 r (1 - overlap) apart,
+  r the camera footprint radius; the outermost passes lie swath / 2 inside the map edge,
+  the pass count is made even so the cycle closes with one leg back along the start side.
+* `repair_path` (planners/flyover.py) lifts it over the tall buildings; the result is the
+  cycle Pi of 3D length L that every drone flies, timed at `schedule_speed` x u_max on the
+  level, and 0.8 x the controller's climb and descent limits on the vertical legs.
+* rotateCycle: at t = 0 the team's phase phi_0 is drawn uniformly on [0, L) from the rng
+  ("random points on the cycle"); drone i's place on the cycle is phi_0 + i L / n (mod L),
+  so the drones stay i / n of the cycle length apart.
+* The drones start wherever the world put them. A drone off its schedule flies straight to
+  the first point of its schedule it can reach in time at 0.95 u_max (the intercept,
+  recomputed every second, so delays from flying over buildings are absorbed), waits
+  there if early, and follows the schedule from then on. The schedule runs below u_max so
+  a drone that falls behind catches up.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from planners.base import PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, param, standard_layers
+from planners.flyover import FlyOver, lead_distance, repair_path, required_altitude_raster
+from urbansim.city import City
+from urbansim.defaults import SENSING_BAND
+from urbansim.errors import ConfigError
+from urbansim.protocols import Targets
+
+CHASE_SPEED = 0.95   # x u_max, the speed an intercept is planned for
+ON_TOLERANCE = 1.5   # m, a drone this close to its schedule point is on schedule
+OFF_TOLERANCE = 4.0  # m, an on-schedule drone further off than this starts chasing again
+TABLE_STEP = 0.2     # s, schedule sampling for the intercept search
+VERTICAL_SHARE = 0.8  # of the controller's climb / descent limit, on the cycle's vertical legs
+
+
+@dataclass(frozen=True)
+class LawnmowerConfig(FlyoverConfig):
+    """Lawnmower: one boustrophedon cycle shared by the team, offset by i / n of its length."""
+
+    overlap: float = param(0.1, "-", low=0.0, high=1.0, high_open=True,
+                           doc="share of the footprint diameter neighbouring passes overlap")
+    schedule_speed: float = param(0.9, "x u_max", low=0.1, high=1.0, high_open=True,
+                                  doc="schedule speed on level legs, below u_max so late drones catch up")
+    axis: str = param("auto", choices=("auto", "x", "y"),
+                      doc="pass direction: along x, along y, or along the longer side")
+    chase_refresh: int = param(10, "ticks", low=1, high=1000,
+                               doc="ticks between intercept recomputations for drones off schedule")
+
+
+def boustrophedon(extent: tuple[float, float], swath: float, axis: str = "auto") -> np.ndarray:
+    """Closed boustrophedon cycle over [0, L1] x [0, L2]: (k, 2) vertices, first == last."""
+    l1, l2 = float(extent[0]), float(extent[1])
+    along_x = (l1 >= l2) if axis == "auto" else axis == "x"
+    length, width = (l1, l2) if along_x else (l2, l1)
+    half = min(swath / 2, width / 2)
+    if width <= swath:
+        offsets = np.array([width / 2])
+    else:
+        m = int(math.ceil((width - swath) / swath - 1e-9)) + 1
+        m += m % 2
+        offsets = np.linspace(half, width - half, m)
+    a = min(swath / 2, length / 2)
+    b = length - a
+    pts: list[tuple[float, float]] = []
+    if len(offsets) == 1:
+        y = offsets[0]
+        pts = [(a, y), (b, y), (a, y)]
+    else:
+        for k, y in enumerate(offsets):
+            pts += [(a, y), (b, y)] if k % 2 == 0 else [(b, y), (a, y)]
+        pts.append((a, offsets[0]))
+    arr = np.asarray(pts)
+    return arr if along_x else arr[:, ::-1].copy()
+
+
+class Cycle:
+    """A closed 3D polyline timed for flight: arc length and time at every vertex."""
+
+    def __init__(self, vertices: np.ndarray, level_speed: float, climb_speed: float, descent_speed: float) -> None:
+        v = np.asarray(vertices, dtype=float)
+        d = np.diff(v, axis=0)
+        horiz = np.hypot(d[:, 0], d[:, 1])
+        length = np.sqrt(horiz ** 2 + d[:, 2] ** 2)
+        rate = np.where(d[:, 2] > 0, climb_speed, descent_speed)
+        duration = np.where(horiz > 1e-12, length / level_speed, np.abs(d[:, 2]) / rate)
+        duration = np.maximum(duration, 1e-9)
+        self.vertices = v
+        self.arc = np.concatenate([[0.0], np.cumsum(length)])
+        self.times = np.concatenate([[0.0], np.cumsum(duration)])
+        self.length = float(self.arc[-1])
+        self.period = float(self.times[-1])
+        self.seg_velocity = d / duration[:, None]
+
+    def time_at(self, arc: np.ndarray) -> np.ndarray:
+        return np.interp(np.mod(arc, self.length), self.arc, self.times)
+
+    def arc_at(self, time: np.ndarray) -> np.ndarray:
+        return np.interp(np.mod(time, self.period), self.times, self.arc)
+
+    def state_at(self, time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (k, 3) and velocities (k, 3) on the cycle at times `time` (s)."""
+        tau = np.mod(np.asarray(time, dtype=float), self.period)
+        seg = np.clip(np.searchsorted(self.times, tau, side="right") - 1, 0, len(self.times) - 2)
+        frac = (tau - self.times[seg]) / (self.times[seg + 1] - self.times[seg])
+        pos = self.vertices[seg] + frac[:, None] * (self.vertices[seg + 1] - self.vertices[seg])
+        return pos, self.seg_velocity[seg]
+
+
+@numba.njit(cache=True)
+def _intercepts(pos, base, table, step, speed, slack, out_index, out_wait):  # pragma: no cover - jitted
+    """For each drone: the first table index j ahead of `base` whose point it can reach in
+    j * step seconds at `speed` (horizontal distance, minus `slack`)."""
+    m = table.shape[0]
+    for i in range(pos.shape[0]):
+        b = int(math.floor(base[i]))
+        found = -1
+        for j in range(m):
+            k = (b + j) % m
+            dx = table[k, 0] - pos[i, 0]
+            dy = table[k, 1] - pos[i, 1]
+            if math.sqrt(dx * dx + dy * dy) - slack <= speed * j * step:
+                found = j
+                break
+        if found < 0:
+            found = m - 1
+        out_index[i] = (b + found) % m
+        out_wait[i] = found * step
+
+
+class LawnmowerCore:
+    """The lawnmower schedule and its catch-up logic (see the module docstring)."""
+
+    def __init__(self, config: LawnmowerConfig) -> None:
+        self.config = config
+
+    def reset(self, city: City, n_agents: int, start_positions: np.ndarray, rng: np.random.Generator) -> None:
+        c = self.config
+        self.n = n_agents
+        swath = 2.0 * c.footprint_radius * (1.0 - c.overlap)
+        self.swath = swath
+        self.planar = boustrophedon(city.extent, swath, c.axis)
+        level = c.schedule_speed * c.u_max
+        if c.flyover:
+            raster = required_altitude_raster(city, c)
+            vertices = repair_path(self.planar, raster, c.altitude, ahead=lead_distance(c, level))
+        else:
+            vertices = np.column_stack([self.planar, np.full(len(self.planar), c.altitude)])
+        self.cycle = Cycle(vertices, level, VERTICAL_SHARE * c.climb_rate, VERTICAL_SHARE * c.descent_rate)
+        if self.cycle.length <= 0:
+            raise ConfigError("extent", "the map is too small for a lawnmower cycle")
+        phase0 = float(rng.uniform(0.0, self.cycle.length))
+        self.phases = np.mod(phase0 + np.arange(n_agents) * self.cycle.length / n_agents, self.cycle.length)
+        self.time_offsets = self.cycle.time_at(self.phases)
+        steps = max(int(math.ceil(self.cycle.period / TABLE_STEP)), 1)
+        self.table_step = self.cycle.period / steps
+        self.table, _ = self.cycle.state_at(np.arange(steps) * self.table_step)
+        self.on_schedule = np.zeros(n_agents, dtype=bool)
+        self.intercept = np.zeros((n_agents, 3))
+        self.intercept_time = np.full(n_agents, -np.inf)   # s, when the schedule passes it
+        self.last_refresh = np.full(n_agents, -10 ** 9, dtype=np.int64)
+        self.tick_index = 0
+        self._idx = np.zeros(n_agents, dtype=np.int64)
+        self._wait = np.zeros(n_agents)
+
+    @property
+    def cycle_length(self) -> float:
+        return self.cycle.length
+
+    def schedule(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Every drone's scheduled position and velocity at time t."""
+        return self.cycle.state_at(self.time_offsets + t)
+
+    def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
+        c = self.config
+        sched_p, sched_v = self.schedule(t)
+        err = np.linalg.norm(positions - sched_p, axis=1)
+        self.on_schedule = np.where(self.on_schedule, err <= OFF_TOLERANCE, err <= ON_TOLERANCE)
+        chasing = ~self.on_schedule
+        due = chasing & ((self.tick_index - self.last_refresh >= c.chase_refresh)
+                         | (self.intercept_time < t))
+        if due.any():
+            base = np.mod(self.time_offsets[due] + t, self.cycle.period) / self.table_step
+            idx = self._idx[:due.sum()]
+            wait = self._wait[:due.sum()]
+            _intercepts(positions[due], base, self.table, self.table_step, CHASE_SPEED * c.u_max, 0.5,
+                        idx, wait)
+            self.intercept[due] = self.table[idx]
+            self.intercept_time[due] = t + wait
+            self.last_refresh[due] = self.tick_index
+        self.tick_index += 1
+        return Targets(position=np.where(chasing[:, None], self.intercept, sched_p),
+                       velocity=np.where(chasing[:, None], 0.0, sched_v),
+                       yaw=np.full(self.n, c.yaw),
+                       observing=chasing | (sched_p[:, 2] <= c.altitude + SENSING_BAND))
+
+
+def build(config: LawnmowerConfig) -> LayeredPlanner:
+    core = LawnmowerCore(config)
+    return LayeredPlanner("lawnmower", config, core,
+                          standard_layers(config, FlyOver(config) if config.flyover else None))
+
+
+PLANNERS.register("lawnmower", PlannerEntry(LawnmowerConfig, build,
+                                            "one boustrophedon cycle, drone i offset by i/n of its length"))

@@ -1,0 +1,304 @@
+"""The city generator: Table III presets over many seeds, random parameters, bad input.
+
+Geometry is checked here independently of `City.validate`: all generated footprints are
+axis-aligned rectangles, so gaps and overlaps are computed directly from their bounds.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from urbansim import citygen
+from urbansim.city import City, CityParams
+from urbansim.citygen import (PRESETS, city_params, custom_city, generate_city, max_buildings, preset_city,
+                              preset_names)
+from urbansim.defaults import MIN_STREET_WIDTH, ROOF_CLEARANCE, SENSING_ALTITUDE
+from urbansim.errors import ConfigError
+from urbansim.world import WorldConfig, build_world
+
+SEEDS = range(50)
+
+# Table III of the paper: extent L1 x L2 (m), tallest (m), buildings, height class
+TABLE_III = {
+    "tall-dense": ((50.96, 39.33), 29.50, 27, "tall"),
+    "tall-sparse": ((56.25, 53.03), 14.25, 16, "tall"),
+    "short-dense": ((64.26, 53.80), 12.50, 79, "short"),
+    "short-sparse": ((96.67, 62.92), 7.20, 23, "short"),
+}
+LOWEST_FRACTION = {"short": 0.3, "tall": 0.4}
+WITH_COURTYARDS = ("tall-dense", "short-dense", "mixed")
+
+
+@functools.cache
+def cities(name: str) -> tuple[City, ...]:
+    return tuple(preset_city(name, seed) for seed in SEEDS)
+
+
+def rect_bounds(city: City) -> np.ndarray:
+    """(n, 4) x0, y0, x1, y1 of footprints, after checking each is a CCW axis-aligned box."""
+    out = []
+    for b in city.buildings:
+        (ax, ay), (bx, by), (cx, cy), (dx, dy) = b.footprint
+        assert ay == by and bx == cx and cy == dy and dx == ax, b.footprint
+        assert ax < bx and by < cy, "footprint must run counter-clockwise from the SW corner"
+        out.append((ax, ay, cx, cy))
+    return np.asarray(out, dtype=float)
+
+
+def check_geometry(city: City, street_width: float) -> None:
+    """Inside the map (half a street from its edge), disjoint, a street apart unless one complex."""
+    r = rect_bounds(city)
+    l1, l2 = city.extent
+    margin = street_width / 2
+    assert margin >= 2.0
+    assert (r[:, 0] >= margin - 1e-9).all() and (r[:, 1] >= margin - 1e-9).all()
+    assert (r[:, 2] <= l1 - margin + 1e-9).all() and (r[:, 3] <= l2 - margin + 1e-9).all()
+    assert (r[:, 2] - r[:, 0] >= citygen.MIN_BUILDING_SIDE - 2e-3).all()
+    assert (r[:, 3] - r[:, 1] >= citygen.MIN_BUILDING_SIDE - 2e-3).all()
+    gx = np.maximum(0, np.maximum(r[None, :, 0] - r[:, None, 2], r[:, None, 0] - r[None, :, 2]))
+    gy = np.maximum(0, np.maximum(r[None, :, 1] - r[:, None, 3], r[:, None, 1] - r[None, :, 3]))
+    gap = np.hypot(gx, gy)
+    ox = np.minimum(r[:, None, 2], r[None, :, 2]) - np.maximum(r[:, None, 0], r[None, :, 0])
+    oy = np.minimum(r[:, None, 3], r[None, :, 3]) - np.maximum(r[:, None, 1], r[None, :, 1])
+    overlap = np.clip(ox, 0, None) * np.clip(oy, 0, None)
+    ids = np.array([-1 - i if b.complex_id is None else b.complex_id for i, b in enumerate(city.buildings)])
+    same = ids[:, None] == ids[None, :]
+    off_diagonal = ~np.eye(len(ids), dtype=bool)
+    assert (gap[~same] >= street_width - 1e-9).all(), f"min gap {gap[~same].min()} < {street_width}"
+    assert (overlap[same & off_diagonal] <= 1e-9).all(), "complex members overlap"
+
+
+def courtyard_count(city: City) -> int:
+    """Holes in the union of footprints, computed without `City.courtyards`."""
+    union = city.footprints
+    return sum(len(p.interiors) for p in getattr(union, "geoms", [union]))
+
+
+# -- presets -----------------------------------------------------------------------------
+def test_preset_names_are_the_table() -> None:
+    assert preset_names() == [*TABLE_III, "mixed"]
+
+
+@pytest.mark.parametrize("name", list(TABLE_III))
+def test_presets_match_table_iii(name: str) -> None:
+    extent, tallest, count, height_class = TABLE_III[name]
+    for city in cities(name):
+        assert city.extent == extent
+        assert len(city.buildings) == count
+        assert max(b.height for b in city.buildings) == tallest
+        assert min(b.height for b in city.buildings) >= LOWEST_FRACTION[height_class] * tallest - 1e-9
+
+
+@pytest.mark.parametrize("name", preset_names())
+def test_presets_are_sound_on_every_seed(name: str) -> None:
+    w = PRESETS.get(name).street_width
+    assert w >= MIN_STREET_WIDTH
+    for city in cities(name):
+        check_geometry(city, w)
+        city.validate(min_street_width=w)
+        assert city.seed is not None and city.name == name
+        assert 0 < city.free_area < city.map_area
+        assert any(b.height > SENSING_ALTITUDE + ROOF_CLEARANCE for b in city.buildings)
+
+
+@pytest.mark.parametrize("name", preset_names())
+def test_seeds_give_different_cities_and_the_same_seed_the_same(name: str) -> None:
+    assert len({c.buildings for c in cities(name)}) == len(SEEDS)
+    assert preset_city(name, 7) == cities(name)[7]
+    assert generate_city(PRESETS.get(name), 7, name=name) == cities(name)[7]
+
+
+@pytest.mark.parametrize("name", WITH_COURTYARDS)
+def test_dense_presets_have_enclosed_courtyards(name: str) -> None:
+    w = PRESETS.get(name).street_width
+    for city in cities(name):
+        assert courtyard_count(city) >= 1
+        assert len(city.courtyards) == courtyard_count(city)
+        edge = city.map_polygon.exterior
+        for yard in city.courtyards:
+            # unreachable from the street network, which touches the map edge everywhere
+            assert yard.distance(edge) > w / 2
+            x0, y0, x1, y1 = yard.bounds
+            assert min(x1 - x0, y1 - y0) >= w - 1e-9
+            assert yard.area == pytest.approx((x1 - x0) * (y1 - y0))
+
+
+def test_mixed_has_all_four_districts() -> None:
+    params = PRESETS.get("mixed")
+    assert params.extent == (147.0, 59.0)
+    tall_low, tallest = params.height_range
+    short_low, short_top = params.short_height_range
+    width = params.extent[0] / 4
+    classes_seen = set()
+    for city in cities("mixed"):
+        assert len(city.buildings) == params.n_buildings
+        assert city.tallest == tallest
+        heights = np.array([b.height for b in city.buildings])
+        centres = np.array([np.mean(b.footprint, axis=0) for b in city.buildings])
+        district = np.floor(centres[:, 0] / width).astype(int)
+        classes = []
+        for k in range(4):
+            h = heights[district == k]
+            tall = bool(h.min() >= tall_low)
+            assert tall or (h.min() >= short_low and h.max() <= short_top)
+            classes.append((tall, len(h)))
+        assert sorted(classes) == [(False, 8), (False, 24), (True, 8), (True, 24)]
+        classes_seen.add(tuple(classes))
+    assert len(classes_seen) > 1, "the district order should vary with the seed"
+
+
+@pytest.mark.parametrize("name", preset_names())
+def test_25_drones_fit_every_preset_and_seed(name: str) -> None:
+    for seed, city in enumerate(cities(name)):
+        world = build_world(city, WorldConfig(n_agents=25, seed=seed))
+        starts = world.start_positions
+        assert starts.shape == (25, 3)
+        clearance = shapely.distance(city.footprints, shapely.points(starts[:, :2]))
+        assert (clearance > 1.0).all()
+
+
+@pytest.mark.parametrize("n_agents, seeds", [(100, range(6)), (250, range(3))])
+def test_mixed_takes_large_swarms(n_agents: int, seeds: range) -> None:
+    for seed in seeds:
+        world = build_world(cities("mixed")[seed], WorldConfig(n_agents=n_agents, seed=seed))
+        assert world.n_agents == n_agents
+
+
+# -- any other city ----------------------------------------------------------------------
+@st.composite
+def random_params(draw: st.DrawFn) -> CityParams:
+    w = draw(st.floats(MIN_STREET_WIDTH, 9.0))
+    layout = draw(st.sampled_from(["grid", "grid", "mixed"]))
+    low_side = 20.0 if layout == "grid" else 4 * (citygen.MIN_BUILDING_SIDE + w) + 8
+    extent = (draw(st.floats(low_side, 130.0)), draw(st.floats(20.0, 90.0)))
+    tallest = draw(st.floats(SENSING_ALTITUDE + 0.01, 60.0))
+    lowest = draw(st.floats(0.5, tallest))
+    most = max_buildings(extent, w, layout)
+    assert most >= (4 if layout == "mixed" else 1)
+    n = draw(st.integers(4 if layout == "mixed" else 1, most))
+    k_max = 0
+    while k_max < 3 and 4 * (k_max + 1) <= n and n <= max_buildings(extent, w, layout, k_max + 1):
+        k_max += 1
+    k = draw(st.integers(0, k_max))
+    short = None
+    if layout == "mixed" and draw(st.booleans()):
+        s_top = draw(st.floats(0.5, tallest))
+        short = (draw(st.floats(0.1, s_top)), s_top)
+    return CityParams(extent=extent, n_buildings=n, height_range=(lowest, tallest), street_width=w,
+                      layout=layout, courtyards=k, short_height_range=short)
+
+
+@settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@given(params=random_params(), seed=st.integers(0, 2**32 - 1), n_agents=st.integers(1, 4))
+def test_random_parameters_give_valid_cities(params: CityParams, seed: int, n_agents: int) -> None:
+    city = generate_city(params, seed)
+    assert len(city.buildings) == params.n_buildings
+    assert city.tallest == params.height_range[1]
+    assert min(b.height for b in city.buildings) >= min(params.height_range[0], (params.short_height_range or
+                                                        (0.3 * params.height_range[0],))[0]) - 1e-9
+    check_geometry(city, params.street_width)
+    city.validate(min_street_width=params.street_width)
+    assert courtyard_count(city) == params.courtyards
+    assert City.from_json(city.to_json()) == city
+    world = build_world(city, WorldConfig(n_agents=n_agents, seed=seed % 1000))
+    assert len(world.building_geom_ids) == params.n_buildings
+
+
+def test_density_gives_the_count() -> None:
+    city = custom_city((100.0, 50.0), seed=4, density=40.0, tallest=20.0, height_class="tall")
+    assert len(city.buildings) == 20  # 40 per hectare on half a hectare
+    assert city.params.height_range == (8.0, 20.0)
+    assert min(b.height for b in city.buildings) >= 8.0 and city.tallest == 20.0
+
+
+def test_capacity_is_tight() -> None:
+    # 10 x 8 cells of >= 6 m (2 m building + 4 m street) fit 64.26 x 53.80 m
+    assert max_buildings((64.26, 53.80), 4.0) == 80
+    generate_city(CityParams((64.26, 53.80), 80, (3.0, 9.0), street_width=4.0), 0)
+    with pytest.raises(ConfigError) as err:
+        generate_city(CityParams((64.26, 53.80), 81, (3.0, 9.0), street_width=4.0), 0)
+    assert err.value.field == "n_buildings" and "at most 80" in err.value.detail
+    with pytest.raises(ConfigError, match="at most 72 fit"):
+        generate_city(CityParams((64.26, 53.80), 79, (3.0, 9.0), street_width=4.5), 0)
+
+
+# -- bad input ---------------------------------------------------------------------------
+GOOD = CityParams(extent=(60.0, 40.0), n_buildings=10, height_range=(5.0, 15.0), street_width=6.0)
+
+
+@pytest.mark.parametrize("change, field, says", [
+    ({"extent": (0.0, 40.0)}, "extent", "(0, 2000.0]"),
+    ({"extent": (-5.0, 40.0)}, "extent", "(0, 2000.0]"),
+    ({"extent": (math.nan, 40.0)}, "extent", "finite"),
+    ({"extent": (60.0,)}, "extent", "two"),
+    ({"extent": (7.0, 40.0)}, "extent", "at least 8.0 m"),
+    ({"n_buildings": 0}, "n_buildings", ">= 1"),
+    ({"n_buildings": 2.5}, "n_buildings", ">= 1"),
+    ({"n_buildings": True}, "n_buildings", ">= 1"),
+    ({"n_buildings": 10_000}, "n_buildings", "at most 35 fit"),
+    ({"height_range": (3.0, 3.5)}, "height_range", "(4.0, 1000.0]"),
+    ({"height_range": (12.0, 8.0)}, "height_range", "lowest <= tallest"),
+    ({"height_range": (0.0, 8.0)}, "height_range", "0 < lowest"),
+    ({"height_range": (5.0, 2000.0)}, "height_range", "1000.0"),
+    ({"street_width": 3.9}, "street_width", "[4.0, 100.0]"),
+    ({"street_width": math.inf}, "street_width", "[4.0, 100.0]"),
+    ({"layout": "ring"}, "layout", "['grid', 'mixed']"),
+    ({"courtyards": -1}, "courtyards", "[0, 2]"),
+    ({"courtyards": 3}, "courtyards", "[0, 2]"),
+    ({"extent": (15.0, 40.0), "n_buildings": 5, "courtyards": 1}, "courtyards", "[0, 0]"),
+    ({"short_height_range": (1.0, 4.0)}, "short_height_range", "only used"),
+    ({"layout": "mixed", "short_height_range": (1.0, 20.0)}, "short_height_range", "15.0"),
+    ({"layout": "mixed", "n_buildings": 3}, "n_buildings", ">= 4"),
+])
+def test_bad_parameters_name_the_field(change: dict, field: str, says: str) -> None:
+    params = CityParams(**(GOOD.to_dict() | change))
+    with pytest.raises(ConfigError) as err:
+        generate_city(params, 0)
+    assert err.value.field == field
+    assert says in err.value.detail
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, "3", None])
+def test_bad_seed(seed: object) -> None:
+    with pytest.raises(ConfigError) as err:
+        generate_city(GOOD, seed)  # type: ignore[arg-type]
+    assert err.value.field == "seed"
+
+
+def test_unknown_preset_lists_the_known_ones() -> None:
+    with pytest.raises(ConfigError) as err:
+        preset_city("downtown")
+    assert err.value.field == "preset"
+    assert all(name in err.value.detail for name in preset_names())
+
+
+@pytest.mark.parametrize("kwargs, field", [
+    ({"n_buildings": 5, "density": 10.0, "tallest": 10.0}, "n_buildings"),
+    ({"tallest": 10.0}, "n_buildings"),
+    ({"density": -1.0, "tallest": 10.0}, "density"),
+    ({"n_buildings": 5}, "height_range"),
+    ({"n_buildings": 5, "tallest": 10.0, "height_range": (3.0, 10.0)}, "height_range"),
+    ({"n_buildings": 5, "tallest": 10.0, "height_class": "huge"}, "height_class"),
+    ({"n_buildings": 5, "tallest": 3.0}, "height_range"),
+    ({"density": 5000.0, "tallest": 10.0}, "n_buildings"),
+])
+def test_city_params_checks(kwargs: dict, field: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        city_params((60.0, 40.0), **kwargs)
+    assert err.value.field == field
+
+
+def test_loose_parameter_types_still_round_trip() -> None:
+    loose = CityParams(extent=[60, 40], n_buildings=np.int64(10), height_range=[5, np.float64(15.0)],  # type: ignore[arg-type]
+                       street_width=6)
+    city = generate_city(loose, np.int64(3))  # type: ignore[arg-type]
+    assert City.from_json(city.to_json()) == city
+    assert city.params == CityParams((60.0, 40.0), 10, (5.0, 15.0), 6.0)
+    assert city == generate_city(city.params, 3)

@@ -1,0 +1,134 @@
+"""The command line as a user meets it: help, outputs, and bad input (exit 2, no files)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mujoco
+import pytest
+
+from eval.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "eval.cli", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.parametrize("command", [[], ["city"], ["run"], ["tune"], ["bench"]])
+def test_help_explains_every_flag(command, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main([*command, "--help"])
+    assert exit_.value.code == 0
+    text = capsys.readouterr().out
+    assert "usage: urbansim" in text
+    if command:
+        flags = [w for w in text.split() if w.startswith("--") and w != "--help"]
+        assert flags, text
+        # every flag line carries its default (ArgumentDefaultsHelpFormatter) or is a switch
+        assert "default" in text
+
+
+def test_city_command_writes_four_files(tmp_path, capsys):
+    out = tmp_path / "city"
+    assert main(["city", "--preset", "tall-sparse", "--seed", "4", "--out", str(out), "--agents", "3"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["city.glb", "city.json", "city.png", "city.xml"]
+    model = mujoco.MjModel.from_xml_path(str(out / "city.xml"))
+    assert model.nbody == 1 + 3
+    city = json.loads((out / "city.json").read_text())
+    assert len(city["buildings"]) == 16
+    summary = capsys.readouterr().out
+    assert "16" in summary and "56.25" in summary
+
+
+BAD_INPUT = [
+    (["city", "--preset", "no-such-city"], "preset"),
+    (["city", "--agents", "0"], "agents"),
+    (["city", "--agents", "-2"], "agents"),
+    (["city", "--agents", "5000"], "agents"),
+    (["city", "--extent", "-5", "10"], "extent"),
+    (["city", "--extent", "20", "20", "--buildings", "500"], "buildings"),
+    (["city", "--extent", "60", "60", "--heights", "1", "3"], "height"),
+    (["run", "--planner", "no-such-planner"], "planner"),
+    (["run", "--agents", "0"], "agents"),
+    (["run", "--steps", "-1"], "steps"),
+    (["run", "--tick", "0"], "tick"),
+    (["run", "--tick", "0.005"], "tick"),
+    (["run", "--timestep", "-0.01"], "timestep"),
+    (["run", "--city", "nowhere/missing.json"], "missing.json"),
+]
+
+
+@pytest.mark.parametrize("args,field", BAD_INPUT)
+def test_bad_input_one_line_exit_2_nothing_written(tmp_path, args, field):
+    out = tmp_path / "out"
+    result = run_cli(*args, "--out", str(out))
+    assert result.returncode == 2, result.stderr
+    lines = [l for l in result.stderr.strip().splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("urbansim: error:"), result.stderr
+    assert field in lines[0]
+    assert "Traceback" not in result.stderr
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_malformed_city_json(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{ not json")
+    result = run_cli("run", "--city", str(bad), "--out", str(tmp_path / "o"))
+    assert result.returncode == 2 and "not valid JSON" in result.stderr
+    overlapping = {"extent": [30, 30], "buildings": [
+        {"footprint": [[1, 1], [10, 1], [10, 10], [1, 10]], "height": 8},
+        {"footprint": [[5, 5], [15, 5], [15, 15], [5, 15]], "height": 8}]}
+    bad.write_text(json.dumps(overlapping))
+    result = run_cli("run", "--city", str(bad), "--out", str(tmp_path / "o"))
+    assert result.returncode == 2 and "buildings[1]" in result.stderr
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_unwritable_output_directory(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    result = run_cli("run", "--steps", "5", "--out", str(blocker / "sub"))
+    assert result.returncode == 2 and "out" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_run_writes_metrics_and_timeseries(tmp_path):
+    out = tmp_path / "run"
+    result = run_cli("run", "--steps", "40", "--agents", "3", "--planner", "rectangular", "--out", str(out),
+                     "--points", "2000", "--log-every", "10")
+    assert result.returncode == 0, result.stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    for key in ("coverage_percent", "visits_mean", "revisit_time_mean_paper", "revisit_time_mean",
+                "time_spent_mean", "building_contacts", "agent_contacts", "failed_agents"):
+        assert key in doc["metrics"], key
+    assert doc["config"]["agents"] == 3 and "mujoco" in doc["versions"] and "wall_time_s" in doc["timing"]
+    rows = (out / "timeseries.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 4 and rows[0].startswith("tick,")
+    assert "coverage" in result.stdout and "sim/wall" in result.stderr
+
+
+def test_killed_run_leaves_no_partial_files(tmp_path):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "eval.cli", "run", "--steps", "100000", "--out", str(out)],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:  # wait until it is flying (the progress bar is up)
+            if out.exists() and proc.poll() is None:
+                time.sleep(2.0)
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, "run ended before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert sorted(os.listdir(out)) == []

@@ -1,0 +1,390 @@
+"""The cascade controller: batched kernel against the reference, the required performance
+on the real model with the shipped gains, gains validation, the target guard, faults and
+multi-drone independence."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import mujoco
+import numpy as np
+import pytest
+
+from controllers import CascadeController, ControllerGains, TargetGuard, load_gains, save_gains
+from controllers import cascade as c
+from controllers.reference import ReferenceController
+from controllers.tuning import MANOEUVRES, evaluate
+from urbansim.city import Building, City
+from urbansim.errors import ConfigError
+from urbansim.protocols import FlightController, Targets
+from urbansim.sim import Simulation
+from urbansim.world import WorldConfig, build_world
+
+OPEN = City("open", (100.0, 100.0), ())
+
+
+def _world(n, altitude=10.0, city=OPEN, seed=0):
+    return build_world(city, WorldConfig(n_agents=n, seed=seed, start_altitude=altitude))
+
+
+def _fly(world, ctrl, steps, k0=0):
+    for k in range(k0, k0 + steps):
+        world.rotors.apply(ctrl.step(k, world.qpos, world.qvel))
+        mujoco.mj_step(world.model, world.data)
+    return k0 + steps
+
+
+# -- batched kernel == per-drone reference ----------------------------------------------------
+
+def _random_state(ctrl, rng, near_hover):
+    s = ctrl.state
+    n = s.shape[0]
+    def r(scale, shape):
+        return rng.normal(0.0, scale, shape)
+    base = rng.uniform(10, 90, (n, 3))
+    s[:, c.T_POS:c.T_POS + 3] = base + (r(0.01, (n, 3)) if near_hover else r(10.0, (n, 3)))
+    s[:, c.T_VEL:c.T_VEL + 3] = r(0.02 if near_hover else 3.0, (n, 3))
+    s[:, c.T_ACC:c.T_ACC + 3] = r(0.1 if near_hover else 3.0, (n, 3))
+    s[:, c.T_YAW] = r(0.05, n) if near_hover else rng.uniform(-math.pi, math.pi, n)
+    s[:, c.H_POS:c.H_POS + 3] = base + r(0.01 if near_hover else 0.5, (n, 3))
+    s[:, c.H_YAW] = r(0.05, n) if near_hover else rng.uniform(-4, 4, n)
+    s[:, c.MODE] = rng.choice([c.MODE_TRACK, c.MODE_HOVER, c.MODE_LAND, c.MODE_OFF], n, p=[0.55, 0.2, 0.2, 0.05])
+    s[:, c.VEL_INT:c.VEL_INT + 3] = r(0.3, (n, 3))
+    s[:, c.VEL_PREV:c.VEL_PREV + 3] = r(0.05 if near_hover else 1.0, (n, 3))
+    s[:, c.RATE_INT:c.RATE_INT + 3] = r(1.0, (n, 3))
+    s[:, c.RATE_PREV:c.RATE_PREV + 3] = r(0.02 if near_hover else 0.5, (n, 3))
+    q = np.column_stack([np.ones(n), r(0.02, (n, 3))]) if near_hover else r(1.0, (n, 4))
+    s[:, c.Q_SP:c.Q_SP + 4] = q / np.linalg.norm(q, axis=1)[:, None]
+    s[:, c.THRUST_SP] = rng.uniform(15, 25, n) if near_hover else rng.uniform(2, 38, n)
+    s[:, c.SAT:c.SAT + 3] = rng.choice([-1.0, 0.0, 1.0], (n, 3), p=[0.15, 0.7, 0.15])
+    s[:, c.CORR:c.CORR + 3] = r(0.02 if near_hover else 2.0, (n, 3))
+    s[:, c.CORR_ACC:c.CORR_ACC + 3] = r(0.05 if near_hover else 2.0, (n, 3))
+    return base
+
+
+@pytest.mark.parametrize("near_hover", [True, False])
+def test_batched_matches_reference(near_hover):
+    n = 40
+    world = _world(n)
+    ctrl = CascadeController(load_gains())
+    ctrl.reset(world)
+    rng = np.random.default_rng(7 if near_hover else 8)
+    base = _random_state(ctrl, rng, near_hover)
+    ref = ReferenceController.from_controller(ctrl, world.vehicle, world.timestep)
+    div_out, div_in = ctrl.gains.divisors(world.timestep)
+    assert (div_out, div_in) == (5, 1)
+    for k in range(12):  # outer updates at k = 0, 5, 10; inner at every k
+        qpos = np.empty((n, 7))
+        qpos[:, :3] = base + rng.normal(0, 0.01 if near_hover else 5.0, (n, 3))
+        quat = np.column_stack([np.ones(n), rng.normal(0, 0.02, (n, 3))]) if near_hover else rng.normal(size=(n, 4))
+        qpos[:, 3:] = quat / np.linalg.norm(quat, axis=1)[:, None]
+        qvel = rng.normal(0, 0.02 if near_hover else 3.0, (n, 6))
+        if k == 3:
+            qvel[5, 2] = np.nan  # a failing drone in the batch
+        a = ctrl.step(k, qpos, qvel).copy()
+        b = ref.step(k, qpos, qvel)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9, equal_nan=True)
+        np.testing.assert_allclose(ctrl.state, ref.state_table(), rtol=0, atol=1e-9)
+    assert np.isfinite(a[np.arange(n) != 5]).all()
+    if near_hover:
+        # the unsaturated paths were exercised too, not only the clamps
+        assert (ctrl.state[:, c.SAT:c.SAT + 3] == 0).all(axis=1).sum() > n // 3
+
+
+def test_protocol_and_schedule():
+    ctrl = CascadeController()
+    assert isinstance(ctrl, FlightController)
+    world = _world(2)
+    ctrl.reset(world)
+    sched = {s.loop: s for s in ctrl.schedule()}
+    outer = [s for s in sched.values() if s.stage == "outer"]
+    inner = [s for s in sched.values() if s.stage == "inner"]
+    assert {s.hz for s in outer} == {50.0} and {s.every_steps for s in outer} == {5}
+    assert {s.hz for s in inner} == {250.0} and {s.every_steps for s in inner} == {1}
+    assert any("position" in s.loop for s in outer) and any("mixer" in s.loop for s in inner)
+    out1 = ctrl.step(0, world.qpos, world.qvel)
+    out2 = ctrl.step(1, world.qpos, world.qvel)
+    assert out1 is out2 and out1.shape == (2, 4)  # preallocated, reused
+
+
+def test_rates_must_divide_physics():
+    world = _world(1)
+    with pytest.raises(ConfigError) as err:
+        CascadeController(ControllerGains(inner_hz=240.0)).reset(world)
+    assert err.value.field == "rates.inner_hz" and "250" in err.value.detail
+    with pytest.raises(ConfigError) as err:
+        CascadeController(ControllerGains(outer_hz=50.0, inner_hz=125.0)).reset(world)  # inner >= 200
+    with pytest.raises(ConfigError):
+        ControllerGains(outer_hz=300.0).validate()
+
+
+# -- required performance on the real model ---------------------------------------------------
+
+@pytest.fixture(scope="module")
+def shipped_evaluation():
+    return evaluate(load_gains(), [m for m in MANOEUVRES if m != "figure_eight"])
+
+
+def test_requirements_with_shipped_gains(shipped_evaluation):
+    ev = shipped_evaluation
+    lines = [r.line() for r in ev.requirements]
+    assert len(ev.requirements) == 9, lines
+    assert ev.passed, "\n".join(lines)
+    m = ev.metrics
+    assert m["lateral_step"].overshoot_pct <= 10 and m["lateral_step"].inside_0p1_time <= 4.0
+    assert m["climb"].overshoot_pct <= 10 and m["climb"].inside_0p1_time <= 4.0
+    assert m["circle"].rms_error <= 0.25
+    assert m["hover"].position_std <= 0.02
+    assert not m["tilt_recovery"].ground_contact and m["tilt_recovery"].final_tilt_deg <= 2.0
+
+
+def test_limits_respected_in_flight(shipped_evaluation):
+    g = load_gains()
+    lateral = shipped_evaluation.traces["lateral_step"]
+    v = np.diff(lateral.pos, axis=0) / np.diff(lateral.t)[:, None]
+    assert np.linalg.norm(v[:, :2], axis=1).max() <= g.u_max * 1.1  # the setpoint is limited; the flown speed overshoots it a little
+    climb = shipped_evaluation.traces["climb"]
+    vz = np.diff(climb.pos[:, 2]) / np.diff(climb.t)
+    assert vz.max() <= g.climb_rate * 1.05
+    # the tilt limit holds in steady flight (transients may pass it by the attitude loop's overshoot)
+    assert np.percentile(lateral.tilt, 95) <= g.max_tilt_deg + 1.0
+    assert (lateral.command >= 0).all() and (lateral.command <= lateral.max_rotor + 1e-9).all()
+
+
+# -- gains ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("field,value,needle", [
+    ("xy_vel_p", -1.0, "(0, inf)"),
+    ("xy_p", 0.0, "(0, inf)"),
+    ("rollrate_p", float("nan"), "finite"),
+    ("z_vel_i", float("inf"), "[0, inf)"),
+    ("yaw_weight", 1.5, "(0, 1]"),
+    ("max_tilt_deg", 90.0, "(0, 80]"),
+    ("inner_hz", 100.0, "[200, inf)"),
+    ("thrust_max", 0.0, "(0, 1]"),
+])
+def test_gains_validation_names_field_and_range(field, value, needle):
+    with pytest.raises(ConfigError) as err:
+        ControllerGains(**{field: value}).validate()
+    assert err.value.field.endswith("." + field)
+    assert needle in err.value.detail and "got" in err.value.detail
+
+
+def test_gains_cross_checks():
+    with pytest.raises(ConfigError, match="land_speed"):
+        ControllerGains(land_speed=2.0, descent_rate=1.5).validate()
+    with pytest.raises(ConfigError, match="thrust_min"):
+        ControllerGains(thrust_min=0.5, thrust_max=0.4).validate()
+    with pytest.raises(ConfigError) as err:
+        CascadeController(ControllerGains(xy_p=-2.0))
+    assert err.value.field == "position.xy_p"
+
+
+def test_gains_toml_round_trip_and_unknown_keys(tmp_path):
+    g = load_gains()
+    path = tmp_path / "g.toml"
+    save_gains(g, path, header="made by a test")
+    assert path.read_text().startswith("# made by a test\n")
+    assert load_gains(path) == g
+    assert [p.name for p in tmp_path.iterdir()] == ["g.toml"]  # no temporary left behind
+    text = path.read_text()
+    (tmp_path / "bad.toml").write_text(text.replace("xy_vel_p =", "xy_vel_pp =", 1))
+    with pytest.raises(ConfigError) as err:
+        load_gains(tmp_path / "bad.toml")
+    assert err.value.field == "velocity.xy_vel_pp" and "unknown key" in err.value.detail
+    (tmp_path / "bad2.toml").write_text(text + "\n[extra]\na = 1\n")
+    with pytest.raises(ConfigError, match="unknown section"):
+        load_gains(tmp_path / "bad2.toml")
+    (tmp_path / "bad3.toml").write_text(text.replace("z_p = ", "z_p = -", 1))
+    with pytest.raises(ConfigError) as err:
+        load_gains(tmp_path / "bad3.toml")
+    assert err.value.field == "position.z_p"
+    (tmp_path / "bad4.toml").write_text(text.replace("[rates]", "[rates]\nouter_hz = true\n#", 1))
+    with pytest.raises(ConfigError):
+        load_gains(tmp_path / "bad4.toml")
+    with pytest.raises(ConfigError):
+        load_gains(tmp_path / "missing.toml")
+    (tmp_path / "broken.toml").write_text("[rates\n")
+    with pytest.raises(ConfigError, match="TOML"):
+        load_gains(tmp_path / "broken.toml")
+
+
+def test_shipped_gains_file_says_how_it_was_made():
+    from controllers.gains import GAINS_TOML
+
+    head = GAINS_TOML.read_text().splitlines()[:4]
+    assert any(line.startswith("# Produced by: urbansim tune --optimize") for line in head)
+
+
+# -- guard ------------------------------------------------------------------------------------
+
+def test_guard_clips_counts_and_warns_once():
+    city = City("block", (60.0, 60.0), (Building(((20.0, 20.0), (30.0, 20.0), (30.0, 30.0), (20.0, 30.0)), 12.0),
+                                         Building(((40.0, 40.0), (50.0, 42.0), (44.0, 50.0)), 8.0)))
+    guard = TargetGuard(city, margin=1.0, clearance=2.0)
+    targets = np.array([[30.0, 10.0, 4.0],    # fine
+                        [-5.0, 70.0, 4.0],    # outside the map
+                        [25.0, 25.0, 4.0],    # inside the box below its roof
+                        [25.0, 25.0, 15.0],   # above the box roof + clearance: fine
+                        [45.0, 44.0, 5.0],    # inside the triangle
+                        [41.0, 48.0, 5.0]])   # inside the triangle's bounding box only: fine
+    with pytest.warns(RuntimeWarning) as record:
+        out, moved = guard.apply(targets)
+    assert moved.tolist() == [False, True, True, False, True, False]
+    assert out[1].tolist() == [1.0, 59.0, 4.0]
+    assert out[2].tolist() == [25.0, 25.0, 14.0]
+    assert out[4].tolist() == [45.0, 44.0, 10.0]
+    assert np.array_equal(out[[0, 3, 5]], targets[[0, 3, 5]])
+    messages = [str(w.message) for w in record]
+    assert len(messages) == 3 and any("drone 1" in m and "-5.0" in m for m in messages)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the second clip of the same drones is counted, not warned
+        guard.apply(targets)
+    assert guard.clipped.tolist() == [0, 2, 2, 0, 2, 0]
+    assert guard.clipped_by["building"].tolist() == [0, 0, 2, 0, 2, 0]
+    assert "drone 2: 2" in guard.report()
+
+
+def test_controller_applies_guard_and_holds_non_finite_targets():
+    city = City("block", (60.0, 60.0), (Building(((20.0, 20.0), (30.0, 20.0), (30.0, 30.0), (20.0, 30.0)), 12.0),))
+    world = build_world(city, WorldConfig(n_agents=3, start_altitude=4.0))
+    ctrl = CascadeController(guard=TargetGuard(city))
+    ctrl.reset(world)
+    pos = world.positions.copy()
+    targets = pos.copy()
+    targets[0] = (25.0, 25.0, 4.0)
+    targets[1, 0] = np.nan
+    with pytest.warns(RuntimeWarning) as record:
+        ctrl.set_targets(Targets(position=targets, velocity=np.ones((3, 3))))
+    assert any("not finite" in str(w.message) for w in record)
+    assert any("drone 0" in str(w.message) for w in record)
+    s = ctrl.state
+    assert s[0, c.T_POS + 2] == pytest.approx(14.0) and (s[0, c.T_VEL:c.T_VEL + 3] == 0).all()
+    assert np.array_equal(s[1, c.T_POS:c.T_POS + 3], pos[1]) and (s[1, c.T_VEL:c.T_VEL + 3] == 0).all()
+    assert ctrl.nonfinite_targets.tolist() == [0, 1, 0]
+    assert ctrl.guard.clipped.tolist() == [1, 0, 0]
+    with pytest.raises(ValueError):
+        ctrl.set_targets(Targets(position=np.zeros((2, 3))))
+
+
+# -- faults -----------------------------------------------------------------------------------
+
+def test_nan_state_of_one_drone_leaves_the_others_untouched():
+    world = _world(4)
+    ctrl = CascadeController()
+    ctrl.reset(world)
+    rng = np.random.default_rng(3)
+    qpos = world.qpos.copy()
+    qpos[:, :3] += rng.normal(0, 0.5, (4, 3))
+    qvel = rng.normal(0, 0.5, (4, 6))
+    clean = CascadeController()
+    clean.reset(world)
+    expected = clean.step(0, qpos, qvel).copy()
+    bad_pos, bad_vel = qpos.copy(), qvel.copy()
+    bad_vel[2, 4] = np.nan
+    bad_pos[2, 0] = np.inf
+    out = ctrl.step(0, bad_pos, bad_vel)
+    assert np.isnan(out[2]).all()
+    ok = [0, 1, 3]
+    assert np.array_equal(out[ok], expected[ok])
+    assert np.array_equal(ctrl.state[ok], clean.state[ok])
+
+
+def test_failed_drone_falls_others_fly_on():
+    world = _world(3)
+    ctrl = CascadeController()
+    ctrl.reset(world)
+    start = world.positions.copy()
+    k = _fly(world, ctrl, 50)
+    ctrl.state[1, c.VEL_INT + 2] = np.nan  # its loop state is poisoned: commands NaN from here on
+    k = _fly(world, ctrl, int(2.0 / world.timestep), k)
+    assert world.rotors.failed.tolist() == [False, True, False]
+    assert world.positions[1, 2] < start[1, 2] - 5.0  # rotors cut: it fell
+    ok = [0, 2]
+    assert np.abs(world.positions[ok] - start[ok]).max() < 0.01
+    assert np.isfinite(world.qpos).all()
+
+
+# -- multi-drone, commands, simulation loop ---------------------------------------------------
+
+def test_ten_drones_track_their_own_steps_independently():
+    n = 10
+    world = _world(n, altitude=15.0)
+    ctrl = CascadeController()
+    ctrl.reset(world)
+    start = world.positions.copy()
+    rng = np.random.default_rng(11)
+    steps = rng.uniform(-3.0, 3.0, (n, 3))
+    steps[:, 2] = rng.uniform(-2.0, 3.0, n)
+    ctrl.set_targets(Targets(position=start + steps))
+    dt = world.timestep
+    traj = np.empty((int(5.0 / dt), n, 3))
+    for k in range(traj.shape[0]):
+        world.rotors.apply(ctrl.step(k, world.qpos, world.qvel))
+        mujoco.mj_step(world.model, world.data)
+        traj[k] = world.positions
+    assert np.linalg.norm(world.positions - (start + steps), axis=1).max() < 0.05
+    # each drone flies as it would alone: drone 4 against a one-drone world
+    solo = _world(1, altitude=15.0)
+    solo.qpos[0, :3] = start[4]
+    mujoco.mj_forward(solo.model, solo.data)
+    one = CascadeController()
+    one.reset(solo)
+    one.set_targets(Targets(position=(start[4] + steps[4])[None]))
+    for k in range(traj.shape[0]):
+        solo.rotors.apply(one.step(k, solo.qpos, solo.qvel))
+        mujoco.mj_step(solo.model, solo.data)
+    assert np.abs(solo.positions[0] - traj[-1, 4]).max() < 1e-6
+
+
+def test_hover_and_land_commands():
+    world = _world(2, altitude=4.0)
+    ctrl = CascadeController()
+    ctrl.reset(world)
+    start = world.positions.copy()
+    ctrl.set_targets(Targets(position=start + (3.0, 0.0, 0.0)))
+    k = _fly(world, ctrl, 150)  # 0.6 s under way
+    ctrl.hover(np.array([True, False]))
+    held = world.positions[0].copy()
+    k = _fly(world, ctrl, int(3.0 / world.timestep), k)
+    assert ctrl.modes == ["hover", "track"]
+    assert np.linalg.norm(world.positions[0] - held) < 1.0  # brakes from speed, comes back
+    assert np.linalg.norm(world.positions[0] - ctrl.state[0, c.H_POS:c.H_POS + 3]) < 0.05
+    assert np.linalg.norm(world.positions[1] - (start[1] + (3.0, 0.0, 0.0))) < 0.05
+    ctrl.land()
+    z = []
+    for _ in range(int(9.0 / world.timestep)):
+        world.rotors.apply(ctrl.step(k, world.qpos, world.qvel))
+        mujoco.mj_step(world.model, world.data)
+        k += 1
+        z.append(world.positions[:, 2].copy())
+    z = np.array(z)
+    descent = -np.diff(z, axis=0) / world.timestep
+    assert descent[z[1:, 0] > 0.5].max() <= ctrl.gains.land_speed * 1.1
+    assert ctrl.modes == ["off", "off"]
+    assert (ctrl.step(k, world.qpos, world.qvel) == 0).all()
+    assert (world.positions[:, 2] < 0.2).all() and not world.rotors.failed.any()
+    ctrl.track(np.array([0]))
+    assert ctrl.modes == ["track", "off"]
+
+
+class _StepPlanner:
+    """Asks every drone to go 2 m east, at 10 Hz, as a planner would."""
+
+    def reset(self, city, n_agents, start_positions, rng):
+        self.goal = start_positions + (2.0, 0.0, 0.0)
+
+    def plan(self, t, positions, velocities):
+        return Targets(position=self.goal.copy())
+
+
+def test_flies_in_the_simulation_loop():
+    world = _world(3)
+    sim = Simulation(world, _StepPlanner(), CascadeController(guard=TargetGuard(OPEN)),
+                     rng=np.random.default_rng(0))
+    sim.reset()
+    goal = world.positions + (2.0, 0.0, 0.0)
+    sim.run(40)  # 4 s
+    assert np.linalg.norm(world.positions - goal, axis=1).max() < 0.05
+    assert not sim.failures

@@ -1,0 +1,356 @@
+"""Coverage metrics against independent computation: scripted paths, hand counts, brute force."""
+
+import itertools
+import json
+import math
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from eval.metrics import CoverageMetrics
+from urbansim.errors import ConfigError
+from urbansim.protocols import Targets
+from urbansim.sim import ContactEvent, FailureEvent, TickState
+
+DT = 0.1
+
+
+def tick_state(tick, seen, n=1, positions=None, observing=None, failed=None, impulse=None,
+               contacts=(), failures=()):
+    """A real `TickState` with only what the metrics read filled in meaningfully."""
+    positions = np.zeros((n, 3)) if positions is None else np.asarray(positions, dtype=float)
+    return TickState(
+        tick=tick, time=tick * DT, positions=positions, quaternions=np.tile([1.0, 0, 0, 0], (n, 1)),
+        velocities=np.zeros((n, 3)), targets=Targets(positions.copy()),
+        observing=np.ones(n, dtype=bool) if observing is None else np.asarray(observing, dtype=bool),
+        seen=seen, rotor_thrust=np.zeros((n, 4)),
+        impulse=np.zeros(n) if impulse is None else np.asarray(impulse, dtype=float),
+        failed=np.zeros(n, dtype=bool) if failed is None else np.asarray(failed, dtype=bool),
+        new_contacts=list(contacts), new_failures=list(failures))
+
+
+def feed(masks, points=None, log_every=10, n=1):
+    """Run the metrics over a (T, m) sequence of seen masks, ticks 1..T."""
+    masks = np.asarray(masks, dtype=bool)
+    m = masks.shape[1]
+    metrics = CoverageMetrics(np.zeros((m, 2)) if points is None else points, tick=DT, n_agents=n,
+                              log_every=log_every)
+    for k, mask in enumerate(masks, start=1):
+        metrics.on_tick(tick_state(k, mask.copy(), n=n))
+    return metrics
+
+
+# -- a scripted periodic path ----------------------------------------------------------
+
+def circle_masks(period, laps, w, radius=10.0, phases=(0.0,)):
+    """Drones circling at constant angular speed; points on the circle between samples.
+
+    Tick k puts a drone at angle (k / period + phase) 2 pi. Point i sits at angle
+    (i + 1/2) / period 2 pi, so its angular distance to a drone is a half-integer number of
+    steps; the footprint's half-width is w + 1/4 steps, so a pass sees each point for
+    exactly 2w consecutive ticks. Points close to angle 0 are left out so that every lap
+    holds whole passes.
+    """
+    step = 2 * math.pi / period
+    r_foot = 2 * radius * math.sin((w + 0.25) * step / 2)
+    idx = np.arange(w, period - w - 1)
+    ang = (idx + 0.5) * step
+    pts = radius * np.column_stack([np.cos(ang), np.sin(ang)])
+    masks = np.zeros((period * laps, len(pts)), dtype=bool)
+    for k in range(1, period * laps + 1):
+        for phase in phases:
+            a = (k / period + phase) * 2 * math.pi
+            drone = radius * np.array([math.cos(a), math.sin(a)])
+            masks[k - 1] |= np.linalg.norm(pts - drone, axis=1) <= r_foot
+    return pts, masks
+
+
+def test_periodic_path_visits_gaps_and_time_spent():
+    period, laps, w = 100, 7, 3
+    dwell = 2 * w
+    pts, masks = circle_masks(period, laps, w)
+    # the construction does what it says: every point in view 2w ticks per lap, in one run
+    assert (masks.sum(axis=0) == laps * dwell).all()
+    out = feed(masks, pts).final()
+    assert out["coverage_percent"] == 100.0
+    assert out["visits_mean"] == pytest.approx(laps)
+    assert out["revisit_time_mean"] == pytest.approx((period - dwell) * DT)
+    assert out["revisit_time_std"] == pytest.approx(0.0, abs=1e-9)
+    assert out["revisit_time_mean_paper"] == pytest.approx((period - dwell) * DT)
+    assert out["time_spent_mean"] == pytest.approx(dwell * laps * DT)
+    assert out["revisits"] == len(pts) * (laps - 1)
+
+
+def test_two_drones_half_a_lap_apart_halve_the_gap():
+    period, laps, w = 120, 4, 2
+    dwell = 2 * w
+    pts, masks = circle_masks(period, laps, w, phases=(0.0, 0.5))
+    # keep the points whose two passes per lap both fall inside the mission
+    half = period // 2
+    idx = np.arange(w, period - w - 1)
+    keep = (idx >= half + w) | (idx < half - w - 1)
+    pts, masks = pts[keep], masks[:, keep]
+    out = feed(masks, pts).final()
+    visits = np.array([len([g for g, _ in itertools.groupby(col) if g]) for col in masks.T])
+    assert (visits == 2 * laps).all()
+    assert out["visits_mean"] == pytest.approx(visits.mean())
+    assert out["revisit_time_mean"] == pytest.approx((half - dwell) * DT)
+    assert out["revisit_time_std"] == pytest.approx(0.0, abs=1e-9)
+    assert out["time_spent_mean"] == pytest.approx(visits.mean() * dwell * DT)
+
+
+# -- hand counts -----------------------------------------------------------------------
+
+def test_unvisited_and_once_visited_points_count_zero_in_the_paper_mean():
+    #            ticks 1 2 3 4 5 6 7 8 9 10 11 12
+    runs = ["............",   # never seen
+            "..####......",   # one visit
+            "##...##.....",   # gap 3
+            "#..#......##",   # gaps 2, 6
+            "############"]   # one long visit
+    masks = np.array([[c == "#" for c in r] for r in runs]).T
+    out = feed(masks).final()
+    assert out["coverage_percent"] == pytest.approx(80.0)
+    assert out["visits_mean"] == pytest.approx((0 + 1 + 2 + 3 + 1) / 5)
+    assert out["revisit_time_mean_paper"] == pytest.approx((0 + 0 + 3 + (2 + 6) / 2 + 0) * DT / 5)
+    assert out["revisit_time_mean"] == pytest.approx(np.mean([3, 2, 6]) * DT)
+    assert out["revisit_time_std"] == pytest.approx(np.std([3, 2, 6]) * DT)
+    assert out["time_spent_mean"] == pytest.approx((0 + 4 + 4 + 4 + 12) * DT / 5)
+    assert out["points_revisited"] == 2 and out["revisits"] == 3
+
+
+def test_nothing_seen_yet():
+    out = feed(np.zeros((5, 4), dtype=bool)).final()
+    assert out["coverage_percent"] == 0.0 and out["visits_mean"] == 0.0
+    assert out["revisit_time_mean_paper"] == 0.0
+    assert out["revisit_time_mean"] is None and out["revisit_time_std"] is None
+    metrics = CoverageMetrics(np.zeros((3, 2)), tick=DT, n_agents=2)
+    metrics.on_tick(tick_state(1, None, n=2))  # no sensor: nothing seen
+    assert metrics.final()["coverage_percent"] == 0.0
+
+
+def test_coverage_is_the_exact_share_seen():
+    m = 200
+    rng = np.random.default_rng(0)
+    ever = np.zeros(m, dtype=bool)
+    ever[rng.choice(m, 37, replace=False)] = True
+    masks = np.zeros((30, m), dtype=bool)
+    for j in np.flatnonzero(ever):
+        masks[rng.integers(30), j] = True
+    out = feed(masks).final()
+    assert out["coverage_percent"] == pytest.approx(100 * 37 / 200)
+    assert out["points_covered"] == 37
+
+
+def brute_force(masks):
+    """Per point run-lengths, straight from the definitions."""
+    visits, spent, per_point_gap, gaps = [], [], [], []
+    for col in masks.T:
+        runs = [(g, len(list(it))) for g, it in itertools.groupby(col)]
+        v = sum(1 for g, _ in runs if g)
+        own = [length for i, (g, length) in enumerate(runs) if not g and 0 < i < len(runs) - 1]
+        visits.append(v)
+        spent.append(int(col.sum()))
+        gaps += own
+        per_point_gap.append(np.mean(own) if own else 0.0)
+    return np.array(visits), np.array(spent), np.array(per_point_gap), np.array(gaps)
+
+
+def test_random_masks_against_brute_force_and_the_time_series():
+    rng = np.random.default_rng(1)
+    T, m = 400, 300
+    # sticky on/off chains with per-point rates: a spread of dwell and gap lengths
+    p_on = rng.uniform(0.0, 0.2, m)
+    p_off = rng.uniform(0.05, 0.6, m)
+    masks = np.zeros((T, m), dtype=bool)
+    state = np.zeros(m, dtype=bool)
+    for k in range(T):
+        u = rng.random(m)
+        state = np.where(state, u > p_off, u < p_on)
+        masks[k] = state
+    metrics = feed(masks, log_every=25)
+    out = metrics.final()
+    visits, spent, per_point, gaps = brute_force(masks)
+    assert out["coverage_percent"] == pytest.approx(100 * (visits > 0).mean())
+    assert out["visits_mean"] == pytest.approx(visits.mean())
+    assert out["time_spent_mean"] == pytest.approx(spent.mean() * DT)
+    assert out["revisit_time_mean_paper"] == pytest.approx(per_point.mean() * DT)
+    assert out["revisit_time_mean"] == pytest.approx(gaps.mean() * DT)
+    assert out["revisit_time_std"] == pytest.approx(gaps.std() * DT)
+    pp = metrics.per_point()
+    assert np.array_equal(pp["visits"], visits)
+    assert np.allclose(pp["revisit_time"], per_point * DT)
+    assert np.allclose(pp["time_spent"], spent * DT)
+    # the time series: one row every 25 ticks, each equal to the brute force on the prefix
+    rows = metrics.timeseries
+    assert [r["tick"] for r in rows] == list(range(25, T + 1, 25))
+    for r in rows[::4]:
+        v, s, pp_gap, g = brute_force(masks[:r["tick"]])
+        assert r["time"] == pytest.approx(r["tick"] * DT)
+        assert r["coverage_percent"] == pytest.approx(100 * (v > 0).mean())
+        assert r["visits_mean"] == pytest.approx(v.mean())
+        assert r["revisit_time_mean_paper"] == pytest.approx(pp_gap.mean() * DT)
+        assert r["time_spent_mean"] == pytest.approx(s.mean() * DT)
+    assert all(isinstance(v, (int, float, type(None))) for r in rows for v in r.values())
+    assert len({tuple(r) for r in rows}) == 1  # same columns in every row
+
+
+# -- flight accounting -----------------------------------------------------------------
+
+def test_contacts_failures_distance_time_above_band_and_energy():
+    n = 3
+    metrics = CoverageMetrics(np.zeros((4, 2)), tick=DT, n_agents=n, log_every=5)
+    seen = np.zeros(4, dtype=bool)
+    events = {
+        2: dict(contacts=[ContactEvent(0.18, 1, "building", 4)]),
+        3: dict(contacts=[ContactEvent(0.26, 0, "agent", 2), ContactEvent(0.29, 1, "building", 0)]),
+        5: dict(contacts=[ContactEvent(0.45, 2, "ground", -1)],
+                failures=[FailureEvent(2, 0.5, "left the world")]),
+        7: dict(contacts=[ContactEvent(0.61, 1, "agent", 0)]),
+    }
+    impulse = np.zeros(n)
+    for k in range(1, 11):
+        # drone 0: 3-4-5 steps at 4 m; drone 1: 1 m steps up from 4.2 m (above 4.5 from tick 2);
+        # drone 2: 2 m steps at 6 m (above the band) until it fails at tick 5, then teleported
+        pos = np.array([[3.0 * k, 4.0 * k, 4.0], [0.0, 0.0, 4.2 + (k - 1)], [2.0 * k, 0.0, 6.0]])
+        failed = np.array([False, False, k >= 5])
+        if k >= 5:
+            pos[2] = (0.0, 0.0, -52.0)
+        impulse += np.array([1.5, 2.0, 0.0 if k >= 5 else 1.0])
+        metrics.on_tick(tick_state(k, seen, n=n, positions=pos, failed=failed, impulse=impulse.copy(),
+                                   **events.get(k, {})))
+    out = metrics.final()
+    assert out["building_contacts"] == 2 and out["first_building_contact_time"] == pytest.approx(0.18)
+    assert out["agent_contacts"] == 2 and out["first_agent_contact_time"] == pytest.approx(0.26)
+    assert out["ground_contacts"] == 1 and out["first_ground_contact_time"] == pytest.approx(0.45)
+    assert out["building_contacts_by_agent"] == [0, 2, 0]
+    assert out["agent_contacts_by_agent"] == [2, 1, 1]
+    assert out["failed_agents"] == [{"agent": 2, "time": 0.5, "reason": "left the world"}]
+    # distance: 9 steps of 5 m; 9 steps of 1 m; 3 steps of 2 m before failing (ticks 1..4)
+    assert out["distance_flown"] == pytest.approx([45.0, 9.0, 6.0])
+    assert out["distance_flown_mean"] == pytest.approx(60.0 / 3)
+    # above 4.5 m: drone 1 from tick 2 (5.2 m) on = 9 ticks; drone 2 ticks 1..4
+    assert out["time_above_band"] == pytest.approx([0.0, 0.9, 0.4])
+    assert out["time_above_band_mean"] == pytest.approx(1.3 / 3)
+    assert out["energy_proxy"] == pytest.approx([15.0, 20.0, 4.0])
+    assert out["energy_proxy_total"] == pytest.approx(39.0)
+    rows = metrics.timeseries
+    assert [r["tick"] for r in rows] == [5, 10]
+    assert rows[0]["building_contacts"] == 2 and rows[0]["failed_count"] == 1
+    assert rows[0]["distance_flown_mean"] == pytest.approx((20 + 4 + 6) / 3)
+    json.dumps(out)
+    assert json.loads(json.dumps(out)) == out
+
+
+def test_start_positions_count_the_first_tick():
+    metrics = CoverageMetrics(np.zeros((1, 2)), tick=DT, n_agents=1, start_positions=np.zeros((1, 3)))
+    metrics.on_tick(tick_state(1, np.zeros(1, dtype=bool), positions=[[0.0, 0.0, 2.0]]))
+    assert metrics.final()["distance_flown"] == [2.0]
+
+
+def test_reset_forgets_everything():
+    masks = np.ones((3, 5), dtype=bool)
+    metrics = feed(masks, log_every=1)
+    metrics.reset()
+    assert metrics.timeseries == [] and metrics.final()["visits_mean"] == 0.0
+
+
+@pytest.mark.parametrize("kwargs, field", [(dict(tick=0.0), "tick"), (dict(n_agents=0), "agents"),
+                                           (dict(log_every=0), "log_every"),
+                                           (dict(points=np.zeros((0, 2))), "points"),
+                                           (dict(points=np.zeros(5)), "points")])
+def test_bad_config_is_a_config_error(kwargs, field):
+    args = dict(points=np.zeros((3, 2)), tick=DT, n_agents=2)
+    args.update(kwargs)
+    with pytest.raises(ConfigError) as err:
+        CoverageMetrics(**args)
+    assert err.value.field == field
+
+
+def test_seen_of_the_wrong_size_is_refused():
+    metrics = CoverageMetrics(np.zeros((3, 2)), tick=DT, n_agents=1)
+    with pytest.raises(ValueError):
+        metrics.on_tick(tick_state(1, np.zeros(4, dtype=bool)))
+
+
+def test_memory_stays_flat_with_mission_length():
+    m, n = 10000, 25
+    metrics = CoverageMetrics(np.zeros((m, 2)), tick=DT, n_agents=n, log_every=10 ** 9)
+    rng = np.random.default_rng(0)
+    masks = rng.random((8, m)) < 0.05
+    pos = np.zeros((n, 3))
+    states = [tick_state(1, masks[k], n=n, positions=pos) for k in range(8)]
+
+    def run(k0, k1):
+        for k in range(k0, k1):
+            s = states[k % 8]
+            s.tick = k
+            metrics.on_tick(s)
+
+    run(1, 200)
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    run(200, 3200)
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(st.size_diff for st in after.compare_to(before, "filename"))
+    assert grown < 20_000, f"{grown} bytes grew over 3000 ticks"
+
+
+# -- inside the simulation loop ----------------------------------------------------------
+
+class _Hold:
+    """Planner: every drone holds its start position."""
+
+    def reset(self, city, n_agents, start_positions, rng):
+        self.start = start_positions.copy()
+
+    def plan(self, t, positions, velocities):
+        return Targets(self.start.copy())
+
+
+class _Hover:
+    """Controller: hover thrust on every rotor, no feedback."""
+
+    def reset(self, world):
+        self.command = np.full((world.n_agents, 4), world.vehicle.hover_rotor_thrust)
+
+    def set_targets(self, targets):
+        pass
+
+    def step(self, step_index, qpos, qvel):
+        return self.command
+
+
+class _Union:
+    def __init__(self, m):
+        self.ever = np.zeros(m, dtype=bool)
+        self.ticks = 0
+
+    def on_tick(self, state):
+        self.ever |= state.seen
+        self.ticks += 1
+
+
+def test_metrics_follow_a_simulated_mission():
+    from urbansim.citygen import preset_city
+    from urbansim.sensing import DownwardCamera, sample_ground_points
+    from urbansim.sim import Simulation
+    from urbansim.world import WorldConfig, build_world
+
+    city = preset_city("tall-sparse", 0)
+    world = build_world(city, WorldConfig(n_agents=4, seed=3))
+    points = sample_ground_points(city, 3000, np.random.default_rng(0))
+    metrics = CoverageMetrics(points, tick=DT, n_agents=4, log_every=5)
+    union = _Union(len(points))
+    sim = Simulation(world, _Hold(), _Hover(), np.random.default_rng(0),
+                     sensor=DownwardCamera(world, points), tick=DT, observers=[metrics, union])
+    sim.run(20)
+    out = metrics.final()
+    assert out["ticks"] == union.ticks == 20
+    assert out["coverage_percent"] == pytest.approx(100 * union.ever.mean())
+    assert 0 < out["coverage_percent"] < 100
+    assert out["energy_proxy_total"] == pytest.approx(float(world.rotors.impulse.sum()))
+    assert out["energy_proxy_total"] == pytest.approx(4 * world.vehicle.weight * 20 * DT, rel=1e-6)
+    assert len(metrics.timeseries) == 4

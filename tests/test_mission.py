@@ -1,0 +1,68 @@
+"""The mission end to end, checked against geometry and physics, not against itself."""
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from controllers import CascadeController
+from eval.metrics import CoverageMetrics
+from eval.mission import MissionConfig, run_mission
+from planners import make_planner
+from urbansim.city import City
+from urbansim.sensing import CameraParams, DownwardCamera, sample_ground_points
+from urbansim.sim import Simulation
+from urbansim.world import WorldConfig, build_world
+
+
+def fly_rectangular_open_map(n_ticks: int):
+    """Four drones holding the centres of a 2 x 2 split of an empty 40 x 40 m map."""
+    city = City("open", (40.0, 40.0), ())
+    world = build_world(city, WorldConfig(n_agents=4, seed=0))
+    centres = np.array([[10.0, 10.0, 4.0], [30.0, 10.0, 4.0], [10.0, 30.0, 4.0], [30.0, 30.0, 4.0]])
+    world.start_positions[:] = centres  # start on station: every tick then sees the same discs
+    points = sample_ground_points(city, 10000, np.random.default_rng(1))
+    metrics = CoverageMetrics(points, tick=0.1, n_agents=4, log_every=10)
+    sim = Simulation(world, make_planner("rectangular"), CascadeController(), rng=np.random.default_rng(2),
+                     sensor=DownwardCamera(world, points, CameraParams()), observers=[metrics])
+    sim.reset()
+    sim.run(n_ticks)
+    return world, points, metrics.final()
+
+
+def test_rectangular_on_open_map_covers_four_discs():
+    n_ticks = 300
+    world, points, final = fly_rectangular_open_map(n_ticks)
+    camera_height = 4.0 + world.vehicle.camera_offset
+    radius = camera_height * math.tan(math.radians(45.0))
+    expected = 4 * math.pi * radius ** 2 / (40.0 * 40.0)
+    sampling_sigma = math.sqrt(expected * (1 - expected) / len(points))
+    assert abs(final["coverage_percent"] / 100 - expected) < 4 * sampling_sigma + 0.004
+    # static drones see the same points all mission long: time spent = share seen x mission time
+    mission_time = n_ticks * 0.1
+    assert final["time_spent_mean"] == pytest.approx(final["coverage_percent"] / 100 * mission_time, rel=0.02)
+    assert final["revisit_time_mean_paper"] == 0.0
+    assert final["visits_mean"] == pytest.approx(final["coverage_percent"] / 100, rel=0.02)
+    assert final["building_contacts"] == 0 and final["agent_contacts"] == 0
+
+
+def test_same_config_same_metrics_json(tmp_path):
+    config = MissionConfig(city="short-dense", planner="voronoi", agents=4, steps=60, seed=3, points=3000)
+    a = json.loads(run_mission(config, tmp_path / "a").to_json())
+    b = json.loads(run_mission(config, tmp_path / "b").to_json())
+    a.pop("timing"), b.pop("timing")
+    assert json.dumps(a) == json.dumps(b)
+    files_a = (tmp_path / "a" / "metrics.json").read_text()
+    files_b = (tmp_path / "b" / "metrics.json").read_text()
+    strip = lambda text: {k: v for k, v in json.loads(text).items() if k != "timing"}  # noqa: E731
+    assert strip(files_a) == strip(files_b)
+    assert (tmp_path / "a" / "timeseries.csv").read_bytes() == (tmp_path / "b" / "timeseries.csv").read_bytes()
+    c = json.loads(run_mission(replace(config, seed=4)).to_json())
+    assert c["metrics"] != a["metrics"]
+
+
+def test_mission_config_round_trips():
+    config = MissionConfig(planner="lawnmower", agents=7, planner_options=(("overlap", 0.2),))
+    assert MissionConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config

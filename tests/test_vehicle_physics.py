@@ -1,0 +1,103 @@
+"""The vehicle's physics through the rotor bank alone (no controller): hover, free fall,
+motor lag and yaw torque against the parameters in assets/quadrotor.xml."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from urbansim.city import City
+from urbansim.vehicle import GRAVITY
+from urbansim.world import WorldConfig, build_world
+
+OPEN = City("open", (100.0, 100.0), ())
+
+
+def _world(**kw):
+    return build_world(OPEN, WorldConfig(n_agents=1, start_altitude=10.0, **kw))
+
+
+def _fly(world, command, steps):
+    z = np.empty(steps)
+    for k in range(steps):
+        world.rotors.apply(command)
+        mujoco.mj_step(world.model, world.data)
+        z[k] = world.qpos[0, 2]
+    return z
+
+
+def test_thrust_equal_to_weight_holds_altitude():
+    w = _world()
+    z0 = w.qpos[0, 2]
+    command = np.full((1, 4), w.vehicle.weight / 4)
+    z = _fly(w, command, int(2.0 / w.timestep))
+    assert np.abs(z - z0).max() < 0.01
+    assert np.abs(w.qpos[0, 3:7] - (1, 0, 0, 0)).max() < 1e-9
+
+
+def test_zero_thrust_falls_with_g():
+    # drag off: the inertia-box drag at the ~10 m/s reached in 1 s is a large share of the
+    # weight, so with it on the fall would not be a test of gravity and mass alone
+    w = _world(drag=False)
+    w.rotors.reset(0.0)  # thrust already zero: no motor lag tail
+    z0 = w.qpos[0, 2]
+    dt = w.timestep
+    steps = int(round(1.0 / dt))
+    z = _fly(w, np.zeros((1, 4)), steps)
+    t = (np.arange(steps) + 1) * dt
+    drop = z0 - z
+    assert drop[-1] == pytest.approx(0.5 * GRAVITY * t[-1] ** 2, rel=0.01)
+    c2 = np.polyfit(t, z, 2)[0]  # z = z0 - g t^2 / 2 (plus the integrator's O(dt) term in t)
+    assert -2 * c2 == pytest.approx(GRAVITY, rel=0.01)
+
+
+def test_thrust_step_reaches_63_percent_at_motor_time_constant():
+    # drag off so the body acceleration below is thrust and gravity alone (at the 0.5 m/s
+    # reached here drag is already ~0.03 m/s^2)
+    w = _world(drag=False)
+    tau = w.vehicle.motor_time_constant
+    t0 = w.vehicle.hover_rotor_thrust
+    t1 = t0 + 2.0
+    dt = w.timestep
+    command = np.full((1, 4), t1)
+    steps = int(round(5 * tau / dt))
+    frac = np.empty(steps + 1)
+    frac[0] = 0.0
+    accel = np.empty(steps)
+    for k in range(steps):
+        w.rotors.apply(command)
+        mujoco.mj_step(w.model, w.data)
+        frac[k + 1] = (w.rotors.thrust[0, 0] - t0) / (t1 - t0)
+        accel[k] = w.data.qacc[2]
+    times = np.arange(steps + 1) * dt
+    crossing = float(np.interp(1 - math.exp(-1), frac, times))
+    assert crossing == pytest.approx(tau, rel=0.02)
+    # the body feels exactly that thrust: a = (sum of rotor thrusts) / m - g
+    expected = 4 * (t0 + (t1 - t0) * frac[1:]) / w.vehicle.mass - GRAVITY
+    assert np.abs(accel - expected).max() < 1e-6
+
+
+def test_yaw_torque_sign_and_magnitude():
+    w = _world()
+    v = w.vehicle
+    delta = 1.0
+    spin = np.array(v.rotor_spin)
+    # counter-clockwise rotors (spin +1) faster, clockwise slower: same total thrust
+    thrust = v.hover_rotor_thrust + delta * spin
+    w.rotors.reset(0.0)
+    w.rotors.thrust[:] = thrust
+    command = thrust[None, :].copy()
+    steps = 10
+    for _ in range(steps):
+        w.rotors.apply(command)
+        mujoco.mj_step(w.model, w.data)
+    alpha = w.qvel[0, 5] / (steps * w.timestep)
+    tau_z = float(v.allocation_matrix()[3] @ thrust)
+    assert tau_z == pytest.approx(-4 * v.yaw_moment_per_thrust * delta)  # CCW rotors twist the body clockwise
+    assert alpha < 0
+    assert alpha == pytest.approx(tau_z / v.inertia[2], rel=0.01)
+    # and nothing else moves: no roll/pitch torque, no net extra thrust
+    assert np.abs(w.qvel[0, 3:5]).max() < 1e-9

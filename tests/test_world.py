@@ -1,0 +1,111 @@
+"""The assembled world: model contents, saved XML, start poses, ids and views."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+import shapely
+
+from urbansim.city import Building, City
+from urbansim.citygen import preset_city, preset_names
+from urbansim.errors import ConfigError
+from urbansim.world import GROUP_BUILDING, WorldConfig, build_world
+
+
+def box_city() -> City:
+    b = Building(((10.0, 10.0), (20.0, 10.0), (20.0, 18.0), (10.0, 18.0)), 12.0)
+    return City("box", (40.0, 30.0), (b,))
+
+
+def test_model_has_ground_buildings_drones_cameras():
+    city = preset_city("tall-dense", 0)
+    world = build_world(city, WorldConfig(n_agents=7, seed=1))
+    m = world.model
+    assert m.nbody == 1 + 7
+    assert len(world.building_geom_ids) == len(city.buildings)
+    assert (m.geom_group[world.building_geom_ids] == GROUP_BUILDING).all()
+    # each box geom is the building it was built from
+    for gid, b in zip(world.building_geom_ids, city.buildings):
+        x0, y0, x1, y1 = b.bounds
+        assert np.allclose(m.geom_size[gid], [(x1 - x0) / 2, (y1 - y0) / 2, b.height / 2])
+        assert np.allclose(m.geom_pos[gid], [(x0 + x1) / 2, (y0 + y1) / 2, b.height / 2])
+    cams = [m.camera(i).name for i in range(m.ncam)]
+    assert "top" in cams and all(f"drone{i}/chase" in cams for i in range(7))
+    assert m.nlight >= 1
+    assert np.isclose(m.opt.timestep, 0.004)
+    assert math.isclose(float(np.sum(m.body_mass)), 7 * world.vehicle.mass)
+
+
+def test_top_camera_frames_the_whole_map():
+    city = preset_city("mixed", 0)
+    world = build_world(city, WorldConfig(n_agents=2))
+    cam = world.model.camera("top")
+    half_v = math.radians(cam.fovy[0]) / 2
+    height = cam.pos[2]
+    assert height * math.tan(half_v) >= city.extent[1] / 2
+    assert height * math.tan(half_v) * 16 / 9 >= city.extent[0] / 2
+
+
+def test_views_alias_mjdata():
+    world = build_world(box_city(), WorldConfig(n_agents=3))
+    world.positions[1] = (5.0, 6.0, 7.0)
+    assert np.allclose(world.data.qpos[7:10], (5.0, 6.0, 7.0))
+    mujoco.mj_forward(world.model, world.data)
+    assert np.allclose(world.data.xpos[world.drone_body_ids[1]], (5.0, 6.0, 7.0))
+    world.xfrc[2, 2] = 3.0
+    assert world.data.xfrc_applied[world.drone_body_ids[2], 2] == 3.0
+
+
+def test_saved_xml_loads_alone_and_equals_built_model(tmp_path):
+    city = preset_city("short-dense", 3)
+    world = build_world(city, WorldConfig(n_agents=5, seed=2))
+    path = tmp_path / "world.xml"
+    world.save_xml(path)
+    loaded = mujoco.MjModel.from_xml_path(str(path))
+    m = world.model
+    assert (loaded.nbody, loaded.ngeom, loaded.njnt, loaded.ncam) == (m.nbody, m.ngeom, m.njnt, m.ncam)
+    assert np.allclose(loaded.body_mass, m.body_mass)
+    assert np.allclose(loaded.body_inertia, m.body_inertia)
+    assert np.allclose(loaded.geom_size, m.geom_size)
+    data = mujoco.MjData(loaded)
+    mujoco.mj_forward(loaded, data)
+    assert np.allclose(data.qpos, world.data.qpos)
+
+
+@pytest.mark.parametrize("preset", preset_names())
+def test_start_poses_clear_of_buildings_and_each_other(preset):
+    for seed in range(12):
+        city = preset_city(preset, seed)
+        world = build_world(city, WorldConfig(n_agents=25, seed=seed))
+        p = world.start_positions
+        half_diag = math.hypot(*world.vehicle.half_size[:2])
+        bodies = shapely.points(p[:, 0], p[:, 1])
+        assert (shapely.distance(bodies, city.footprints) > half_diag).all()
+        d = np.linalg.norm(p[:, None, :2] - p[None, :, :2], axis=-1) + np.eye(len(p)) * 1e9
+        assert d.min() > 2 * half_diag
+        # MuJoCo agrees: nothing touches at the start
+        assert world.data.ncon == 0
+        mujoco.mj_step(world.model, world.data)
+        assert world.data.ncon == 0
+
+
+def test_start_poses_depend_on_seed_only():
+    city = preset_city("tall-dense", 0)
+    a = build_world(city, WorldConfig(n_agents=10, seed=5)).start_positions
+    b = build_world(city, WorldConfig(n_agents=10, seed=5)).start_positions
+    c = build_world(city, WorldConfig(n_agents=10, seed=6)).start_positions
+    assert np.array_equal(a, b) and not np.allclose(a, c)
+
+
+@pytest.mark.parametrize("n", [0, -3])
+def test_bad_drone_count(n):
+    with pytest.raises(ConfigError) as err:
+        build_world(box_city(), WorldConfig(n_agents=n))
+    assert err.value.field == "agents"
+
+
+def test_more_drones_than_free_space_places():
+    with pytest.raises(ConfigError) as err:
+        build_world(box_city(), WorldConfig(n_agents=400))
+    assert err.value.field == "agents" and "fit" in str(err.value)
