@@ -11,12 +11,20 @@ cascade for 25 drones costs a few microseconds, most of it the call itself. The 
 is written plainly, one drone at a time, in `controllers.reference`, and a test holds the
 two to 1e-9.
 
+Targets: each `set_targets` call is a sample of a reference trajectory (position,
+velocity, acceleration at the moment of the call). Until the next call the controller
+follows p + v t + a t^2 / 2 for up to `target_horizon` s, then holds where that leads; a
+target without velocity is simply a point to go to and hold. So a planner ticking at 10 Hz
+can hand over a moving reference without a 10 Hz sawtooth in the position error.
+
 Loops and rates (`CascadeController.schedule()` reports them for the bound world):
-- outer, every `outer_hz` (default 50 Hz): position P shaped into a velocity setpoint
-  (v = min(Kp |e|, sqrt(2 a |e|), u_max) toward the target, plus the reference velocity),
-  velocity PID plus the reference acceleration, then the thrust vector with vertical
-  priority and the tilt limit, then the attitude setpoint (body z along the thrust, yaw
-  from the target) and the collective thrust.
+- outer, every `outer_hz` (default 50 Hz): position P shaped into a correction velocity
+  toward the target, v = min(Kp |e|, v_brake(|e|), u_max), where v_brake is the highest
+  speed from which braking at `*_acc`, reached at `*_jerk`, still stops on the target;
+  that correction is followed jerk-limited and its acceleration fed forward (a PX4-like
+  trajectory shaping); plus the reference velocity and acceleration; velocity PID; then
+  the thrust vector with vertical priority and the tilt limit, then the attitude setpoint
+  (body z along the thrust, yaw from the target) and the collective thrust.
 - inner, every `inner_hz` (default 250 Hz, every physics step): quaternion attitude error
   with reduced (roll/pitch first) attitude and yaw weight as in PX4, P to a rate setpoint;
   body-rate PID times the inertia plus the gyroscopic term omega x J omega; mixer.
@@ -74,7 +82,8 @@ THRUST_SP = 31  # 1  collective thrust setpoint, N
 SAT = 32        # 3  last mixer saturation per torque axis: +1 / -1 the sign cut, 0 none
 CORR = 35       # 3  shaped correction velocity of the position loop, m/s
 CORR_ACC = 38   # 3  its acceleration (fed forward), m/s^2
-S_SIZE = 41
+T_AGE = 41      # 1  time since set_targets at the coming outer update, s
+S_SIZE = 42
 
 # -- parameter vector layout -----------------------------------------------------------------
 P_XY_P = 0
@@ -116,7 +125,8 @@ P_DIV_IN = 49
 P_AINV = 50        # 16, inverse allocation row-major: rotor thrusts from [T, tx, ty, tz]
 P_XY_JERK = 66
 P_Z_JERK = 67
-P_SIZE = 68
+P_HORIZON = 68     # s, longest a target is propagated along its velocity and acceleration
+P_SIZE = 69
 
 
 def pack_params(gains: ControllerGains, vehicle: VehicleParams, timestep: float) -> np.ndarray:
@@ -126,6 +136,7 @@ def pack_params(gains: ControllerGains, vehicle: VehicleParams, timestep: float)
     p = np.zeros(P_SIZE)
     p[P_XY_P], p[P_Z_P], p[P_XY_ACC], p[P_Z_ACC] = g.xy_p, g.z_p, g.xy_acc, g.z_acc
     p[P_XY_JERK], p[P_Z_JERK] = g.xy_jerk, g.z_jerk
+    p[P_HORIZON] = g.target_horizon
     p[P_XY_VEL_P], p[P_XY_VEL_I], p[P_XY_VEL_D] = g.xy_vel_p, g.xy_vel_i, g.xy_vel_d
     p[P_Z_VEL_P], p[P_Z_VEL_I], p[P_Z_VEL_D] = g.z_vel_p, g.z_vel_i, g.z_vel_d
     p[P_ATT_P:P_ATT_P + 3] = g.roll_p, g.pitch_p, g.yaw_p
@@ -181,6 +192,8 @@ def _braking_speed(d, acc, jerk):  # pragma: no cover - jitted
 def _outer(i, qpos, qvel, P, S):  # pragma: no cover - jitted
     """Position, velocity and attitude-setpoint loops for drone i."""
     mode = S[i, MODE]
+    age = S[i, T_AGE]
+    S[i, T_AGE] = age + P[P_DT_OUT]
     if mode == MODE_OFF:
         return
     px, py, pz = qpos[i, 0], qpos[i, 1], qpos[i, 2]
@@ -189,9 +202,18 @@ def _outer(i, qpos, qvel, P, S):  # pragma: no cover - jitted
     fax = fay = faz = 0.0
     descent = P[P_DESCENT]
     if mode == MODE_TRACK:
-        rx, ry, rz = S[i, T_POS], S[i, T_POS + 1], S[i, T_POS + 2]
-        fvx, fvy, fvz = S[i, T_VEL], S[i, T_VEL + 1], S[i, T_VEL + 2]
-        fax, fay, faz = S[i, T_ACC], S[i, T_ACC + 1], S[i, T_ACC + 2]
+        # the target is a sample of a trajectory: follow it on, p + v t + a t^2 / 2, for
+        # up to target_horizon s, then hold where that leads
+        tau = min(age, P[P_HORIZON])
+        h2 = 0.5 * tau * tau
+        rx = S[i, T_POS] + S[i, T_VEL] * tau + S[i, T_ACC] * h2
+        ry = S[i, T_POS + 1] + S[i, T_VEL + 1] * tau + S[i, T_ACC + 1] * h2
+        rz = S[i, T_POS + 2] + S[i, T_VEL + 2] * tau + S[i, T_ACC + 2] * h2
+        if age <= P[P_HORIZON]:
+            fvx = S[i, T_VEL] + S[i, T_ACC] * tau
+            fvy = S[i, T_VEL + 1] + S[i, T_ACC + 1] * tau
+            fvz = S[i, T_VEL + 2] + S[i, T_ACC + 2] * tau
+            fax, fay, faz = S[i, T_ACC], S[i, T_ACC + 1], S[i, T_ACC + 2]
         yaw_sp = S[i, T_YAW]
     elif mode == MODE_HOVER:
         rx, ry, rz = S[i, H_POS], S[i, H_POS + 1], S[i, H_POS + 2]
@@ -570,6 +592,7 @@ class CascadeController:
         s[:, T_POS:T_POS + 3] = pos
         s[:, T_VEL:T_VEL + 3] = vel
         s[:, T_ACC:T_ACC + 3] = acc
+        s[:, T_AGE] = 0.0
         if yaw is not None:
             good = ~bad
             s[good, T_YAW] = yaw[good]

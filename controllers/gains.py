@@ -57,6 +57,9 @@ class ControllerGains:
                         doc="horizontal jerk limit of the shaped approach (MPC_JERK_MAX)")
     z_jerk: float = _g("position", 40.0, "m/s^3", 0.0, 1000.0, low_open=True,
                        doc="vertical jerk limit of the shaped approach")
+    target_horizon: float = _g("position", 0.5, "s", 0.0, 10.0,
+                               doc="a target is followed on along its velocity and acceleration "
+                                   "for this long after set_targets, then held")
     # -- velocity: PID with reference velocity and acceleration feed-forward ----------------
     xy_vel_p: float = _g("velocity", 3.0, "1/s", 0.0, low_open=True, doc="MPC_XY_VEL_P_ACC")
     xy_vel_i: float = _g("velocity", 0.2, "1/s^2", 0.0, doc="MPC_XY_VEL_I_ACC")

@@ -84,6 +84,7 @@ class DroneLoops:
     sat: np.ndarray
     corr: np.ndarray
     corr_acc: np.ndarray
+    target_age: float
     command: np.ndarray
 
     @classmethod
@@ -94,7 +95,7 @@ class DroneLoops:
                    r[c.VEL_INT:c.VEL_INT + 3].copy(), r[c.VEL_PREV:c.VEL_PREV + 3].copy(),
                    r[c.RATE_INT:c.RATE_INT + 3].copy(), r[c.RATE_PREV:c.RATE_PREV + 3].copy(),
                    r[c.Q_SP:c.Q_SP + 4].copy(), float(r[c.THRUST_SP]), r[c.SAT:c.SAT + 3].copy(),
-                   r[c.CORR:c.CORR + 3].copy(), r[c.CORR_ACC:c.CORR_ACC + 3].copy(),
+                   r[c.CORR:c.CORR + 3].copy(), r[c.CORR_ACC:c.CORR_ACC + 3].copy(), float(r[c.T_AGE]),
                    np.array(command, dtype=float))
 
     def to_row(self) -> np.ndarray:
@@ -115,6 +116,7 @@ class DroneLoops:
         r[c.SAT:c.SAT + 3] = self.sat
         r[c.CORR:c.CORR + 3] = self.corr
         r[c.CORR_ACC:c.CORR_ACC + 3] = self.corr_acc
+        r[c.T_AGE] = self.target_age
         return r
 
 
@@ -171,13 +173,19 @@ class ReferenceController:
     # -- outer: position, velocity, thrust vector, attitude setpoint --------------------------
     def outer(self, d: DroneLoops, qpos: np.ndarray, qvel: np.ndarray) -> None:
         g = self.g
+        age = d.target_age
+        d.target_age = age + self.dt_out
         if d.mode == c.MODE_OFF:
             return
         p, v = qpos[:3], qvel[:3]
         v_ff, a_ff = np.zeros(3), np.zeros(3)
         descent = g.descent_rate
         if d.mode == c.MODE_TRACK:
-            ref, v_ff, a_ff, yaw_sp = d.target_pos.copy(), d.target_vel.copy(), d.target_acc.copy(), d.target_yaw
+            tau = min(age, g.target_horizon)
+            ref = d.target_pos + d.target_vel * tau + d.target_acc * (0.5 * tau * tau)
+            if age <= g.target_horizon:
+                v_ff, a_ff = d.target_vel + d.target_acc * tau, d.target_acc.copy()
+            yaw_sp = d.target_yaw
         elif d.mode == c.MODE_HOVER:
             ref, yaw_sp = d.hold_pos.copy(), d.hold_yaw
         else:

@@ -3,8 +3,8 @@
 Every manoeuvre flies one drone, headless, in an empty 100 m x 100 m city with motor lag,
 rotor thrust limits, drag and ground contact on, driven exactly like `urbansim.sim`
 drives a mission (`rotors.apply(controller.step(k, qpos, qvel)); mj_step`), except that
-trajectory references are sampled at the controller's outer rate instead of the planner
-tick:
+trajectories are handed over as a planner would, once per 0.1 s tick, as position,
+velocity and acceleration samples:
 
     hover          10 s hold at 20 m
     lateral_step   5 m step in x at 20 m, 8 s
@@ -35,7 +35,9 @@ import numpy as np
 
 from controllers.cascade import CascadeController
 from controllers.gains import ControllerGains
+from urbansim import defaults
 from urbansim.protocols import Targets
+from urbansim.sim import steps_per_tick
 
 MANOEUVRES = ("hover", "lateral_step", "climb", "yaw_step", "circle", "figure_eight", "tilt_recovery")
 ALTITUDE = 20.0          # m, start altitude of every manoeuvre but tilt_recovery
@@ -150,30 +152,26 @@ def tuning_world():
                        WorldConfig(n_agents=1, seed=0, start_altitude=ALTITUDE), keep_spec=False)
 
 
-def _reference(name: str, start: np.ndarray, yaw0: float) -> Callable[[float], Targets] | None:
-    """A function of time giving the manoeuvre's targets, or None for a fixed target."""
+def _reference(name: str, start: np.ndarray) -> Callable[[np.ndarray], tuple[np.ndarray, ...]] | None:
+    """(position, velocity, acceleration) (m, 3) of the manoeuvre's trajectory at times (m,),
+    or None for a fixed target."""
     if name == "circle":
         w = SPEED / RADIUS
         centre = start - (RADIUS, 0.0, 0.0)
 
-        def circle(t: float) -> Targets:
-            c, s = math.cos(w * t), math.sin(w * t)
-            return Targets(position=(centre + (RADIUS * c, RADIUS * s, 0.0))[None],
-                           velocity=np.array([[-RADIUS * w * s, RADIUS * w * c, 0.0]]),
-                           acceleration=np.array([[-RADIUS * w * w * c, -RADIUS * w * w * s, 0.0]]),
-                           yaw=np.array([yaw0]))
+        def circle(t: np.ndarray) -> tuple[np.ndarray, ...]:
+            c, s, z = np.cos(w * t), np.sin(w * t), np.zeros_like(t)
+            return (centre + RADIUS * np.column_stack([c, s, z]), RADIUS * w * np.column_stack([-s, c, z]),
+                    -RADIUS * w * w * np.column_stack([c, s, z]))
         return circle
     if name == "figure_eight":
         a = EIGHT_A
         w = SPEED / (a * math.sqrt(2.0))
 
-        def eight(t: float) -> Targets:
-            s1, c1 = math.sin(w * t), math.cos(w * t)
-            s2, c2 = math.sin(2 * w * t), math.cos(2 * w * t)
-            return Targets(position=(start + (a * s1, 0.5 * a * s2, 0.0))[None],
-                           velocity=np.array([[a * w * c1, a * w * c2, 0.0]]),
-                           acceleration=np.array([[-a * w * w * s1, -2 * a * w * w * s2, 0.0]]),
-                           yaw=np.array([yaw0]))
+        def eight(t: np.ndarray) -> tuple[np.ndarray, ...]:
+            s1, c1, s2, c2, z = np.sin(w * t), np.cos(w * t), np.sin(2 * w * t), np.cos(2 * w * t), np.zeros_like(t)
+            return (start + a * np.column_stack([s1, 0.5 * s2, z]), a * w * np.column_stack([c1, c2, z]),
+                    -a * w * w * np.column_stack([s1, 2 * s2, z]))
         return eight
     return None
 
@@ -207,33 +205,35 @@ def fly(name: str, gains: ControllerGains) -> Trace:
     yaw0 = 0.0
     controller = CascadeController(gains)
     controller.reset(world)
-    div_out = gains.divisors(world.timestep)[0]
     dt = world.timestep
+    tick = steps_per_tick(defaults.TICK, dt)
     steps = int(round(DURATIONS[name] / dt))
-    ref_fn = _reference(name, start, yaw0)
+    traj = _reference(name, start)
     pos = np.empty((steps, 3))
     quat = np.empty((steps, 4))
     vel = np.empty((steps, 3))
     cmd = np.empty((steps, 4))
-    ref = np.empty((steps, 3))
-    ref_yaw = np.empty(steps)
     target, target_yaw = _fixed_target(name, start, yaw0)
-    if ref_fn is None:
+    ref_yaw = np.full(steps, target_yaw)
+    if traj is None:
+        ref = np.broadcast_to(target, (steps, 3))
         controller.set_targets(Targets(position=target[None], yaw=np.array([target_yaw])))
-        ref[:] = target
-        ref_yaw[:] = target_yaw
+    else:
+        # sampled at the planner tick, as in a mission; recorded after every physics step
+        ref = traj((np.arange(steps) + 1) * dt)[0]
+        ticks = np.arange(0, steps, tick) * dt
+        tick_p, tick_v, tick_a = traj(ticks)
     qpos, qvel = world.qpos, world.qvel
     apply = world.rotors.apply
     step = controller.step
     mj_step = mujoco.mj_step
     ground = world.ground_geom_id
     contact = False
-    current = target
     for k in range(steps):
-        if ref_fn is not None and k % div_out == 0:
-            tg = ref_fn(k * dt)
-            controller.set_targets(tg)
-            current = tg.position[0]
+        if traj is not None and k % tick == 0:
+            j = k // tick
+            controller.set_targets(Targets(position=tick_p[j:j + 1], velocity=tick_v[j:j + 1],
+                                           acceleration=tick_a[j:j + 1], yaw=np.array([yaw0])))
         c = step(k, qpos, qvel)
         cmd[k] = c[0]
         apply(c)
@@ -243,10 +243,6 @@ def fly(name: str, gains: ControllerGains) -> Trace:
         pos[k] = qpos[0, :3]
         quat[k] = qpos[0, 3:7]
         vel[k] = qvel[0, :3]
-        if ref_fn is not None:
-            ref[k] = current
-    if ref_fn is not None:  # the reference the controller saw, held between outer updates
-        ref_yaw[:] = yaw0
     w, x, y, z = quat.T
     yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
     tilt = np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0)))

@@ -132,7 +132,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         if progress is not None:
             progress.close()  # type: ignore[attr-defined]
     print(summary_table(result))
-    print(f"wrote {out / 'metrics.json'} and {out / 'timeseries.csv'}")
+    print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'} and {out / 'mission.png'}")
     return 0
 
 

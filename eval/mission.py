@@ -31,6 +31,8 @@ from urbansim.world import World, WorldConfig, build_world
 
 METRICS_FILE = "metrics.json"
 TIMESERIES_FILE = "timeseries.csv"
+FIGURE_FILE = "mission.png"
+MAX_TRAJECTORY_SAMPLES = 2000  # per drone, so the figure's memory stays bounded
 
 
 @dataclass(frozen=True)
@@ -179,7 +181,8 @@ def build_mission(config: MissionConfig, observers: Sequence[Any] = (), profile:
     points_seed, planner_seed = seeds.spawn(2)
     points = sample_ground_points(city, config.points, np.random.default_rng(points_seed))
     camera = DownwardCamera(world, points, CameraParams())
-    metrics = CoverageMetrics(points, tick=config.tick, n_agents=config.agents, log_every=config.log_every)
+    metrics = CoverageMetrics(points, tick=config.tick, n_agents=config.agents, log_every=config.log_every,
+                              start_positions=world.start_positions)
     controller = CascadeController(guard=TargetGuard(city))
     simulation = Simulation(world, planner, controller, rng=np.random.default_rng(planner_seed),
                             sensor=camera, tick=config.tick, observers=[metrics, *observers],
@@ -192,9 +195,14 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
                 observers: Sequence[Any] = (), profile: bool = False) -> MissionResult:
     """Fly `config` to the end; write metrics.json and timeseries.csv into `out_dir` if given.
 
-    `progress(ticks_done, wall_seconds)` is called after every tick.
+    `progress(ticks_done, wall_seconds)` is called after every tick. With `out_dir`, the
+    mission figure (map, paths, coverage over time) is written beside the metrics.
     """
-    mission = build_mission(config, observers, profile=profile)
+    from eval.plots import TrajectoryRecorder
+
+    recorder = TrajectoryRecorder(every=max(1, config.steps // MAX_TRAJECTORY_SAMPLES))
+    extra = [*observers, recorder] if out_dir is not None else list(observers)
+    mission = build_mission(config, extra, profile=profile)
     out = prepare_out_dir(out_dir) if out_dir is not None else None
     sim = mission.simulation
     sim.reset()
@@ -210,6 +218,13 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
                            wall_time=wall,
                            stage_times=None if sim.times is None else sim.times.as_dict())
     if out is not None:
+        from eval.plots import plot_mission
+
+        c = config
+        plot_mission(out / FIGURE_FILE, mission.world.city, mission.metrics.points,
+                     mission.metrics.per_point()["visits"], recorder.trajectories(), result.timeseries,
+                     title=f"{c.planner}, {c.agents} drones, {c.city} (map seed {c.city_seed}), "
+                           f"{c.steps * c.tick:.0f} s: {metrics['coverage_percent']:.1f}% covered")
         write_result(result, out)
     return result
 

@@ -38,8 +38,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                    help="search the gains first (about 0.2 s of wall time per evaluation), write them to --save, "
                         "then fly the manoeuvres with them; default: off")
     p.add_argument("--gains", default=str(GAINS_TOML), metavar="PATH",
-                   help="gains TOML to fly (with --optimize: the search's start point); "
-                        f"default: {GAINS_TOML}")
+                   help="gains TOML to fly (with --optimize: the search's start point), or 'defaults' for "
+                        f"the built-in defaults of controllers/gains.py; default: {GAINS_TOML}")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
                    help=f"directory for the plots (one PNG per manoeuvre), created if missing; default: {DEFAULT_OUT}")
     p.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS, metavar="N",
@@ -82,12 +82,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from controllers.gains import load_gains, save_gains
+    from controllers.gains import ControllerGains, load_gains, save_gains
     from controllers.tuning import evaluate, optimize, plot
 
     # all input checks first: nothing is written before they pass
     names = _manoeuvres(args.manoeuvres)
-    gains = load_gains(args.gains)
+    gains = ControllerGains().validate() if args.gains == "defaults" else load_gains(args.gains)
     out = Path(args.out)
     _check_dir(out, "--out")
     save = Path(args.save) if args.save else out / "gains.toml"
@@ -103,8 +103,7 @@ def _run(args: argparse.Namespace) -> int:
         print(f"searching gains from {args.gains}: at most {args.iterations} evaluations", flush=True)
         result = optimize(gains, args.iterations, progress=lambda line: print(line, flush=True))
         wall = time.perf_counter() - t0
-        command = ("urbansim tune --optimize "
-                   f"--iterations {args.iterations} --gains {args.gains} --save {save}")
+        command = f"urbansim tune --optimize --iterations {args.iterations} --gains {args.gains} --save {save}"
         header = (f"Cascade controller gains (controllers/cascade.py), SI units; see controllers/gains.py.\n"
                   f"Produced by: {command}\n"
                   f"Search: bounded Nelder-Mead on controllers.tuning.cost, {result.evaluations} evaluations, "

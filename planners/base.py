@@ -260,19 +260,31 @@ class LayeredPlanner:
         return targets
 
 
-def standard_layers(config: PlannerConfig, obstacle_layer: Layer | None) -> list[Layer]:
-    """map bounds -> separation (if on) -> obstacle layer (if any) -> map bounds."""
+def standard_layers(config: PlannerConfig, obstacle_layer: Layer | None, separation_first: bool = False) -> list[Layer]:
+    """The layers after a core method.
+
+    flyOverBuildings planners: map bounds -> flyOverBuildings -> separation -> map bounds
+    (separation sees the final motion, and drops a push into a keep-out the drone is too
+    low for). avoiding-ergodic (`separation_first`): map bounds -> separation -> map bounds
+    -> avoidance guard, the guard having the last word near buildings.
+    """
     from planners.separation import Separation
 
     layers: list[Layer] = [MapBounds()]
     separation = None
     if config.separation:
-        separation = Separation(config.separation_radius)
-        layers += [separation, MapBounds()]
-    if obstacle_layer is not None:
-        if hasattr(obstacle_layer, "separation"):
-            obstacle_layer.separation = separation  # its vertical ceilings
-        layers.append(obstacle_layer)
+        keep_out = None if separation_first else obstacle_layer
+        separation = Separation(config.separation_radius, keep_out=keep_out)
+    if separation_first:
+        if separation is not None:
+            layers += [separation, MapBounds()]
+        if obstacle_layer is not None:
+            layers.append(obstacle_layer)
+    else:
+        if obstacle_layer is not None:
+            layers.append(obstacle_layer)
+        if separation is not None:
+            layers += [separation, MapBounds()]
     return layers
 
 

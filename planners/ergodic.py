@@ -436,7 +436,7 @@ def _build(name: str, density: str):
 
 def _build_avoiding(config: AvoidingErgodicConfig) -> LayeredPlanner:
     core = ErgodicCore(config, "free", avoid=True)
-    return LayeredPlanner("avoiding-ergodic", config, core, standard_layers(config, AvoidanceGuard(config)))
+    return LayeredPlanner("avoiding-ergodic", config, core, standard_layers(config, AvoidanceGuard(config), separation_first=True))
 
 
 PLANNERS.register("ergodic", PlannerEntry(ErgodicConfig, _build("ergodic", "vacant"),

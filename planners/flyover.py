@@ -6,35 +6,39 @@ to the sensing altitude h~. Buildings no taller than h~ - clearance are passed a
 never detoured. Here it comes in two forms that share one rule:
 
     required altitude z_req(x, y) = max(h~, roof + clearance of every building taller than
-    h~ - clearance whose footprint is within `margin` (1 m, >= the body's 0.71 m
+    h~ - clearance whose footprint is within `flyover_margin` (1 m, >= the body's 0.71 m
     half-diagonal) of (x, y)),
 
-kept on a 0.2 m grid (`AltitudeRaster`, conservative per cell).
+kept on a 0.2 m grid (`AltitudeRaster`, conservative per cell). The band around a
+footprint where z_req is raised is the *keep-out* (for a drone below the roof).
 
 * `repair_path` (offline, for a path known in advance: the lawnmower cycle) turns a
   planar closed path into a 3D one: along the path the altitude is z_req maximised over
-  a window that starts `stop_distance(u) + climb_lead` ahead and ends 0.5 m behind, so
-  every climb is finished before the drone comes within stopping distance of the
+  a window from 0.5 m behind to the stop distance at the schedule speed + 0.5 m ahead,
+  so every climb is finished before the drone comes within stopping distance of a
   keep-out and every descent starts only after it has left it; low gaps shorter than
-  `gap_fill` between two raised stretches stay raised. Climbs and descents are vertical
-  segments, flown at below the controller's climb / descent limits.
+  `gap_fill` (3 m) between two raised stretches stay raised. Climbs and descents are
+  vertical segments, timed below the controller's climb and descent limits.
 
-* `FlyOver` (online, the layer every planner but avoiding-ergodic ends with) works on
-  the target the core method asked for, each tick, for the whole team in one kernel:
-  1. the target is placed at most `climb_lead` (4 m) ahead of the drone (a carrot), so
-     every target above a tall footprint can be given its own altitude;
-  2. z_req is sampled along the segment drone -> target and along the drone's velocity
-     for its stop distance v^2 / (2 a_brake) + v * 0.2 s + 0.6 m; the target altitude
-     becomes the largest of the core's altitude and these samples, so the climb starts
-     while the drone is still approaching;
-  3. if any sample that the drone could reach before it can stop needs more than the
-     drone's current altitude + `tolerance` (0.5 m), the drone *holds*: its horizontal
-     target is latched where it was when the hold began, the feed-forward is zeroed, and
-     it climbs in place; the hold ends as soon as nothing ahead is too high;
-  4. a drone whose target altitude or own altitude is out of the sensing band
-     (h~ +- 0.5 m) is marked not observing.
-  Descent is automatic: once neither the drone's own position nor anything ahead needs
-  the extra height, the target altitude falls back to the core's.
+* `FlyOver` (online; the obstacle layer of every planner but avoiding-ergodic) edits the
+  core method's targets each tick, for the whole team in one kernel, as a small state
+  machine per drone. Stop distance: v^2 / (2 brake_accel) + 0.2 s x v + 0.6 m.
+  - free: the target is placed at most `climb_lead` (2 m) ahead (a carrot), and its
+    altitude is at least z_req under the drone and under the target, so a target above a
+    tall footprint is always at roof + clearance or higher. z_req is sampled along the
+    segment to the target and along the velocity for the stop distance; if anything the
+    drone could reach before it can stop needs more than its altitude + `TOLERANCE`
+    (0.5 m), the drone goes to hold.
+  - hold (climb): the horizontal target is latched where the drone was, feed-forward
+    zeroed, and the drone climbs in place to the highest z_req ahead; then crosses.
+  - cross: the drone flies on at that altitude along the latched direction (the path's
+    direction when the hold began; a planner that seeks a fixed goal ends the crossing
+    when the goal is reached or behind) until neither its own cell nor anything within
+    its stop distance ahead is raised, holding again if a taller building comes up.
+  - descend: it then descends in place to the core's altitude, and is free again.
+  A drone whose target altitude or own altitude is out of the sensing band (h~ +- 0.5 m)
+  is marked not observing. Committing to the climb and the crossing keeps a planner
+  whose direction wanders (ergodic) from dithering between climbing and descending.
 """
 
 from __future__ import annotations
@@ -50,13 +54,32 @@ from urbansim.city import City
 from urbansim.protocols import Targets
 
 TOLERANCE = 0.5     # m, a drone may enter a raised cell this far below its required altitude
-SAMPLES = 17        # samples per probe (0.25 m apart on a 4 m probe)
+SAMPLES = 17        # samples per probe (at most 0.2 m apart on a 3 m probe)
 RASTER_RES = 0.2    # m
 
 
+FREE, HOLD, CROSS, DESCEND = 0, 1, 2, 3
+MAX_CROSS = 40.0    # m, longest committed crossing before the drone is free again
+
+
 @numba.njit(cache=True)
-def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake, latency, margin,
-             nsamp, ceiling, hold_active, hold_xy):  # pragma: no cover - jitted
+def _probe(z, res, px, py, ux, uy, length, nsamp, pz, tol, reach):  # pragma: no cover - jitted
+    """Max z_req along a ray, and whether a sample within `reach` needs more than pz + tol."""
+    zmax = -np.inf
+    block = False
+    for k in range(nsamp):
+        s = length * k / (nsamp - 1)
+        zr = raster_lookup(z, res, px + ux * s, py + uy * s)
+        if zr > zmax:
+            zmax = zr
+        if zr - tol > pz and s <= reach:
+            block = True
+    return zmax, block
+
+
+@numba.njit(cache=True)
+def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake, latency, margin, nsamp,
+             max_cross, dt, mode, latch_xy, latch_dir, z_commit, travelled):  # pragma: no cover - jitted
     n = pos.shape[0]
     for i in range(n):
         px = pos[i, 0]
@@ -66,57 +89,120 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
         vy = vel[i, 1]
         sp = math.sqrt(vx * vx + vy * vy)
         lstop = sp * sp / (2.0 * brake) + sp * latency + margin
-        dx = tpos[i, 0] - px
-        dy = tpos[i, 1] - py
+        wx = 0.0
+        wy = 0.0
+        if sp > 1e-6:
+            wx = vx / sp
+            wy = vy / sp
+        gx = tpos[i, 0]
+        gy = tpos[i, 1]
+        core_z = tpos[i, 2]
+        dx = gx - px
+        dy = gy - py
         dist = math.sqrt(dx * dx + dy * dy)
         ux = 0.0
         uy = 0.0
         if dist > 1e-9:
             ux = dx / dist
             uy = dy / dist
-        if dist > lead:
-            dist = lead
-        tx = px + ux * dist
-        ty = py + uy * dist
-        core_z = tpos[i, 2]
-        zneed = max(core_z, raster_lookup(z, res, px, py))
-        block = False
-        for k in range(nsamp):
-            s = dist * k / (nsamp - 1)
-            zr = raster_lookup(z, res, px + ux * s, py + uy * s)
-            if zr > zneed:
-                zneed = zr
-            if zr - tol > pz and s <= lstop:
-                block = True
-        if sp > 1e-6:
-            wx = vx / sp
-            wy = vy / sp
-            for k in range(nsamp):
-                s = lstop * k / (nsamp - 1)
-                zr = raster_lookup(z, res, px + wx * s, py + wy * s)
-                if zr > zneed:
-                    zneed = zr
-                if zr - tol > pz:
-                    block = True
-        if block:
-            if not hold_active[i]:
-                hold_active[i] = True
-                hold_xy[i, 0] = px
-                hold_xy[i, 1] = py
-            tpos[i, 0] = hold_xy[i, 0]
-            tpos[i, 1] = hold_xy[i, 1]
+        seeking = abs(tvel[i, 0]) + abs(tvel[i, 1]) < 1e-6   # a fixed goal, not a trajectory
+        zhere = raster_lookup(z, res, px, py)
+        out_x = px
+        out_y = py
+        out_z = max(core_z, zhere)
+        stop_ff = True
+        for _ in range(4):
+            m = mode[i]
+            if m == FREE:
+                step = min(dist, lead)
+                tx = px + ux * step
+                ty = py + uy * step
+                za, ba = _probe(z, res, px, py, ux, uy, step, nsamp, pz, tol, lstop)
+                zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
+                if ba or bb:
+                    mode[i] = HOLD
+                    latch_xy[i, 0] = px
+                    latch_xy[i, 1] = py
+                    if dist > 1e-6:
+                        latch_dir[i, 0] = ux
+                        latch_dir[i, 1] = uy
+                    else:
+                        latch_dir[i, 0] = wx
+                        latch_dir[i, 1] = wy
+                    z_commit[i] = max(za, zb, zhere)
+                    continue
+                out_x = tx
+                out_y = ty
+                out_z = max(core_z, zhere, raster_lookup(z, res, tx, ty))
+                stop_ff = False
+                break
+            if m == HOLD:
+                z_commit[i] = max(z_commit[i], zhere)
+                if pz >= z_commit[i] - tol:
+                    mode[i] = CROSS
+                    travelled[i] = 0.0
+                    continue
+                out_x = latch_xy[i, 0]
+                out_y = latch_xy[i, 1]
+                out_z = max(z_commit[i], core_z)
+                break
+            if m == CROSS:
+                ex = latch_dir[i, 0]
+                ey = latch_dir[i, 1]
+                done = (ex == 0.0 and ey == 0.0) or travelled[i] > max_cross
+                if seeking and (dx * ex + dy * ey) <= 0.3:
+                    done = True   # the goal is reached or behind
+                if done:
+                    mode[i] = FREE
+                    continue
+                zc, bc = _probe(z, res, px, py, ex, ey, max(lead, lstop), nsamp, pz, tol, lstop)
+                zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
+                if bc or bb:
+                    mode[i] = HOLD
+                    latch_xy[i, 0] = px
+                    latch_xy[i, 1] = py
+                    z_commit[i] = max(z_commit[i], zc, zb)
+                    continue
+                # raised within the stop distance ahead or under the drone: keep crossing
+                zs, _ = _probe(z, res, px, py, ex, ey, lstop, nsamp, pz, tol, 0.0)
+                if zhere <= core_z and zs <= core_z and zb <= core_z:
+                    mode[i] = DESCEND
+                    latch_xy[i, 0] = px
+                    latch_xy[i, 1] = py
+                    continue
+                travelled[i] += sp * dt
+                step = lead
+                if seeking:
+                    step = min(lead, max(dx * ex + dy * ey, 0.0))
+                out_x = px + ex * step
+                out_y = py + ey * step
+                z_commit[i] = max(z_commit[i], zc)
+                out_z = max(z_commit[i], core_z)
+                break
+            # DESCEND
+            zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
+            if bb:
+                mode[i] = HOLD
+                latch_xy[i, 0] = px
+                latch_xy[i, 1] = py
+                z_commit[i] = max(zb, zhere)
+                continue
+            if pz <= core_z + band or zhere > core_z:
+                mode[i] = FREE
+                continue
+            out_x = latch_xy[i, 0]
+            out_y = latch_xy[i, 1]
+            out_z = max(core_z, zhere)
+            break
+        tpos[i, 0] = out_x
+        tpos[i, 1] = out_y
+        if stop_ff:
             tvel[i, 0] = 0.0
             tvel[i, 1] = 0.0
-        else:
-            hold_active[i] = False
-            tpos[i, 0] = tx
-            tpos[i, 1] = ty
-        if zneed > ceiling[i]:  # another drone above: climb no further for now
-            zneed = max(ceiling[i], min(pz, zneed))
-        if zneed > core_z:
+        if out_z > core_z:
             tvel[i, 2] = 0.0
-        tpos[i, 2] = zneed
-        if zneed > altitude + band or pz > altitude + band or pz < altitude - band:
+        tpos[i, 2] = out_z
+        if out_z > altitude + band or pz > altitude + band or pz < altitude - band:
             obs[i] = False
 
 
@@ -126,17 +212,24 @@ class FlyOver:
     def __init__(self, config: FlyoverConfig) -> None:
         self.config = config
         self.raster: AltitudeRaster | None = None
-        self.holding = np.zeros(0, dtype=bool)
-        self.hold_xy = np.zeros((0, 2))
-        self.separation = None   # the Separation layer before this one, for its ceilings
-        self._no_ceiling = np.zeros(0)
+        self.mode = np.zeros(0, dtype=np.int64)       # (n,) FREE, HOLD, CROSS or DESCEND
+        self.latch_xy = np.zeros((0, 2))              # (n, 2) m, hold / descent point
+        self.latch_dir = np.zeros((0, 2))             # (n, 2) unit direction of the crossing
+        self.z_commit = np.zeros(0)                   # (n,) m, altitude the crossing keeps
+        self.travelled = np.zeros(0)                  # (n,) m, crossed so far
 
     def reset(self, city: City, n_agents: int) -> None:
         c = self.config
         self.raster = AltitudeRaster(city, c.altitude, c.clearance, c.flyover_margin, RASTER_RES)
-        self.holding = np.zeros(n_agents, dtype=bool)
-        self.hold_xy = np.zeros((n_agents, 2))
-        self._no_ceiling = np.full(n_agents, np.inf)
+        self.mode = np.zeros(n_agents, dtype=np.int64)
+        self.latch_xy = np.zeros((n_agents, 2))
+        self.latch_dir = np.zeros((n_agents, 2))
+        self.z_commit = np.zeros(n_agents)
+        self.travelled = np.zeros(n_agents)
+
+    @property
+    def holding(self) -> np.ndarray:
+        return self.mode == HOLD
 
     def required_altitude(self, xy: np.ndarray) -> np.ndarray:
         assert self.raster is not None, "reset() first"
@@ -148,15 +241,9 @@ class FlyOver:
         assert r is not None, "reset() first"
         _flyover(positions, velocities, targets.position, targets.velocity, targets.observing, r.z, r.res,
                  c.altitude, defaults.SENSING_BAND, TOLERANCE, c.climb_lead, c.brake_accel, LATENCY,
-                 STOP_MARGIN, SAMPLES, self._ceiling(), self.holding, self.hold_xy)
+                 STOP_MARGIN, SAMPLES, MAX_CROSS, c.tick, self.mode, self.latch_xy, self.latch_dir, self.z_commit,
+                 self.travelled)
         return targets
-
-
-    def _ceiling(self) -> np.ndarray:
-        sep = self.separation
-        if sep is not None and len(sep.ceiling) == len(self._no_ceiling):
-            return sep.ceiling
-        return self._no_ceiling
 
 
 def repair_path(xy: np.ndarray, raster: AltitudeRaster, floor: float, ahead: float, behind: float = 0.5,

@@ -32,6 +32,7 @@ import math
 import numba
 import numpy as np
 
+from planners.base import raster_lookup
 from urbansim.city import City
 from urbansim.protocols import Targets
 
@@ -44,11 +45,12 @@ V_LEVEL = 0.35     # m, pairs closer than this vertically are at one level (no v
 V_RADIUS = 2.0     # m, stacked pairs whose columns are this close get vertical limits
 V_GAP = 1.5        # m, vertical gap the upper drone of a stacked pair keeps
 V_REACH = 5.0      # m, stacked pairs further apart vertically are ignored
+KEEP_OUT_TOLERANCE = 0.5  # m, as flyOverBuildings' tolerance
 
 
 @numba.njit(cache=True)
 def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, side, v_level, v_radius, v_gap, v_reach,
-              dm, dv, floor, ceiling):  # pragma: no cover - jitted
+              zgrid, res, tol, dm, dv, floor, ceiling):  # pragma: no cover - jitted
     n = pos.shape[0]
     for i in range(n):
         dm[i, 0] = 0.0
@@ -135,10 +137,18 @@ def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, sid
                 dm[j, 0] -= push * ex
                 dm[j, 1] -= push * ey
     for i in range(n):
-        tpos[i, 0] += dm[i, 0]
-        tpos[i, 1] += dm[i, 1]
-        tvel[i, 0] += dv[i, 0]
-        tvel[i, 1] += dv[i, 1]
+        nx_ = tpos[i, 0] + dm[i, 0]
+        ny_ = tpos[i, 1] + dm[i, 1]
+        z_new = raster_lookup(zgrid, res, nx_, ny_)
+        if z_new - tol > pos[i, 2] and z_new > raster_lookup(zgrid, res, tpos[i, 0], tpos[i, 1]):
+            continue_xy = False   # the push would send a low drone into a keep-out: not here
+        else:
+            continue_xy = True
+        if continue_xy:
+            tpos[i, 0] = nx_
+            tpos[i, 1] = ny_
+            tvel[i, 0] += dv[i, 0]
+            tvel[i, 1] += dv[i, 1]
         if tpos[i, 2] < floor[i]:
             tpos[i, 2] = floor[i]
             tvel[i, 2] = max(tvel[i, 2], 0.0)
@@ -148,10 +158,16 @@ def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, sid
 
 
 class Separation:
-    """The separation layer (see the module docstring)."""
+    """The separation layer (see the module docstring).
+
+    `keep_out`, if given, is the flyOverBuildings layer that runs before this one: a push
+    that would move a drone's target into a keep-out the drone is too low for is dropped.
+    """
 
     def __init__(self, radius: float = 3.0, contact: float = CONTACT, dz_band: float = DZ_BAND,
-                 horizon: float = HORIZON, gain: float = GAIN, side: float = SIDE) -> None:
+                 horizon: float = HORIZON, gain: float = GAIN, side: float = SIDE, keep_out=None) -> None:
+        self.keep_out = keep_out
+        self._open = np.full((1, 1), -np.inf)
         self.radius = float(radius)
         self.contact = min(float(contact), 0.9 * self.radius)
         self.dz_band = float(dz_band)
@@ -170,7 +186,9 @@ class Separation:
         self.ceiling = np.full(n_agents, np.inf)
 
     def apply(self, t: float, positions: np.ndarray, velocities: np.ndarray, targets: Targets) -> Targets:
+        raster = getattr(self.keep_out, "raster", None)
+        zgrid, res = (raster.z, raster.res) if raster is not None else (self._open, 1.0)
         _separate(positions, velocities, targets.position, targets.velocity, self.radius, self.contact,
-                  self.dz_band, self.horizon, self.gain, self.side, V_LEVEL, V_RADIUS, V_GAP, V_REACH, self._dm, self._dv,
+                  self.dz_band, self.horizon, self.gain, self.side, V_LEVEL, V_RADIUS, V_GAP, V_REACH, zgrid, res, KEEP_OUT_TOLERANCE, self._dm, self._dv,
                   self.floor, self.ceiling)
         return targets

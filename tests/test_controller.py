@@ -60,6 +60,7 @@ def _random_state(ctrl, rng, near_hover):
     s[:, c.SAT:c.SAT + 3] = rng.choice([-1.0, 0.0, 1.0], (n, 3), p=[0.15, 0.7, 0.15])
     s[:, c.CORR:c.CORR + 3] = r(0.02 if near_hover else 2.0, (n, 3))
     s[:, c.CORR_ACC:c.CORR_ACC + 3] = r(0.05 if near_hover else 2.0, (n, 3))
+    s[:, c.T_AGE] = rng.choice([0.0, 0.1, 0.3, 0.6], n)
     return base
 
 
