@@ -1,10 +1,10 @@
 """Standard manoeuvres on the real MuJoCo model, their metrics, requirements and a gain search.
 
 Every manoeuvre flies one drone, headless, in an empty 100 m x 100 m city with motor lag,
-rotor thrust limits, drag and ground contact on, driven exactly like `urbansim.sim`
-drives a mission (`rotors.apply(controller.step(k, qpos, qvel)); mj_step`), except that
-trajectories are handed over as a planner would, once per 0.1 s tick, as position,
-velocity and acceleration samples:
+rotor thrust limits, drag and ground contact on, driven the way `urbansim.sim` drives a
+mission: targets once per 0.1 s planner tick (trajectories as position, velocity and
+acceleration samples), then `rotors.apply(controller.step(k, qpos, qvel)); mj_step` per
+physics step:
 
     hover          10 s hold at 20 m
     lateral_step   5 m step in x at 20 m, 8 s
@@ -17,14 +17,16 @@ velocity and acceleration samples:
 Metrics per manoeuvre (`ManoeuvreMetrics`): 10-90 % rise time, overshoot %, 2 % settling
 time, steady-state error (mean over the last second), RMS tracking error (after the first
 lap for trajectories), peak tilt, rotor saturation (share of steps with a rotor command at
-0 or at its limit, and the peak command over the limit).
+0 or at its limit, and the peak command over the limit), command roughness, peak speed.
 
-`optimize` searches a few gains with bounded Nelder-Mead on `cost` (defined there).
+`optimize` searches a few gains with bounded Nelder-Mead on `cost` (defined there), which
+also flies a robustness check with the motors twice as slow as the model's.
 """
 
 from __future__ import annotations
 
 import math
+import textwrap
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -90,6 +92,7 @@ class ManoeuvreMetrics:
     peak_tilt_deg: float = math.nan      # deg
     saturation_fraction: float = math.nan  # share of steps with a rotor at 0 or at its limit
     peak_command_ratio: float = math.nan   # max rotor command / rotor limit
+    command_roughness: float = math.nan    # RMS step-to-step change of the rotor commands / limit
     min_altitude: float = math.nan       # m, lowest body height
     level_time: float = math.nan         # s, last time the tilt was above LEVEL_DEG
     final_tilt_deg: float = math.nan     # deg, at the end
@@ -104,6 +107,7 @@ class ManoeuvreMetrics:
                                  ("steady_state_error", "sse", ""), ("rms_error", "rms", "m"),
                                  ("position_std", "std", "m"), ("peak_tilt_deg", "tilt", "deg"),
                                  ("saturation_fraction", "sat", ""), ("peak_command_ratio", "cmd/max", ""),
+                                 ("command_roughness", "rough", ""),
                                  ("peak_speed", "vmax", "m/s"), ("min_altitude", "min_z", "m"),
                                  ("level_time", "level", "s")):
             v = getattr(self, key)
@@ -134,6 +138,8 @@ class Evaluation:
     traces: dict[str, Trace]
     metrics: dict[str, ManoeuvreMetrics]
     requirements: list[Requirement]
+    robustness: list[Requirement] = field(default_factory=list)  # same checks, slower motors
+    robust_metrics: dict[str, ManoeuvreMetrics] = field(default_factory=dict)
 
     @property
     def passed(self) -> bool:
@@ -142,14 +148,33 @@ class Evaluation:
 
 # -- flying -------------------------------------------------------------------------------
 
-@lru_cache(maxsize=1)
-def tuning_world():
-    """One drone in an empty city: drag, motor lag, thrust limits, contacts on (cached)."""
+@lru_cache(maxsize=4)
+def tuning_world(motor_lag_factor: float = 1.0):
+    """One drone in an empty city: drag, motor lag, thrust limits, contacts on (cached).
+
+    `motor_lag_factor` != 1 builds the same drone with its motor time constant scaled, for
+    the robustness check (the controller does not know the motor lag, so this is a model
+    error it must tolerate).
+    """
     from urbansim.city import City
+    from urbansim.vehicle import QUADROTOR_XML
     from urbansim.world import WorldConfig, build_world
 
+    xml = str(QUADROTOR_XML)
+    if motor_lag_factor != 1.0:
+        import tempfile
+
+        spec = mujoco.MjSpec.from_file(xml)
+        numeric = spec.numeric("motor_time_constant")
+        numeric.data = [float(numeric.data[0]) * motor_lag_factor]
+        with tempfile.TemporaryDirectory(prefix="urbansim-tune-") as tmp:
+            path = Path(tmp) / f"quadrotor_lag{motor_lag_factor:g}.xml"
+            path.write_text(spec.to_xml())
+            return build_world(City("open", (100.0, 100.0), ()),
+                               WorldConfig(n_agents=1, seed=0, start_altitude=ALTITUDE, vehicle_xml=str(path)),
+                               keep_spec=False)
     return build_world(City("open", (100.0, 100.0), ()),
-                       WorldConfig(n_agents=1, seed=0, start_altitude=ALTITUDE), keep_spec=False)
+                       WorldConfig(n_agents=1, seed=0, start_altitude=ALTITUDE, vehicle_xml=xml), keep_spec=False)
 
 
 def _reference(name: str, start: np.ndarray) -> Callable[[np.ndarray], tuple[np.ndarray, ...]] | None:
@@ -186,12 +211,12 @@ def _fixed_target(name: str, start: np.ndarray, yaw0: float) -> tuple[np.ndarray
     return start.copy(), yaw0
 
 
-def fly(name: str, gains: ControllerGains) -> Trace:
-    """Fly one manoeuvre with `gains` and record it."""
+def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Trace:
+    """Fly one manoeuvre with `gains` and record it (on a drone with scaled motor lag if asked)."""
     if name not in MANOEUVRES:
         from urbansim.errors import ConfigError
         raise ConfigError("manoeuvres", f"unknown manoeuvre {name!r}; known: {', '.join(MANOEUVRES)}")
-    world = tuning_world()
+    world = tuning_world(motor_lag_factor)
     model, data = world.model, world.data
     world.reset()
     if name == "tilt_recovery":
@@ -290,6 +315,7 @@ def measure(trace: Trace) -> ManoeuvreMetrics:
     at_limit = (trace.command >= limit * (1 - 1e-6)) | (trace.command <= limit * 1e-6)
     m.saturation_fraction = float(at_limit.any(axis=1).mean())
     m.peak_command_ratio = float(trace.command.max() / limit)
+    m.command_roughness = float(np.sqrt(np.mean(np.diff(trace.command, axis=0) ** 2)) / limit)
     m.min_altitude = float(trace.pos[:, 2].min())
     if trace.name in ("lateral_step", "climb"):
         axis = 0 if trace.name == "lateral_step" else 2
@@ -349,11 +375,25 @@ def requirements(metrics: dict[str, ManoeuvreMetrics]) -> list[Requirement]:
     return out
 
 
-def evaluate(gains: ControllerGains, names: Sequence[str] = MANOEUVRES) -> Evaluation:
-    """Fly `names`, measure them, check the requirements."""
+ROBUSTNESS_LAG = 2.0  # motor time constant multiple of the robustness check
+ROBUSTNESS_MANOEUVRES = ("lateral_step", "circle", "tilt_recovery")
+
+
+def evaluate(gains: ControllerGains, names: Sequence[str] = MANOEUVRES, robustness: bool = False) -> Evaluation:
+    """Fly `names`, measure them, check the requirements.
+
+    With `robustness`, also fly ROBUSTNESS_MANOEUVRES on a drone whose motors are
+    ROBUSTNESS_LAG times slower and check the same requirements there (`.robustness`).
+    """
     traces = {name: fly(name, gains) for name in names}
     metrics = {name: measure(tr) for name, tr in traces.items()}
-    return Evaluation(gains, traces, metrics, requirements(metrics))
+    robust: list[Requirement] = []
+    slow: dict[str, ManoeuvreMetrics] = {}
+    if robustness:
+        slow = {name: measure(fly(name, gains, ROBUSTNESS_LAG)) for name in ROBUSTNESS_MANOEUVRES}
+        robust = [Requirement(f"{r.name} (motor lag x{ROBUSTNESS_LAG:g})", r.value, r.limit, r.unit, r.passed)
+                  for r in requirements(slow)]
+    return Evaluation(gains, traces, metrics, requirements(metrics), robust, slow)
 
 
 # -- cost and search ----------------------------------------------------------------------
@@ -374,9 +414,9 @@ SEARCH_SPACE: tuple[tuple[str, float, float], ...] = (
     ("z_vel_p", 1.0, 12.0),
     ("xy_jerk", 5.0, 200.0),
     ("z_jerk", 5.0, 200.0),
-    ("roll_p", 2.0, 16.0),
-    ("rollrate_p", 4.0, 40.0),
-    ("rollrate_d", 0.005, 0.5),
+    ("roll_p", 2.0, 12.0),
+    ("rollrate_p", 4.0, 30.0),
+    ("rollrate_d", 0.005, 0.3),
     ("yaw_p", 0.5, 8.0),
 )
 _SHARED = {"roll_p": ("pitch_p",), "rollrate_p": ("pitchrate_p",), "rollrate_d": ("pitchrate_d",)}
@@ -392,7 +432,11 @@ def cost(evaluation: Evaluation) -> float:
         + 0.3 * tilt-recovery time to level / 5 s
         + 0.1 * hover std / 0.02 m
         + 0.5 * mean rotor saturation share
-        + 10 + 10 * (value / limit - 1)  for every failed requirement
+        + 30 * mean command roughness (RMS step-to-step rotor command change / limit;
+          keeps the inner loops from buying speed with gains that kick the rotors), over
+          the nominal manoeuvres and, again, over the robustness ones
+        + 10 + 10 * (value / limit - 1)  for every failed requirement, and the same for
+          every failed robustness check (motor lag x2), when those were flown
     (an infinite time counts as the manoeuvre's duration).
     """
     m = evaluation.metrics
@@ -416,7 +460,10 @@ def cost(evaluation: Evaluation) -> float:
         j += 0.1 * m["hover"].position_std / 0.02
     if m:
         j += 0.5 * float(np.mean([x.saturation_fraction for x in m.values()]))
-    for r in evaluation.requirements:
+        j += 30.0 * float(np.mean([x.command_roughness for x in m.values()]))
+    if evaluation.robust_metrics:
+        j += 30.0 * float(np.mean([x.command_roughness for x in evaluation.robust_metrics.values()]))
+    for r in [*evaluation.requirements, *evaluation.robustness]:
         if not r.passed:
             excess = (r.value / r.limit - 1.0) if r.limit > 0 and math.isfinite(r.value) else 1.0
             j += 10.0 + 10.0 * min(max(excess, 0.0), 10.0)
@@ -465,7 +512,7 @@ def optimize(start: ControllerGains, iterations: int = 200,
 
     def objective(u: np.ndarray) -> float:
         gains = _from_unit(start, u)
-        ev = evaluate(gains, OPTIMIZE_MANOEUVRES)
+        ev = evaluate(gains, OPTIMIZE_MANOEUVRES, robustness=True)
         j = cost(ev)
         count[0] += 1
         if j < best["cost"]:  # type: ignore[operator]
@@ -476,7 +523,8 @@ def optimize(start: ControllerGains, iterations: int = 200,
                      f"lateral {m['lateral_step'].inside_0p1_time:.2f} s/{m['lateral_step'].overshoot_pct:.1f} %  "
                      f"climb {m['climb'].inside_0p1_time:.2f} s/{m['climb'].overshoot_pct:.1f} %  "
                      f"circle {m['circle'].rms_error:.3f} m  "
-                     f"{'all pass' if ev.passed else 'FAIL'}")
+                     f"{'all pass' if ev.passed else 'FAIL'}"
+                     f"{'' if all(r.passed for r in ev.robustness) else ', not robust'}")
         return j
 
     u0 = _to_unit(start)
@@ -491,7 +539,7 @@ def optimize(start: ControllerGains, iterations: int = 200,
     if iterations > 1:
         minimize(objective, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
                  options={"maxfev": iterations - 1, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-4})
-    ev = best["eval"] if best["eval"] is not None else evaluate(start, OPTIMIZE_MANOEUVRES)
+    ev = best["eval"] if best["eval"] is not None else evaluate(start, OPTIMIZE_MANOEUVRES, robustness=True)
     return SearchResult(gains=best["gains"], cost=float(best["cost"]), start_cost=start_cost,  # type: ignore[arg-type]
                         evaluations=count[0], evaluation=ev)  # type: ignore[arg-type]
 
@@ -527,7 +575,7 @@ def plot(evaluation: Evaluation, out_dir: str | Path) -> list[Path]:
                 ax.plot(tr.t, tr.ref[:, k] - tr.start[k], "--", lw=0.8, label=f"{axis} reference")
             ax.set_ylabel("offset from start (m)")
         ax.legend(loc="best", fontsize=7)
-        ax.set_title(f"{name}: {evaluation.metrics[name].summary()}", fontsize=8)
+        ax.set_title(textwrap.fill(f"{name}: {evaluation.metrics[name].summary()}", 110), fontsize=8)
         err = np.linalg.norm(tr.pos - tr.ref, axis=1)
         axes[1].plot(tr.t, err, lw=1, label="position error (m)")
         axes[1].plot(tr.t, tr.tilt / 10.0, lw=1, label="tilt (10 deg)")

@@ -137,18 +137,27 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def _progress_bar(total: int, tick: float) -> Callable[[int, float], None]:
+    """A tqdm bar with the simulated-to-wall time ratio, opened at the first tick so that
+    errors found while building the mission stay the only thing printed."""
     from tqdm import tqdm
 
-    bar = tqdm(total=total, unit="tick", file=sys.stderr, dynamic_ncols=True, mininterval=0.5)
-    state = {"last": 0.0}
+    state: dict = {"bar": None, "last": 0.0}
 
     def update(done: int, wall: float) -> None:
+        bar = state["bar"]
+        if bar is None:
+            bar = state["bar"] = tqdm(total=total, unit="tick", file=sys.stderr, dynamic_ncols=True,
+                                      mininterval=0.5)
         bar.update(done - bar.n)
         if wall - state["last"] > 0.5 or done == total:
             state["last"] = wall
             bar.set_postfix_str(f"sim/wall {done * tick / max(wall, 1e-9):.0f}x", refresh=False)
 
-    update.close = bar.close  # type: ignore[attr-defined]
+    def close() -> None:
+        if state["bar"] is not None:
+            state["bar"].close()
+
+    update.close = close  # type: ignore[attr-defined]
     return update
 
 

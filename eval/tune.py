@@ -35,11 +35,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
                    help=f"comma-separated manoeuvres to fly, from {', '.join(MANOEUVRES)}; "
                         "default: all")
     p.add_argument("--optimize", action="store_true",
-                   help="search the gains first (about 0.2 s of wall time per evaluation), write them to --save, "
+                   help="search the gains first (about 0.15 s of wall time per evaluation), write them to --save, "
                         "then fly the manoeuvres with them; default: off")
     p.add_argument("--gains", default=str(GAINS_TOML), metavar="PATH",
                    help="gains TOML to fly (with --optimize: the search's start point), or 'defaults' for "
-                        f"the built-in defaults of controllers/gains.py; default: {GAINS_TOML}")
+                        "the built-in defaults of controllers/gains.py; default: assets/gains.toml")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
                    help=f"directory for the plots (one PNG per manoeuvre), created if missing; default: {DEFAULT_OUT}")
     p.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS, metavar="N",
@@ -114,13 +114,16 @@ def _run(args: argparse.Namespace) -> int:
               f"({wall:.0f} s); gains written to {save}")
         gains = result.gains
 
-    evaluation = evaluate(gains, names)
+    evaluation = evaluate(gains, names, robustness=True)
     print(f"{'manoeuvre':<14} metrics")
     for name, m in evaluation.metrics.items():
         print(f"{name:<14} {m.summary()}")
     print()
     for r in evaluation.requirements:
         print(r.line())
+    print("robustness (informative, not a requirement):")
+    for r in evaluation.robustness:
+        print(f"  {r.line()}")
     if not args.no_plots:
         written = plot(evaluation, out)
         print(f"plots: {len(written)} PNG in {out}")

@@ -30,8 +30,10 @@ street cancel), alpha = 1 - min(|F_o|, 1) (1 far away, 0 at a wall), and
     V* = alpha V + (1 - alpha) F_o / |F_o|,    u = u_max V* / |V*|.
 
 The hard guard (`AvoidanceGuard`, the last layer, after separation) then limits the
-speed toward every obstacle to sqrt(2 a_brake (d - d_wall)), and projects any target
-inside a footprint inflated by d_wall back onto its boundary; the altitude stays h~.
+commanded speed toward every obstacle to v_lim = sqrt(2 a_brake (d - d_wall - 0.15 s x v)),
+v the drone's own speed toward it (and asks for v_lim - (v - v_lim) when the drone is
+already faster), and projects any target inside a footprint inflated by d_wall back
+onto its boundary; the altitude stays h~.
 """
 
 from __future__ import annotations
@@ -61,7 +63,7 @@ class ErgodicConfig(FlyoverConfig):
                              doc="target = reference position + velocity x lookahead")
     accel: float = param(4.0, "m/s^2", low=0.0, low_open=True, high=100.0,
                          doc="the velocity command turns toward u_j at most this fast")
-    leash: float = param(0.5, "m", low=0.0, high=10.0,
+    leash: float = param(0.2, "m", low=0.0, high=10.0,
                          doc="the reference position is kept this close to the drone's actual one")
 
 
@@ -82,7 +84,7 @@ class AvoidingErgodicConfig(PlannerConfig):
                              doc="target = reference position + velocity x lookahead")
     accel: float = param(4.0, "m/s^2", low=0.0, low_open=True, high=100.0,
                          doc="the velocity command turns toward u_j at most this fast")
-    leash: float = param(0.5, "m", low=0.0, high=10.0,
+    leash: float = param(0.2, "m", low=0.0, high=10.0,
                          doc="the reference position is kept this close to the drone's actual one")
     quadrature: float = param(0.05, "m", low=0.005, high=1.0,
                               doc="grid step for mu_k over footprints that are not axis-aligned boxes")
@@ -285,21 +287,13 @@ def _guard(pos, vel, tpos, tvel, verts, counts, bounds, d_wall, brake, latency, 
                 act_in = -(ax_ * nx + ay_ * ny)          # the drone's own speed toward the wall
                 room = sd - d_wall - max(act_in, 0.0) * latency
                 vmax = math.sqrt(2.0 * brake * max(room, 0.0))
-                if act_in > vmax:
-                    # already too fast: brake first, asking for no change along the wall
-                    want = vmax - (act_in - vmax)
-                    tx_ = ax_ + act_in * nx
-                    ty_ = ay_ + act_in * ny
-                    vx = tx_ - want * nx
-                    vy = ty_ - want * ny
-                    mx = vx * lookahead
-                    my = vy * lookahead
-                    continue
+                # already too fast toward it: ask for braking beyond the limit
+                want = vmax - max(act_in - vmax, 0.0)
                 vin = -(vx * nx + vy * ny)
-                if vin > vmax:
-                    vx += (vin - vmax) * nx
-                    vy += (vin - vmax) * ny
-                lim = vmax * lookahead
+                if vin > want:
+                    vx += (vin - want) * nx
+                    vy += (vin - want) * ny
+                lim = want * lookahead
                 min_ = -(mx * nx + my * ny)
                 if min_ > lim:
                     mx += (min_ - lim) * nx

@@ -26,15 +26,17 @@ footprint where z_req is raised is the *keep-out* (for a drone below the roof).
   - free: the target is placed at most `climb_lead` (2 m) ahead (a carrot), and its
     altitude is at least z_req under the drone and under the target, so a target above a
     tall footprint is always at roof + clearance or higher. z_req is sampled along the
-    segment to the target and along the velocity for the stop distance; if anything the
+    way ahead (the feed-forward direction of a trajectory, or toward a goal but not past
+    it) and along the velocity, each for at least the stop distance; if anything the
     drone could reach before it can stop needs more than its altitude + `TOLERANCE`
-    (0.5 m), the drone goes to hold.
+    (0.5 m), the drone goes to hold (the way ahead) or brake (its momentum only).
   - hold (climb): the horizontal target is latched where the drone was, feed-forward
     zeroed, and the drone climbs in place to the highest z_req ahead; then crosses.
   - cross: the drone flies on at that altitude along the latched direction (the path's
     direction when the hold began; a planner that seeks a fixed goal ends the crossing
     when the goal is reached or behind) until neither its own cell nor anything within
-    its stop distance ahead is raised, holding again if a taller building comes up.
+    the stop distance at u_max (+ 0.5 m) ahead is raised, holding again if a taller
+    building comes up.
   - descend: it then descends in place to the core's altitude, and is free again.
   A drone whose target altitude or own altitude is out of the sensing band (h~ +- 0.5 m)
   is marked not observing. Committing to the climb and the crossing keeps a planner
@@ -58,7 +60,7 @@ SAMPLES = 17        # samples per probe (at most 0.2 m apart on a 3 m probe)
 RASTER_RES = 0.2    # m
 
 
-FREE, HOLD, CROSS, DESCEND = 0, 1, 2, 3
+FREE, HOLD, CROSS, DESCEND, BRAKE = 0, 1, 2, 3, 4
 MAX_CROSS = 40.0    # m, longest committed crossing before the drone is free again
 
 
@@ -79,7 +81,7 @@ def _probe(z, res, px, py, ux, uy, length, nsamp, pz, tol, reach):  # pragma: no
 
 @numba.njit(cache=True)
 def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake, latency, margin, nsamp,
-             max_cross, dt, mode, latch_xy, latch_dir, z_commit, travelled):  # pragma: no cover - jitted
+             max_cross, clear, dt, mode, latch_xy, latch_dir, z_commit, travelled):  # pragma: no cover - jitted
     n = pos.shape[0]
     for i in range(n):
         px = pos[i, 0]
@@ -105,7 +107,19 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
         if dist > 1e-9:
             ux = dx / dist
             uy = dy / dist
-        seeking = abs(tvel[i, 0]) + abs(tvel[i, 1]) < 1e-6   # a fixed goal, not a trajectory
+        fx = tvel[i, 0]
+        fy = tvel[i, 1]
+        fs = math.sqrt(fx * fx + fy * fy)
+        seeking = fs < 1e-6   # a fixed goal, not a trajectory
+        # the way ahead: along the feed-forward for a trajectory, toward the goal otherwise;
+        # looked at for at least the stop distance (a goal: no further than the goal)
+        hx = ux
+        hy = uy
+        ahead = max(min(dist, lead), min(dist, lstop))
+        if fs > 0.1:
+            hx = fx / fs
+            hy = fy / fs
+            ahead = max(min(dist, lead), lstop)
         zhere = raster_lookup(z, res, px, py)
         out_x = px
         out_y = py
@@ -117,19 +131,20 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
                 step = min(dist, lead)
                 tx = px + ux * step
                 ty = py + uy * step
-                za, ba = _probe(z, res, px, py, ux, uy, step, nsamp, pz, tol, lstop)
+                za, ba = _probe(z, res, px, py, hx, hy, ahead, nsamp, pz, tol, lstop)
                 zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
-                if ba or bb:
+                if ba:   # the way ahead is too high: climb, then cross
                     mode[i] = HOLD
                     latch_xy[i, 0] = px
                     latch_xy[i, 1] = py
-                    if dist > 1e-6:
-                        latch_dir[i, 0] = ux
-                        latch_dir[i, 1] = uy
-                    else:
-                        latch_dir[i, 0] = wx
-                        latch_dir[i, 1] = wy
-                    z_commit[i] = max(za, zb, zhere)
+                    latch_dir[i, 0] = hx
+                    latch_dir[i, 1] = hy
+                    z_commit[i] = max(za, zhere)
+                    continue
+                if bb:   # only the drone's own momentum carries it there: stop first
+                    mode[i] = BRAKE
+                    latch_xy[i, 0] = px
+                    latch_xy[i, 1] = py
                     continue
                 out_x = tx
                 out_y = ty
@@ -157,14 +172,14 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
                     continue
                 zc, bc = _probe(z, res, px, py, ex, ey, max(lead, lstop), nsamp, pz, tol, lstop)
                 zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
-                if bc or bb:
+                if bc or bb:   # a taller building ahead (or drifting into one): climb again
                     mode[i] = HOLD
                     latch_xy[i, 0] = px
                     latch_xy[i, 1] = py
                     z_commit[i] = max(z_commit[i], zc, zb)
                     continue
-                # raised within the stop distance ahead or under the drone: keep crossing
-                zs, _ = _probe(z, res, px, py, ex, ey, lstop, nsamp, pz, tol, 0.0)
+                # raised under the drone or within `clear` ahead: keep crossing
+                zs, _ = _probe(z, res, px, py, ex, ey, max(clear, lstop), nsamp, pz, tol, 0.0)
                 if zhere <= core_z and zs <= core_z and zb <= core_z:
                     mode[i] = DESCEND
                     latch_xy[i, 0] = px
@@ -179,13 +194,20 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
                 z_commit[i] = max(z_commit[i], zc)
                 out_z = max(z_commit[i], core_z)
                 break
+            if m == BRAKE:
+                zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
+                if not bb:
+                    mode[i] = FREE
+                    continue
+                out_x = latch_xy[i, 0]
+                out_y = latch_xy[i, 1]
+                break
             # DESCEND
             zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
             if bb:
-                mode[i] = HOLD
+                mode[i] = BRAKE
                 latch_xy[i, 0] = px
                 latch_xy[i, 1] = py
-                z_commit[i] = max(zb, zhere)
                 continue
             if pz <= core_z + band or zhere > core_z:
                 mode[i] = FREE
@@ -221,6 +243,7 @@ class FlyOver:
     def reset(self, city: City, n_agents: int) -> None:
         c = self.config
         self.raster = AltitudeRaster(city, c.altitude, c.clearance, c.flyover_margin, RASTER_RES)
+        self.clear = stop_distance(c.u_max, c.brake_accel) + 0.5
         self.mode = np.zeros(n_agents, dtype=np.int64)
         self.latch_xy = np.zeros((n_agents, 2))
         self.latch_dir = np.zeros((n_agents, 2))
@@ -241,7 +264,7 @@ class FlyOver:
         assert r is not None, "reset() first"
         _flyover(positions, velocities, targets.position, targets.velocity, targets.observing, r.z, r.res,
                  c.altitude, defaults.SENSING_BAND, TOLERANCE, c.climb_lead, c.brake_accel, LATENCY,
-                 STOP_MARGIN, SAMPLES, MAX_CROSS, c.tick, self.mode, self.latch_xy, self.latch_dir, self.z_commit,
+                 STOP_MARGIN, SAMPLES, MAX_CROSS, self.clear, c.tick, self.mode, self.latch_xy, self.latch_dir, self.z_commit,
                  self.travelled)
         return targets
 

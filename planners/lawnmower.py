@@ -1,9 +1,10 @@
 """Multi-agent lawnmower (paper Algorithm 1): one boustrophedon cycle, n rotated copies.
 
-* `boustrophedon(extent, swath, axis)` is the single-agent cycle over the vacant rectangle:
-  straight passes along the longer side (or `axis`), `swath` = 2 r (1 - overlap) apart,
-  r the camera footprint radius; the outermost passes lie swath / 2 inside the map edge,
-  the pass count is made even so the cycle closes with one leg back along the start side.
+* `boustrophedon(extent, radius, overlap, axis)` is the single-agent cycle over the vacant
+  rectangle: straight passes along the longer side (or `axis`), swath = 2 r (1 - overlap)
+  apart, r the camera footprint radius; the outermost passes lie swath / 2 inside the map
+  edge, passes end just far enough in for the footprint to reach the edge, and the pass
+  count is made even so the cycle closes with one leg back along the start side.
 * `repair_path` (planners/flyover.py) lifts it over the tall buildings; the result is the
   cycle Pi of 3D length L that every drone flies, timed at `schedule_speed` x u_max on the
   level, and 0.8 x the controller's climb and descent limits on the vertical legs.
@@ -53,9 +54,16 @@ class LawnmowerConfig(FlyoverConfig):
                                doc="ticks between intercept recomputations for drones off schedule")
 
 
-def boustrophedon(extent: tuple[float, float], swath: float, axis: str = "auto") -> np.ndarray:
-    """Closed boustrophedon cycle over [0, L1] x [0, L2]: (k, 2) vertices, first == last."""
+def boustrophedon(extent: tuple[float, float], radius: float, overlap: float, axis: str = "auto") -> np.ndarray:
+    """Closed boustrophedon cycle over [0, L1] x [0, L2]: (k, 2) vertices, first == last.
+
+    Passes are swath = 2 radius (1 - overlap) apart, the outer ones swath / 2 inside the
+    map; a pass ends where the footprint disc still reaches the map edge midway between
+    it and its unjoined neighbour (radius sqrt(1 - (1 - overlap)^2) from the edge, at
+    least 1 m in and at most swath / 2), so the band of the cycle covers the corners.
+    """
     l1, l2 = float(extent[0]), float(extent[1])
+    swath = 2.0 * radius * (1.0 - overlap)
     along_x = (l1 >= l2) if axis == "auto" else axis == "x"
     length, width = (l1, l2) if along_x else (l2, l1)
     half = min(swath / 2, width / 2)
@@ -65,7 +73,8 @@ def boustrophedon(extent: tuple[float, float], swath: float, axis: str = "auto")
         m = int(math.ceil((width - swath) / swath - 1e-9)) + 1
         m += m % 2
         offsets = np.linspace(half, width - half, m)
-    a = min(swath / 2, length / 2)
+    reach = radius * math.sqrt(max(1.0 - (1.0 - overlap) ** 2, 0.0))
+    a = min(max(reach, 1.0), swath / 2, length / 2)
     b = length - a
     pts: list[tuple[float, float]] = []
     if len(offsets) == 1:
@@ -142,9 +151,8 @@ class LawnmowerCore:
     def reset(self, city: City, n_agents: int, start_positions: np.ndarray, rng: np.random.Generator) -> None:
         c = self.config
         self.n = n_agents
-        swath = 2.0 * c.footprint_radius * (1.0 - c.overlap)
-        self.swath = swath
-        self.planar = boustrophedon(city.extent, swath, c.axis)
+        self.swath = 2.0 * c.footprint_radius * (1.0 - c.overlap)
+        self.planar = boustrophedon(city.extent, c.footprint_radius, c.overlap, c.axis)
         level = c.schedule_speed * c.u_max
         if c.flyover:
             raster = required_altitude_raster(city, c)

@@ -140,11 +140,8 @@ def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, sid
         nx_ = tpos[i, 0] + dm[i, 0]
         ny_ = tpos[i, 1] + dm[i, 1]
         z_new = raster_lookup(zgrid, res, nx_, ny_)
-        if z_new - tol > pos[i, 2] and z_new > raster_lookup(zgrid, res, tpos[i, 0], tpos[i, 1]):
-            continue_xy = False   # the push would send a low drone into a keep-out: not here
-        else:
-            continue_xy = True
-        if continue_xy:
+        # a push that would send a low drone into a keep-out is dropped
+        if not (z_new - tol > pos[i, 2] and z_new > raster_lookup(zgrid, res, tpos[i, 0], tpos[i, 1])):
             tpos[i, 0] = nx_
             tpos[i, 1] = ny_
             tvel[i, 0] += dv[i, 0]

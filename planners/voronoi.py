@@ -9,8 +9,9 @@ the drones actually are, so the team performs continuous Lloyd descent.
 
 Refresh: the partition (one Qhull call, ~0.7 ms for 25 drones) is recomputed every
 `refresh_ticks` ticks (default 10, i.e. 1 s); in between the goals stand. Cell polygons
-and their centroids come from shapely's vectorised constructors (`shapely.polygons` on
-the ragged vertex lists, `shapely.centroid`), with no per-drone Python loop.
+come from shapely's vectorised constructors (`shapely.linearrings` on the ragged vertex
+lists); centroids and energies from the cells' vertex moments in numpy (`np.bincount` over
+the ragged lists), with no per-drone Python loop.
 
 Ill-posed goals: a centroid may fall inside a building. By default (the paper) the drone
 goes there anyway: flyOverBuildings makes it hover over the roof at roof + clearance, not
@@ -121,7 +122,7 @@ def voronoi_cells(points: np.ndarray, extent: tuple[float, float]) -> np.ndarray
     """The cells as an (n,) array of shapely Polygons."""
     verts, offsets = bounded_voronoi(points, extent)
     owner = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
-    return shapely.polygons(verts, indices=owner)
+    return shapely.polygons(shapely.linearrings(verts, indices=owner))
 
 
 def cell_centroids(points: np.ndarray, extent: tuple[float, float]) -> np.ndarray:

@@ -61,6 +61,8 @@ def _random_state(ctrl, rng, near_hover):
     s[:, c.CORR:c.CORR + 3] = r(0.02 if near_hover else 2.0, (n, 3))
     s[:, c.CORR_ACC:c.CORR_ACC + 3] = r(0.05 if near_hover else 2.0, (n, 3))
     s[:, c.T_AGE] = rng.choice([0.0, 0.1, 0.3, 0.6], n)
+    s[0, c.MODE] = c.MODE_LAND  # and one about to touch down
+    base[0, 2] = 0.2
     return base
 
 
@@ -88,6 +90,7 @@ def test_batched_matches_reference(near_hover):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9, equal_nan=True)
         np.testing.assert_allclose(ctrl.state, ref.state_table(), rtol=0, atol=1e-9)
     assert np.isfinite(a[np.arange(n) != 5]).all()
+    assert ctrl.state[0, c.MODE] == c.MODE_OFF and (a[0] == 0).all()
     if near_hover:
         # the unsaturated paths were exercised too, not only the clamps
         assert (ctrl.state[:, c.SAT:c.SAT + 3] == 0).all(axis=1).sum() > n // 3

@@ -45,10 +45,9 @@ def test_fly_and_measure_hover():
 
 
 def test_requirements_lines_and_cost_penalty():
-    good = ManoeuvreMetrics("lateral_step", overshoot_pct=2.0, inside_0p1_time=3.0, peak_speed=3.0,
-                            saturation_fraction=0.0)
-    bad = ManoeuvreMetrics("lateral_step", overshoot_pct=15.0, inside_0p1_time=math.inf, peak_speed=3.0,
-                           saturation_fraction=0.0)
+    common = dict(peak_speed=3.0, command_roughness=0.0, saturation_fraction=0.0)
+    good = ManoeuvreMetrics("lateral_step", overshoot_pct=2.0, inside_0p1_time=3.0, **common)
+    bad = ManoeuvreMetrics("lateral_step", overshoot_pct=15.0, inside_0p1_time=math.inf, **common)
     req_good = requirements({"lateral_step": good})
     req_bad = requirements({"lateral_step": bad})
     assert [r.passed for r in req_good] == [True, True]

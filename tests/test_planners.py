@@ -1,0 +1,493 @@
+"""Planners without physics: the contract over the whole registry, each method's own
+property, flyOverBuildings, the avoidance guard, separation and bad input.
+
+Flights here are kinematic: a point agent moves toward its target at most u_max per
+second horizontally and at the climb / descent limits vertically (`fly`), or, for the
+ergodic metric, exactly along the commanded velocity (`positions += velocity * dt`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planners import PLANNERS, make_planner, planner_config, planner_names
+from planners.base import HALF_WIDTH, pack_buildings, signed_distance
+from planners.flyover import FlyOver, repair_path, required_altitude_raster
+from planners.lawnmower import boustrophedon
+from planners.rectangular import rectangles, rows_for
+from planners.voronoi import cell_centroids, coverage_energy, lloyd_step, voronoi_cells
+from urbansim.city import Building, City
+from urbansim.citygen import preset_city
+from urbansim.errors import ConfigError
+from urbansim.protocols import Planner
+from urbansim.world import WorldConfig, sample_start_positions
+
+DT = 0.1
+NAMES = ["lawnmower", "ergodic", "biased-ergodic", "avoiding-ergodic", "voronoi", "rectangular"]
+FLYOVER_NAMES = [n for n in NAMES if n != "avoiding-ergodic"]
+
+
+def starts(city: City, n: int, seed: int = 0, separation: float = 3.0) -> np.ndarray:
+    config = WorldConfig(n_agents=n, seed=seed, start_separation=separation)
+    return sample_start_positions(city, config, np.random.default_rng(seed), math.hypot(0.5, 0.5))
+
+
+def fly(planner, city: City, start: np.ndarray, ticks: int, seed: int = 0, on_tick=None,
+        u: float = 3.0, climb: float = 2.5, descent: float = 1.5):
+    """Kinematic flight: each tick every drone moves toward target + velocity x dt."""
+    n = len(start)
+    planner.reset(city, n, start.copy(), np.random.default_rng(seed))
+    pos = start.copy()
+    vel = np.zeros_like(pos)
+    for k in range(ticks):
+        tg = planner.plan(k * DT, pos.copy(), vel.copy())
+        goal = tg.position + (tg.velocity if tg.velocity is not None else 0.0) * DT
+        step = goal - pos
+        h = np.hypot(step[:, 0], step[:, 1])
+        scale = np.minimum(1.0, u * DT / np.maximum(h, 1e-12))
+        new = pos.copy()
+        new[:, :2] += step[:, :2] * scale[:, None]
+        new[:, 2] += np.clip(step[:, 2], -descent * DT, climb * DT)
+        vel = (new - pos) / DT
+        if on_tick is not None:
+            on_tick(k, pos, tg)
+        pos = new
+    return pos
+
+
+def box(x0, y0, x1, y1, h) -> Building:
+    return Building(((x0, y0), (x1, y0), (x1, y1), (x0, y1)), h)
+
+
+def empty_city(extent=(50.0, 40.0)) -> City:
+    return City("empty", extent, ())
+
+
+# -- registry, config, bad input -----------------------------------------------------------
+def test_registry_has_exactly_the_papers_six():
+    assert planner_names() == NAMES
+    assert PLANNERS.kind == "planner" and PLANNERS.field == "planner"
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_configs_are_frozen_documented_and_valid(name):
+    config = planner_config(name)
+    config.validate()
+    with pytest.raises(Exception):
+        config.u_max = 1.0  # frozen
+    for field, default, unit, doc in type(config).describe():
+        assert doc, f"{name}.{field} has no documentation"
+    assert config.separation is True
+
+
+def test_unknown_planner_names_the_field():
+    with pytest.raises(ConfigError) as err:
+        make_planner("spiral")
+    assert err.value.field == "planner" and "lawnmower" in str(err.value)
+
+
+@pytest.mark.parametrize("name, override, field", [
+    ("lawnmower", {"overlap": 1.0}, "overlap"),
+    ("lawnmower", {"overlap": -0.1}, "overlap"),
+    ("lawnmower", {"axis": "z"}, "axis"),
+    ("lawnmower", {"schedule_speed": 1.2}, "schedule_speed"),
+    ("ergodic", {"K": 0}, "K"),
+    ("ergodic", {"K": 2.5}, "K"),
+    ("biased-ergodic", {"u_max": -3.0}, "u_max"),
+    ("avoiding-ergodic", {"u_max": float("nan")}, "u_max"),
+    ("avoiding-ergodic", {"influence": 0.9}, "influence"),
+    ("voronoi", {"refresh_ticks": 0}, "refresh_ticks"),
+    ("voronoi", {"free_space_targets": "yes"}, "free_space_targets"),
+    ("rectangular", {"separation": 1}, "separation"),
+    ("rectangular", {"altitude": 0.0}, "altitude"),
+    ("rectangular", {"flyover_margin": 0.3}, "flyover_margin"),
+    ("ergodic", {"colour": "red"}, "colour"),
+])
+def test_out_of_range_options_name_the_field(name, override, field):
+    with pytest.raises(ConfigError) as err:
+        make_planner(name, **override)
+    assert err.value.field == field
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_bad_team_size_and_starts(name):
+    city = preset_city("tall-sparse", 0)
+    planner = make_planner(name)
+    for n in (0, -2, 2.0, True):
+        with pytest.raises(ConfigError) as err:
+            planner.reset(city, n, np.zeros((2, 3)), np.random.default_rng(0))
+        assert err.value.field == "agents"
+    with pytest.raises(ConfigError) as err:
+        planner.reset(city, 3, np.zeros((2, 3)), np.random.default_rng(0))
+    assert err.value.field == "start_positions"
+
+
+# -- the contract, over the whole registry ---------------------------------------------------
+@pytest.mark.parametrize("n", [1, 2, 25, 100])
+@pytest.mark.parametrize("name", NAMES)
+def test_contract(name, n):
+    city = preset_city("tall-dense", 0)
+    start = starts(city, n, seed=n, separation=1.5)
+    runs = []
+    for _ in range(2):
+        planner = make_planner(name)
+        assert isinstance(planner, Planner)
+        got = []
+
+        def check(k, pos, tg, got=got):
+            assert tg.position.shape == (n, 3) and np.isfinite(tg.position).all()
+            assert tg.velocity is not None and tg.velocity.shape == (n, 3) and np.isfinite(tg.velocity).all()
+            assert tg.yaw is not None and tg.yaw.shape == (n,) and np.isfinite(tg.yaw).all()
+            assert tg.observing is not None and tg.observing.shape == (n,) and tg.observing.dtype == bool
+            got.append(np.hstack([tg.position, tg.velocity, tg.observing[:, None]]))
+
+        fly(planner, city, start, 30, seed=7, on_tick=check)
+        runs.append(np.stack(got))
+    np.testing.assert_array_equal(runs[0], runs[1])  # same seed, same targets
+
+
+@pytest.mark.parametrize("name", ["lawnmower"])   # its team phase is drawn from the rng
+def test_seed_changes_randomised_planners(name):
+    city = preset_city("tall-sparse", 0)
+    start = starts(city, 4)
+    out = []
+    for seed in (1, 2):
+        got = []
+        fly(make_planner(name), city, start, 5, seed=seed,
+            on_tick=lambda k, pos, tg: got.append(tg.position.copy()))
+        out.append(np.stack(got))
+    assert not np.allclose(out[0], out[1])
+
+
+# -- lawnmower -------------------------------------------------------------------------------
+@pytest.mark.parametrize("extent", [(50.96, 39.33), (96.67, 62.92), (147.0, 59.0), (20.0, 60.0), (7.0, 5.0)])
+@pytest.mark.parametrize("overlap", [0.05, 0.1, 0.3, 0.6])
+def test_boustrophedon_sweeps_the_rectangle(extent, overlap):
+    radius = 4.0
+    cycle = boustrophedon(extent, radius, overlap)
+    assert np.allclose(cycle[0], cycle[-1])
+    rect = shapely.box(0, 0, *extent)
+    band = shapely.LineString(cycle).buffer(radius)
+    assert band.intersection(rect).area >= 0.99 * rect.area
+
+
+def test_lawnmower_offsets_are_i_over_n_of_the_cycle():
+    city = preset_city("tall-dense", 0)
+    for n in (1, 3, 10, 25):
+        planner = make_planner("lawnmower")
+        planner.reset(city, n, starts(city, n, separation=1.5), np.random.default_rng(n))
+        core = planner.core
+        length = core.cycle_length
+        rel = np.mod(core.phases - core.phases[0], length)
+        rel[np.isclose(rel, length, rtol=0, atol=1e-9 * length)] = 0.0
+        np.testing.assert_allclose(rel, np.arange(n) * length / n, rtol=0, atol=1e-9 * length)
+        # the schedule's arc-length positions are exactly those phases at t = 0
+        assert np.allclose(core.cycle.arc_at(core.time_offsets), core.phases, atol=1e-6)
+
+
+def test_lawnmower_drones_join_their_schedule():
+    city = empty_city((50.0, 40.0))
+    n = 5
+    planner = make_planner("lawnmower")
+    pos = fly(planner, city, starts(city, n), 900)
+    sched, _ = planner.core.schedule(899 * DT)
+    assert planner.core.on_schedule.all()
+    assert np.linalg.norm(pos - sched, axis=1).max() < 1.5
+
+
+# -- ergodic -----------------------------------------------------------------------------
+def kinematic_ergodic(name: str, city: City, n: int, ticks: int, seed: int = 0):
+    planner = make_planner(name, flyover=False, separation=False, accel=100.0)
+    start = starts(city, n, seed)
+    planner.reset(city, n, start.copy(), np.random.default_rng(seed))
+    pos = start.copy()
+    vel = np.zeros_like(pos)
+    polys = pack_buildings(city)
+    first = None
+    free = 0
+    for k in range(ticks):
+        tg = planner.plan(k * DT, pos, vel)
+        if first is None:
+            first = planner.core.metric()
+        speed = np.linalg.norm(planner.core.velocity, axis=1)
+        assert np.allclose(speed, planner.config.u_max)  # the law's constant speed u_max
+        vel = tg.velocity
+        pos = pos + vel * DT
+        d, _ = signed_distance(pos[:, :2], polys)
+        free += int((d > 0).sum())
+    return first, planner.core.metric(), free / (ticks * n)
+
+
+@pytest.mark.parametrize("name", ["ergodic", "biased-ergodic"])
+def test_ergodic_metric_falls(name):
+    first, last, _ = kinematic_ergodic(name, preset_city("tall-dense", 0), 10, 2000)
+    assert last < 0.1 * first
+
+
+def test_biased_ergodic_spends_more_time_over_free_space():
+    city = preset_city("tall-dense", 0)
+    _, _, plain = kinematic_ergodic("ergodic", city, 10, 3000, seed=3)
+    _, _, biased = kinematic_ergodic("biased-ergodic", city, 10, 3000, seed=3)
+    assert biased > plain + 0.02
+
+
+def test_free_space_coefficients_match_a_grid_quadrature():
+    from planners.ergodic import normalisers, target_coefficients, wavenumbers
+
+    tilted = Building(((12.0, 8.0), (20.0, 12.0), (16.0, 20.0), (8.0, 16.0)), 10.0)
+    city = City("two", (40.0, 30.0), (box(25.0, 5.0, 33.0, 12.0, 8.0), tilted))
+    K = 6
+    mu = target_coefficients(city, K, "free", quadrature=0.02)
+    step = 0.05
+    xs = np.arange(step / 2, 40.0, step)
+    ys = np.arange(step / 2, 30.0, step)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    free = ~shapely.contains_xy(city.footprints, gx.ravel(), gy.ravel())
+    k1, k2 = wavenumbers(city.extent, K)
+    h = normalisers(city.extent, K)
+    px, py = gx.ravel()[free], gy.ravel()[free]
+    ref = (np.cos(np.outer(k1, px)) @ np.cos(np.outer(py, k2))) / len(px) / h
+    np.testing.assert_allclose(mu, ref, atol=2e-4 * abs(ref[0, 0]))
+
+
+# -- avoiding-ergodic ------------------------------------------------------------------------
+@pytest.mark.parametrize("preset", ["tall-dense", "short-dense", "mixed"])
+def test_avoiding_ergodic_never_enters_a_footprint(preset):
+    city = preset_city(preset, 1)
+    tall = pack_buildings(city, min_height=4.0 - 2.0)
+    for seed in range(3):
+        planner = make_planner("avoiding-ergodic")
+        n = 10
+        start = starts(city, n, seed)
+        planner.reset(city, n, start.copy(), np.random.default_rng(seed))
+        pos = start.copy()
+        vel = np.zeros_like(pos)
+        for k in range(800):
+            tg = planner.plan(k * DT, pos, vel)
+            d_target, _ = signed_distance(tg.position[:, :2], tall)
+            assert d_target.min() > HALF_WIDTH, f"target inside a footprint at tick {k}"
+            assert np.allclose(tg.position[:, 2], 4.0)
+            vel = tg.velocity
+            pos = pos + vel * DT
+            d_pos, _ = signed_distance(pos[:, :2], tall)
+            assert d_pos.min() > HALF_WIDTH, f"drone inside a footprint at tick {k}"
+
+
+# -- voronoi ---------------------------------------------------------------------------------
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(1, 30), seed=st.integers(0, 10 ** 6))
+def test_voronoi_cells_partition_the_map(n, seed):
+    extent = (50.96, 39.33)
+    pts = np.random.default_rng(seed).uniform((0, 0), extent, size=(n, 2))
+    cells = voronoi_cells(pts, extent)
+    areas = shapely.area(cells)
+    assert np.isclose(areas.sum(), extent[0] * extent[1], rtol=1e-9)
+    assert np.isclose(shapely.union_all(cells).area, extent[0] * extent[1], rtol=1e-9)  # no overlap
+    assert shapely.contains_xy(cells, pts[:, 0], pts[:, 1]).all() or n == 1
+    assert np.allclose(cell_centroids(pts, extent), shapely.get_coordinates(shapely.centroid(cells)))
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_lloyd_steps_never_increase_the_coverage_energy(seed):
+    extent = (64.26, 53.8)
+    pts = np.random.default_rng(seed).uniform((0, 0), extent, size=(12, 2))
+    energy = [coverage_energy(pts, extent)]
+    for _ in range(40):
+        pts = lloyd_step(pts, extent)
+        energy.append(coverage_energy(pts, extent))
+    assert np.all(np.diff(energy) <= 1e-9 * energy[0])
+    assert energy[-1] < energy[0]
+
+
+def test_coverage_energy_matches_a_grid_quadrature():
+    extent = (30.0, 20.0)
+    pts = np.random.default_rng(3).uniform((0, 0), extent, size=(6, 2))
+    step = 0.05
+    gx, gy = np.meshgrid(np.arange(step / 2, 30, step), np.arange(step / 2, 20, step), indexing="ij")
+    q = np.column_stack([gx.ravel(), gy.ravel()])
+    d2 = ((q[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2).min(axis=1)
+    assert np.isclose(coverage_energy(pts, extent), d2.sum() * step * step, rtol=1e-3)
+
+
+def test_voronoi_drones_settle_on_their_centroids():
+    city = empty_city((50.96, 39.33))
+    n = 10
+    planner = make_planner("voronoi")
+    pos = fly(planner, city, starts(city, n, seed=2), 2500)
+    centroids = cell_centroids(pos[:, :2], city.extent)
+    assert np.linalg.norm(pos[:, :2] - centroids, axis=1).max() < 0.1
+
+
+def test_voronoi_paper_default_hovers_over_a_roof_and_free_space_variant_does_not():
+    # one drone: its cell is the whole map, whose centroid is inside the building
+    city = City("one", (40.0, 30.0), (box(15.0, 10.0, 25.0, 20.0, 12.0),))
+    start = np.array([[5.0, 5.0, 4.0]])
+    paper = make_planner("voronoi")
+    pos = fly(paper, city, start, 600)
+    assert np.allclose(pos[0, :2], (20.0, 15.0), atol=0.05) and pos[0, 2] >= 12.0 + 2.0 - 0.5
+    tg = paper.plan(600 * DT, pos, np.zeros((1, 3)))
+    assert not tg.observing[0] and tg.position[0, 2] >= 14.0
+    free = make_planner("voronoi", free_space_targets=True)
+    pos = fly(free, city, start, 600)
+    d, _ = signed_distance(pos[:, :2], pack_buildings(city))
+    assert d[0] > 1.0 and abs(pos[0, 2] - 4.0) < 0.1
+
+
+# -- rectangular -----------------------------------------------------------------------------
+@pytest.mark.parametrize("extent", [(50.96, 39.33), (56.25, 53.03), (147.0, 59.0), (20.0, 80.0)])
+def test_rectangles_partition_the_map(extent):
+    area = extent[0] * extent[1]
+    for n in range(1, 26):
+        rects = rectangles(n, extent)
+        assert rects.shape == (n, 4)
+        polys = shapely.box(rects[:, 0], rects[:, 1], rects[:, 2], rects[:, 3])
+        assert np.isclose(shapely.area(polys).sum(), area, rtol=1e-12)
+        assert np.isclose(shapely.union_all(polys).area, area, rtol=1e-9)   # no overlap, no gap
+        assert np.allclose(shapely.area(polys), area / n, rtol=1e-9)        # equal shares
+        cols = rows_for(n, extent)
+        assert sum(cols) == n and max(cols) - min(cols) <= 1
+
+
+def test_rectangular_assigns_one_rectangle_each_and_holds_its_centre():
+    city = empty_city((50.0, 40.0))
+    n = 7
+    planner = make_planner("rectangular")
+    pos = fly(planner, city, starts(city, n, seed=4), 400)
+    core = planner.core
+    assert sorted(core.assignment) == list(range(n))
+    centres = np.column_stack([(core.rects[:, 0] + core.rects[:, 2]) / 2, (core.rects[:, 1] + core.rects[:, 3]) / 2])
+    assert np.allclose(pos[:, :2], centres[core.assignment], atol=0.05)
+    # the assignment minimises the total distance from the starts
+    from scipy.optimize import linear_sum_assignment
+
+    start = starts(city, n, seed=4)
+    cost = np.linalg.norm(start[:, None, :2] - centres[None], axis=2)
+    r, c = linear_sum_assignment(cost)
+    assert np.isclose(cost[np.arange(n), core.assignment].sum(), cost[r, c].sum())
+
+
+# -- flyOverBuildings ------------------------------------------------------------------------
+@pytest.mark.parametrize("name", FLYOVER_NAMES)
+@pytest.mark.parametrize("preset", ["tall-dense", "short-dense"])
+def test_targets_over_tall_footprints_are_above_the_roof(name, preset):
+    city = preset_city(preset, 0)
+    tall = pack_buildings(city, min_height=4.0 - 2.0)
+    roofs = tall.heights
+    body = pack_buildings(city)
+    crossed = [0]
+
+    def check(k, pos, tg):
+        d, b = signed_distance(tg.position[:, :2], tall)
+        over = d <= 0
+        if over.any():
+            crossed[0] += int(over.sum())
+            assert (tg.position[over, 2] >= roofs[b[over]] + 2.0 - 1e-9).all(), f"low target at tick {k}"
+        # and no drone is ever inside a footprint (with its half-width) below the roof
+        dp, bp = signed_distance(pos[:, :2], body)
+        inside = dp < HALF_WIDTH
+        assert (pos[inside, 2] > body.heights[bp[inside]]).all(), f"drone in a building at tick {k}"
+
+    fly(make_planner(name), city, starts(city, 10, seed=5), 1200, on_tick=check)
+    if name in ("ergodic", "lawnmower"):
+        assert crossed[0] > 0  # the check did bite
+
+
+def test_low_buildings_are_not_detoured():
+    city = City("low", (40.0, 30.0), (box(10.0, 10.0, 30.0, 20.0, 1.5),))   # <= h~ - clearance
+    raster = required_altitude_raster(city, planner_config("ergodic"))
+    assert (raster.z == 4.0).all()
+    planner = make_planner("rectangular")
+    heights = []
+    fly(planner, city, np.array([[5.0, 15.0, 4.0]]), 200,
+        on_tick=lambda k, pos, tg: heights.append(tg.position[0, 2]))
+    assert np.allclose(heights, 4.0)
+
+
+def test_repaired_lawnmower_cycle_is_high_wherever_it_is_near_a_tall_building():
+    city = preset_city("tall-sparse", 0)
+    config = planner_config("lawnmower")
+    raster = required_altitude_raster(city, config)
+    planar = boustrophedon(city.extent, 4.0, 0.1)
+    path = repair_path(planar, raster, 4.0, ahead=3.0)
+    assert np.allclose(path[0], path[-1])
+    for a, b in zip(path[:-1], path[1:]):
+        horiz = np.hypot(*(b[:2] - a[:2]))
+        assert horiz < 1e-9 or abs(b[2] - a[2]) < 1e-9   # level legs and vertical legs only
+        if horiz > 0:
+            pts = a[:2] + np.linspace(0, 1, max(int(horiz / 0.1), 2))[:, None] * (b[:2] - a[:2])
+            assert (raster.lookup(pts) <= a[2] + 1e-9).all()
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(x0=st.floats(8.0, 20.0), y0=st.floats(8.0, 14.0), w=st.floats(2.0, 10.0), d=st.floats(2.0, 8.0),
+       h=st.floats(2.5, 30.0), sx=st.floats(1.5, 38.5), gx=st.floats(1.5, 38.5))
+def test_rectangular_drone_crosses_any_building_without_entering_it(x0, y0, w, d, h, sx, gx):
+    city = City("one", (40.0, 30.0), (box(x0, y0, x0 + w, y0 + d, h),))
+    # start below, goal above the building: the straight way crosses it for many draws
+    start = np.array([[sx, 2.0, 4.0]])
+    tall = pack_buildings(city)
+    planner = make_planner("rectangular", free_space_targets=False)
+    planner.reset(city, 1, start, np.random.default_rng(0))
+    planner.core.goals = np.array([[gx, 28.0]])
+    pos = start.copy()
+    vel = np.zeros((1, 3))
+    for k in range(400):
+        tg = planner.plan(k * DT, pos, vel)
+        step = tg.position - pos
+        hstep = np.hypot(*step[0, :2])
+        new = pos.copy()
+        new[0, :2] += step[0, :2] * min(1.0, 3.0 * DT / max(hstep, 1e-12))
+        new[0, 2] += np.clip(step[0, 2], -0.15, 0.25)
+        vel = (new - pos) / DT
+        pos = new
+        dist, _ = signed_distance(pos[:, :2], tall)
+        if dist[0] < HALF_WIDTH:
+            assert pos[0, 2] > h + 0.5
+    assert np.hypot(*(pos[0, :2] - (gx, 28.0))) < 0.1 and abs(pos[0, 2] - 4.0) < 0.2
+
+
+# -- separation ------------------------------------------------------------------------------
+@pytest.mark.parametrize("separation", [True, False])
+def test_separation_keeps_head_on_drones_apart(separation):
+    city = empty_city((40.0, 30.0))
+    start = np.array([[5.0, 15.0, 4.0], [35.0, 15.0, 4.0]])
+    planner = make_planner("rectangular", separation=separation)
+    planner.reset(city, 2, start, np.random.default_rng(0))
+    planner.core.goals = np.array([[35.0, 15.0], [5.0, 15.0]])   # swap places, head on
+    closest = [np.inf]
+
+    def watch(k, pos, tg):
+        closest[0] = min(closest[0], float(np.hypot(*(pos[0, :2] - pos[1, :2]))))
+
+    pos = start.copy()
+    vel = np.zeros_like(pos)
+    for k in range(300):
+        tg = planner.plan(k * DT, pos, vel)
+        watch(k, pos, tg)
+        step = tg.position - pos
+        h = np.hypot(step[:, 0], step[:, 1])
+        new = pos.copy()
+        new[:, :2] += step[:, :2] * np.minimum(1.0, 3.0 * DT / np.maximum(h, 1e-12))[:, None]
+        vel = (new - pos) / DT
+        pos = new
+    if separation:
+        assert closest[0] > 1.5
+        assert np.allclose(pos[:, :2], [[35.0, 15.0], [5.0, 15.0]], atol=0.1)   # and they still pass
+    else:
+        assert closest[0] < 1.0
+
+
+def test_separation_is_a_layer_that_can_be_switched_off():
+    from planners.separation import Separation
+
+    on = make_planner("ergodic")
+    off = make_planner("ergodic", separation=False)
+    assert on.layer(Separation) is not None and off.layer(Separation) is None
+    assert make_planner("avoiding-ergodic").layer(FlyOver) is None
+    assert all(make_planner(n).layer(FlyOver) is not None for n in FLYOVER_NAMES)
