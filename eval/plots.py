@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -59,7 +60,9 @@ def plot_mission(path: str | Path, city: City, points: np.ndarray, visits: np.nd
                    label="never seen")
     sc = ax_map.scatter(points[seen, 0], points[seen, 1], s=1.5, c=visits[seen], cmap="viridis", lw=0,
                         zorder=1, norm=matplotlib.colors.LogNorm(vmin=1, vmax=max(2, int(visits.max()))))
-    fig.colorbar(sc, ax=ax_map, shrink=0.8, label="visits per ground point")
+    bar = fig.colorbar(sc, ax=ax_map, shrink=0.8, label="visits per ground point (red: never seen)")
+    bar.ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%d"))
+    bar.ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     colours = matplotlib.colormaps["tab10"]
     for i, path_i in enumerate(trajectories):
         ax_map.plot(path_i[:, 0], path_i[:, 1], lw=0.8, color=colours(i % 10), alpha=0.9, zorder=3)

@@ -18,20 +18,39 @@ import numpy as np
 from urbansim.vehicle import VehicleParams
 
 
+FAULT_NONE = 0
+FAULT_COMMAND = 1   # the controller's command was not finite
+FAULT_STATE = 2     # the drone's own state was not finite
+FAULT_CUT = 3       # cut from outside (left the world, diverged)
+
+
 @numba.njit(cache=True, fastmath=False)
-def _rotor_step(command, thrust, alpha, max_thrust, alloc, qpos, failed, xfrc, impulse, dt):  # pragma: no cover - jitted
+def _rotor_step(command, thrust, alpha, max_thrust, alloc, qpos, qvel, park, fault, xfrc,
+                impulse, dt):  # pragma: no cover - jitted
     n = command.shape[0]
     for i in range(n):
-        ok = not failed[i]
+        ok = fault[i] == FAULT_NONE
         if ok:
             for r in range(4):
                 if not math.isfinite(command[i, r]):
-                    ok = False
+                    fault[i] = FAULT_COMMAND
             for r in range(7):
                 if not math.isfinite(qpos[i, r]):
-                    ok = False
-            if not ok:
-                failed[i] = True
+                    fault[i] = FAULT_STATE
+            for r in range(6):
+                if not math.isfinite(qvel[i, r]):
+                    fault[i] = FAULT_STATE
+            ok = fault[i] == FAULT_NONE
+            if fault[i] == FAULT_STATE:
+                # MuJoCo resets the whole world when any state is not finite: park this
+                # drone, at rest, where nothing else flies, so the others fly on
+                for r in range(3):
+                    qpos[i, r] = park[i, r]
+                qpos[i, 3] = 1.0
+                for r in range(4, 7):
+                    qpos[i, r] = 0.0
+                for r in range(6):
+                    qvel[i, r] = 0.0
         total = 0.0
         tx = 0.0
         ty = 0.0
@@ -85,11 +104,13 @@ class RotorBank:
 
     `apply(command)` advances the motor lag by one physics step and writes the wrench;
     call it once before every `mj_step`. A drone whose command or state is not finite is
-    marked failed and its rotors are cut for the rest of the run.
+    marked failed and its rotors are cut for the rest of the run; one with a non-finite
+    state is also parked at rest at its `park` position, since MuJoCo would otherwise
+    reset the whole world at the next step.
     """
 
     def __init__(self, params: VehicleParams, n_agents: int, timestep: float,
-                 qpos: np.ndarray, xfrc: np.ndarray) -> None:
+                 qpos: np.ndarray, qvel: np.ndarray, xfrc: np.ndarray, park: np.ndarray) -> None:
         self.params = params
         self.timestep = timestep
         # exact discretisation of the first-order lag for a command held over one step
@@ -97,26 +118,34 @@ class RotorBank:
         self.max_thrust = params.max_rotor_thrust
         self.allocation = np.ascontiguousarray(params.allocation_matrix())
         self.thrust = np.zeros((n_agents, 4))  # N, current rotor thrusts
-        self.failed = np.zeros(n_agents, dtype=np.bool_)  # rotors cut for good
+        self.fault = np.zeros(n_agents, dtype=np.int8)  # FAULT_* code; non-zero: rotors cut for good
         self.impulse = np.zeros(n_agents)  # N s, time integral of total thrust (energy proxy)
         self._qpos = qpos
+        self._qvel = qvel
         self._xfrc = xfrc
+        self._park = np.ascontiguousarray(park, dtype=float)  # (n, 3) where a diverged drone is put
 
     def reset(self, thrust: float = 0.0) -> None:
         self.thrust[:] = thrust
-        self.failed[:] = False
+        self.fault[:] = FAULT_NONE
         self.impulse[:] = 0.0
         self._xfrc[:] = 0.0
 
+    @property
+    def failed(self) -> np.ndarray:
+        """(n,) True for drones whose rotors are cut for good."""
+        return self.fault != FAULT_NONE
+
     def cut(self, mask: np.ndarray) -> None:
         """Cut the rotors of the drones in `mask` for good."""
-        self.failed |= mask
+        self.fault[mask & (self.fault == FAULT_NONE)] = FAULT_CUT
         self.thrust[mask] = 0.0
         self._xfrc[mask] = 0.0
 
     def apply(self, command: np.ndarray) -> None:
         _rotor_step(command, self.thrust, self.alpha, self.max_thrust, self.allocation,
-                    self._qpos, self.failed, self._xfrc, self.impulse, self.timestep)
+                    self._qpos, self._qvel, self._park, self.fault, self._xfrc, self.impulse,
+                    self.timestep)
 
     def wrench_body(self) -> np.ndarray:
         """[collective thrust, tau_x, tau_y, tau_z] per drone, (n, 4), body frame."""

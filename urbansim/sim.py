@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from urbansim import defaults
+from urbansim.actuation import FAULT_COMMAND, FAULT_STATE
 from urbansim.errors import ConfigError
 from urbansim.protocols import FlightController, GroundSensor, Planner, Targets, TickObserver
 from urbansim.world import World
@@ -258,37 +259,36 @@ class Simulation:
         return state
 
     def _check_faults(self) -> list[FailureEvent]:
+        """Report drones the rotor kernel failed, and fail those that left or diverged."""
         w = self.world
         rotors = w.rotors
-        events: list[FailureEvent] = []
-        already = rotors.failed.copy()
         speed2 = np.einsum("ij,ij->i", w.velocities, w.velocities)
-        bad_state = ~np.isfinite(w.qpos).all(axis=1) | ~np.isfinite(w.qvel).all(axis=1)
         outside = w.outside()
         too_fast = speed2 > MAX_SPEED ** 2
-        newly = (rotors.failed | bad_state | outside | too_fast) & ~self._reported_failed()
-        if newly.any():
-            for i in np.flatnonzero(newly):
-                if bad_state[i]:
-                    reason = "state not finite"
-                elif already[i]:
-                    reason = "controller command not finite"
-                elif outside[i]:
-                    reason = "left the world"
-                else:
-                    reason = f"diverged: speed above {MAX_SPEED} m/s"
-                events.append(FailureEvent(int(i), self.time, reason))
-            rotors.cut(newly)
-            if bad_state.any():
-                # park a diverged drone below the city, out of every collision and held
-                # against gravity, so its NaNs cannot reach the solver and stop the others
-                for i in np.flatnonzero(bad_state & newly):
-                    w.model.geom_contype[w.drone_geom_ids[i]] = 0
-                    w.model.geom_conaffinity[w.drone_geom_ids[i]] = 0
-                    w.model.body_gravcomp[w.drone_body_ids[i]] = 1.0
-                    w.qpos[i] = (0.0, 0.0, -50.0 - i, 1.0, 0.0, 0.0, 0.0)
-                    w.qvel[i] = 0.0
-            self.failures.extend(events)
+        reported = self._reported_failed()
+        newly = (rotors.failed | outside | too_fast) & ~reported
+        if not newly.any():
+            return []
+        events: list[FailureEvent] = []
+        for i in np.flatnonzero(newly):
+            code = rotors.fault[i]
+            if code == FAULT_STATE:
+                reason = "state not finite"
+            elif code == FAULT_COMMAND:
+                reason = "controller command not finite"
+            elif outside[i]:
+                reason = "left the world"
+            else:
+                reason = f"diverged: speed above {MAX_SPEED} m/s"
+            events.append(FailureEvent(int(i), self.time, reason))
+            if code == FAULT_STATE:
+                # a parked drone: out of every collision and held against gravity
+                w.model.geom_contype[w.drone_geom_ids[i]] = 0
+                w.model.geom_conaffinity[w.drone_geom_ids[i]] = 0
+                w.model.body_gravcomp[w.drone_body_ids[i]] = 1.0
+                w.qvel[i] = 0.0
+        rotors.cut(newly)
+        self.failures.extend(events)
         return events
 
     def _reported_failed(self) -> np.ndarray:

@@ -113,6 +113,11 @@ class World:
     def reset(self) -> None:
         """Back to the start poses, level, at rest, rotors at hover thrust."""
         mujoco.mj_resetData(self.model, self.data)
+        # undo what parking a diverged drone changed in the model
+        contact = 1 if self.config.contacts else 0
+        self.model.geom_contype[self.drone_geom_ids] = contact
+        self.model.geom_conaffinity[self.drone_geom_ids] = contact
+        self.model.body_gravcomp[self.drone_body_ids] = 0.0
         self.qpos[:, :3] = self.start_positions
         self.qpos[:, 3:7] = (1.0, 0.0, 0.0, 0.0)
         self.qvel[:] = 0.0
@@ -175,6 +180,12 @@ def sample_start_positions(city: City, config: WorldConfig, rng: np.random.Gener
                 break
     xy = np.asarray(chosen)
     return np.column_stack([xy, np.full(n, config.start_altitude)])
+
+
+def park_positions(city: City, n: int) -> np.ndarray:
+    """Where diverged drones are put: in a row far above the map, 3 m apart, out of the way."""
+    altitude = city.tallest + defaults.ROOF_CLEARANCE + 200.0
+    return np.column_stack([3.0 * np.arange(n), np.full(n, -10.0), np.full(n, altitude)])
 
 
 def _camera_framing_height(extent: tuple[float, float], fovy_deg: float, aspect: float) -> float:
@@ -283,7 +294,7 @@ def build_world(city: City, config: WorldConfig = WorldConfig(), keep_spec: bool
         building_geom_ids=ids(mujoco.mjtObj.mjOBJ_GEOM, [f"building{i}" for i in range(len(city.buildings))]),
         ground_geom_id=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "ground")),
         qpos=qpos, qvel=qvel, xfrc=xfrc,
-        rotors=RotorBank(vehicle, n, config.timestep, qpos, xfrc),
+        rotors=RotorBank(vehicle, n, config.timestep, qpos, qvel, xfrc, park_positions(city, n)),
         spec=spec if keep_spec else None,
     )
     world.reset()
