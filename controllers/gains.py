@@ -15,8 +15,6 @@ default below.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import tomllib
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -24,6 +22,7 @@ from typing import Any
 
 import tomli_w
 
+from urbansim.atomic import write_atomic
 from urbansim.errors import ConfigError
 
 GAINS_TOML = Path(__file__).resolve().parent.parent / "assets" / "gains.toml"
@@ -225,13 +224,4 @@ def save_gains(gains: ControllerGains, path: str | Path, header: str = "") -> No
     comment = "".join(f"# {line}".rstrip() + "\n" for line in header.splitlines()) if header else ""
     text = comment + ("\n" if comment else "") + tomli_w.dumps(gains.to_sections())
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as handle:
-            handle.write(text)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, text)

@@ -6,13 +6,13 @@ so an interrupted export never leaves a truncated file behind.
 
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from pathlib import Path
-from typing import Callable
+
 
 import numpy as np
 
+from urbansim.atomic import write_atomic
 from urbansim.city import Building, City
 
 GROUND_RGBA = (107, 115, 102, 255)
@@ -21,21 +21,6 @@ COLORMAP = "viridis"
 
 # glTF is y-up; the city is ENU (z-up). East stays +x, up becomes +y, north becomes -z.
 ENU_TO_GLTF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
-
-
-def _write_atomic(path: str | Path, write: Callable[[Path], None]) -> Path:
-    """Call `write(tmp)` for a temporary path beside `path`, then rename it onto `path`."""
-    path = Path(path)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
 
 
 def _height_colors(city: City) -> np.ndarray:
@@ -89,7 +74,8 @@ def city_scene(city: City):  # -> trimesh.Scene
 def export_glb(city: City, path: str | Path) -> Path:
     """Write `city` as a binary glTF (ground plane plus one coloured prism per building)."""
     data = city_scene(city).export(file_type="glb")
-    return _write_atomic(path, lambda tmp: tmp.write_bytes(data))
+    write_atomic(path, data)
+    return Path(path)
 
 
 def export_map_png(city: City, path: str | Path, dpi: int = 150) -> Path:
@@ -126,7 +112,10 @@ def export_map_png(city: City, path: str | Path, dpi: int = 150) -> Path:
     ax.set_title(f"{city.name}{seed}: {l1:.2f} x {l2:.2f} m, {len(city.buildings)} buildings")
     fig.colorbar(polys, ax=ax, label="building height (m)", shrink=0.9)
     fig.tight_layout()
-    return _write_atomic(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi))
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    write_atomic(path, buffer.getvalue())
+    return Path(path)
 
 
 def city_summary(city: City) -> str:
