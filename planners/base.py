@@ -17,7 +17,6 @@ would cost more than the arithmetic.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Callable, Protocol
@@ -128,8 +127,8 @@ class FlyoverConfig(PlannerConfig):
                                   doc="keep-out around a tall footprint below roof + clearance "
                                       "(body centre to wall; >= the 0.71 m half-diagonal)")
     climb_lead: float = param(2.0, "m", low=0.5, high=50.0,
-                              doc="look-ahead along the path for starting a climb; also the "
-                                  "longest step a target is placed ahead")
+                              doc="longest step a target is placed ahead of its drone; a target "
+                                  "inside a keep-out already asks for roof + clearance")
 
 
 LATENCY = 0.2      # s, controller reaction folded into the stop distance
@@ -193,7 +192,11 @@ class Core(Protocol):
 
 
 class MapBounds:
-    """Keeps targets `EDGE_MARGIN` inside the map; drops feed-forward that points out of it."""
+    """Keeps targets `EDGE_MARGIN` inside the map, and limits the feed-forward toward an
+    edge to what the drone can brake (at `brake_accel`) before that line."""
+
+    def __init__(self, brake_accel: float = 3.0) -> None:
+        self.brake_accel = float(brake_accel)
 
     def reset(self, city: City, n_agents: int) -> None:
         l1, l2 = city.extent
@@ -202,25 +205,27 @@ class MapBounds:
         self.hi = np.array([l1 - m, l2 - m])
 
     def apply(self, t: float, positions: np.ndarray, velocities: np.ndarray, targets: Targets) -> Targets:
-        _clamp_to_map(targets.position, targets.velocity, self.lo[0], self.lo[1], self.hi[0], self.hi[1])
+        _clamp_to_map(positions, targets.position, targets.velocity, self.lo[0], self.lo[1], self.hi[0],
+                      self.hi[1], self.brake_accel)
         return targets
 
 
 @numba.njit(cache=True)
-def _clamp_to_map(tpos, tvel, x0, y0, x1, y1):  # pragma: no cover - jitted
+def _clamp_to_map(pos, tpos, tvel, x0, y0, x1, y1, brake):  # pragma: no cover - jitted
+    lo = (x0, y0)
+    hi = (x1, y1)
     for i in range(tpos.shape[0]):
-        if tpos[i, 0] < x0:
-            tpos[i, 0] = x0
-            tvel[i, 0] = max(tvel[i, 0], 0.0)
-        elif tpos[i, 0] > x1:
-            tpos[i, 0] = x1
-            tvel[i, 0] = min(tvel[i, 0], 0.0)
-        if tpos[i, 1] < y0:
-            tpos[i, 1] = y0
-            tvel[i, 1] = max(tvel[i, 1], 0.0)
-        elif tpos[i, 1] > y1:
-            tpos[i, 1] = y1
-            tvel[i, 1] = min(tvel[i, 1], 0.0)
+        for a in range(2):
+            if tpos[i, a] < lo[a]:
+                tpos[i, a] = lo[a]
+            elif tpos[i, a] > hi[a]:
+                tpos[i, a] = hi[a]
+            up = math.sqrt(2.0 * brake * max(hi[a] - pos[i, a], 0.0))
+            down = math.sqrt(2.0 * brake * max(pos[i, a] - lo[a], 0.0))
+            if tvel[i, a] > up:
+                tvel[i, a] = up
+            elif tvel[i, a] < -down:
+                tvel[i, a] = -down
 
 
 class LayeredPlanner:
@@ -264,36 +269,31 @@ def standard_layers(config: PlannerConfig, obstacle_layer: Layer | None, separat
     """The layers after a core method.
 
     flyOverBuildings planners: map bounds -> flyOverBuildings -> separation -> map bounds
-    (separation sees the final motion, and drops a push into a keep-out the drone is too
-    low for). avoiding-ergodic (`separation_first`): map bounds -> separation -> map bounds
-    -> avoidance guard, the guard having the last word near buildings.
+    (separation sees the final motion; a push into a keep-out the drone is too low for
+    makes it wait instead). avoiding-ergodic (`separation_first`): map bounds ->
+    separation -> map bounds -> avoidance guard -> map bounds (generated cities keep
+    buildings at least 2 m inside the map, so there the last clamp never moves a target
+    toward a wall).
     """
     from planners.separation import Separation
 
-    layers: list[Layer] = [MapBounds()]
+    bounds = lambda: MapBounds(config.brake_accel)  # noqa: E731
+    layers: list[Layer] = [bounds()]
     separation = None
     if config.separation:
         keep_out = None if separation_first else obstacle_layer
-        separation = Separation(config.separation_radius, keep_out=keep_out)
+        separation = Separation(config.separation_radius, keep_out=keep_out, yaw=config.yaw)
     if separation_first:
         if separation is not None:
-            layers += [separation, MapBounds()]
+            layers += [separation, bounds()]
         if obstacle_layer is not None:
-            layers.append(obstacle_layer)
+            layers += [obstacle_layer, bounds()]
     else:
         if obstacle_layer is not None:
             layers.append(obstacle_layer)
         if separation is not None:
-            layers += [separation, MapBounds()]
+            layers += [separation, bounds()]
     return layers
-
-
-def make_targets(n: int, altitude: float, yaw: float) -> Targets:
-    """Fresh, fully allocated targets: every drone at `altitude`, observing."""
-    position = np.zeros((n, 3))
-    position[:, 2] = altitude
-    return Targets(position=position, velocity=np.zeros((n, 3)), acceleration=None,
-                   yaw=np.full(n, float(yaw)), observing=np.ones(n, dtype=bool))
 
 
 # -- geometry ------------------------------------------------------------------------------
@@ -445,10 +445,3 @@ def raster_lookup(z, res, x, y):  # pragma: no cover - jitted
     if j >= ny:
         j = ny - 1
     return z[i, j]
-
-
-def replace(config: PlannerConfig, **changes: Any) -> PlannerConfig:
-    """`dataclasses.replace` that validates the result."""
-    new = dataclasses.replace(config, **changes)
-    new.validate()
-    return new

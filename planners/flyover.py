@@ -30,6 +30,9 @@ footprint where z_req is raised is the *keep-out* (for a drone below the roof).
     it) and along the velocity, each for at least the stop distance; if anything the
     drone could reach before it can stop needs more than its altitude + `TOLERANCE`
     (0.5 m), the drone goes to hold (the way ahead) or brake (its momentum only).
+  - brake: only the drone's own momentum (not its way ahead) would carry it into a
+    keep-out: its horizontal target is latched where it is, so the controller brakes as
+    hard as it can, until it has slowed enough; then free again.
   - hold (climb): the horizontal target is latched where the drone was, feed-forward
     zeroed, and the drone climbs in place to the highest z_req ahead; then crosses.
   - cross: the drone flies on at that altitude along the latched direction (the path's
@@ -152,7 +155,7 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
                 stop_ff = False
                 break
             if m == HOLD:
-                z_commit[i] = max(z_commit[i], zhere)
+                z_commit[i] = max(z_commit[i], zhere, raster_lookup(z, res, latch_xy[i, 0], latch_xy[i, 1]))
                 if pz >= z_commit[i] - tol:
                     mode[i] = CROSS
                     travelled[i] = 0.0
@@ -201,6 +204,7 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
                     continue
                 out_x = latch_xy[i, 0]
                 out_y = latch_xy[i, 1]
+                out_z = max(core_z, zhere, raster_lookup(z, res, out_x, out_y))
                 break
             # DESCEND
             zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
@@ -214,7 +218,7 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
                 continue
             out_x = latch_xy[i, 0]
             out_y = latch_xy[i, 1]
-            out_z = max(core_z, zhere)
+            out_z = max(core_z, zhere, raster_lookup(z, res, out_x, out_y))
             break
         tpos[i, 0] = out_x
         tpos[i, 1] = out_y
@@ -234,6 +238,7 @@ class FlyOver:
     def __init__(self, config: FlyoverConfig) -> None:
         self.config = config
         self.raster: AltitudeRaster | None = None
+        self.roofs: AltitudeRaster | None = None
         self.mode = np.zeros(0, dtype=np.int64)       # (n,) FREE, HOLD, CROSS or DESCEND
         self.latch_xy = np.zeros((0, 2))              # (n, 2) m, hold / descent point
         self.latch_dir = np.zeros((0, 2))             # (n, 2) unit direction of the crossing
@@ -243,6 +248,8 @@ class FlyOver:
     def reset(self, city: City, n_agents: int) -> None:
         c = self.config
         self.raster = AltitudeRaster(city, c.altitude, c.clearance, c.flyover_margin, RASTER_RES)
+        # roof + clearance over the footprints themselves (no margin), same grid
+        self.roofs = AltitudeRaster(city, c.altitude, c.clearance, 0.0, RASTER_RES)
         self.clear = stop_distance(c.u_max, c.brake_accel) + 0.5
         self.mode = np.zeros(n_agents, dtype=np.int64)
         self.latch_xy = np.zeros((n_agents, 2))

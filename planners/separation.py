@@ -3,26 +3,34 @@
 On by default (`separation=True` in every planner config), off with `separation=False`.
 It sees the drones' actual positions and velocities and edits the horizontal part of the
 targets the core method asked for, pair by pair (all pairs, O(n^2), in one compiled loop;
-about 0.1 ms at n = 250):
+about 0.16 ms at n = 250):
 
 * A pair is *close* when the drones are within `dz_band` (1.5 m) of each other vertically
   and their horizontal distance, now or `horizon` (1 s) ahead at their current relative
   velocity, is under `radius` (3 m by default). Its weight w rises linearly from 0 at
-  `radius` to 1 at `contact` (1.3 m, the 1 m bodies plus margin).
+  `radius` to 1 at `contact` (1.6 m: the 1 m bodies' 1.41 m diagonal plus margin).
 * Approach removal: the part of each drone's commanded motion (target - position, and
-  its velocity feed-forward) that points at the other is removed, scaled by w. A drone
+  its velocity feed-forward) that points at the other is removed, scaled by w, and the
+  feed-forward also asks to brake whatever approach speed the drone is flying. A drone
   catching up from behind therefore stops behind the other; two drones meeting head on
   both stop, and each also gets a sideways nudge (both to their right) so they pass.
+* Boxes: the bodies are 1 m boxes all held at one heading (`yaw`), which touch when
+  both offsets along their axes are under 1 m. When the larger offset is under 2 m the
+  same approach removal is applied along both box axes too (full weight at 1.25 m), so
+  a pair passing diagonally, or squeezed side by side, cannot close on either axis.
 * Repulsion: the targets of a pair closer than `radius` are pushed apart along the line
-  between them, by `gain` (0.6) x the overlap, shared equally.
+  between them, by `gain` (1.0) x the overlap, shared equally.
 
-Stacked pairs (0.35 to 5 m apart vertically) whose columns are
-within 2 m of each other, now or `horizon` ahead, get vertical limits instead: the upper
-drone's target altitude is raised to at least the lower one's altitude + 1.5 m, and the
-lower one gets a ceiling at its current altitude (it may not climb into the other).
-flyOverBuildings, which runs after this layer, honours the ceiling (a drone that must
-climb over a building waits, held, until the one above has moved on). Contacts are counted by the simulation loop
-(`urbansim.sim.ContactMonitor`), not here.
+Stacked pairs (0.35 to 5 m apart vertically) whose columns come within 2 m of each
+other within the horizon get vertical limits: the upper drone's target altitude is
+raised to at least the lower one's altitude + 1.5 m, and the lower one may not climb
+(if its way on needs more height than it has, it waits where it is until the other has
+moved on).
+
+For the flyOverBuildings planners this layer runs after flyOverBuildings: a push that
+would move a low drone's target into a keep-out makes it wait where it is instead. For
+avoiding-ergodic the avoidance guard runs after this layer. Contacts are counted by the
+simulation loop (`urbansim.sim.ContactMonitor`), not here.
 """
 
 from __future__ import annotations
@@ -36,11 +44,13 @@ from planners.base import raster_lookup
 from urbansim.city import City
 from urbansim.protocols import Targets
 
-CONTACT = 1.3      # m, horizontal distance at which a pair gets full weight
+CONTACT = 1.6      # m, horizontal distance at which a pair gets full weight (> the 1.41 m body diagonal)
 DZ_BAND = 1.5      # m, pairs further apart vertically are ignored
 HORIZON = 1.0      # s, look-ahead for the predicted distance
-GAIN = 0.6         # -, repulsion per metre of overlap
-SIDE = 0.5         # -, sideways nudge for head-on pairs, per unit of approach
+GAIN = 1.0         # -, repulsion per metre of overlap
+SIDE = 0.8         # -, sideways nudge for head-on pairs, per unit of approach
+BOX_NEAR = 2.0     # m, box (Chebyshev) offset below which its axis is guarded as well
+BOX_FULL = 1.25    # m, ... with full weight (1 m boxes touch at 1 m)
 V_LEVEL = 0.35     # m, pairs closer than this vertically are at one level (no vertical limits)
 V_RADIUS = 2.0     # m, stacked pairs whose columns are this close get vertical limits
 V_GAP = 1.5        # m, vertical gap the upper drone of a stacked pair keeps
@@ -49,8 +59,19 @@ KEEP_OUT_TOLERANCE = 0.5  # m, as flyOverBuildings' tolerance
 
 
 @numba.njit(cache=True)
-def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, side, v_level, v_radius, v_gap, v_reach,
-              zgrid, res, tol, dm, dv, floor, ceiling):  # pragma: no cover - jitted
+def _drop_approach(mx, my, ex, ey, w, toward, extra):  # pragma: no cover - jitted
+    """The change that removes w x the part of (mx, my) along `toward` x e (and asks for
+    `extra` more in the opposite sense, to brake an approach already flown)."""
+    a = toward * (mx * ex + my * ey) + extra
+    if a <= 0.0 or w <= 0.0:
+        return 0.0, 0.0
+    return -toward * w * a * ex, -toward * w * a * ey
+
+
+@numba.njit(cache=True)
+def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, side, box_near, box_full,
+              cyaw, syaw, v_level, v_radius, v_gap, v_reach,
+              zgrid, roofgrid, res, tol, dm, dv, floor, ceiling):  # pragma: no cover - jitted
     n = pos.shape[0]
     for i in range(n):
         dm[i, 0] = 0.0
@@ -73,9 +94,13 @@ def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, sid
                 # below the lower + v_gap and the lower one may not climb
                 rvx = vel[i, 0] - vel[j, 0]
                 rvy = vel[i, 1] - vel[j, 1]
-                ex_ = dx + horizon * rvx
-                ey_ = dy + horizon * rvy
-                if min(d, math.sqrt(ex_ * ex_ + ey_ * ey_)) < v_radius:
+                rv2 = rvx * rvx + rvy * rvy
+                s = 0.0
+                if rv2 > 1e-12:
+                    s = min(max(-(dx * rvx + dy * rvy) / rv2, 0.0), horizon)
+                ex_ = dx + s * rvx
+                ey_ = dy + s * rvy
+                if math.sqrt(ex_ * ex_ + ey_ * ey_) < v_radius:   # closest within the horizon
                     up = i if dz > 0.0 else j
                     lo = j if dz > 0.0 else i
                     floor[up] = max(floor[up], pos[lo, 2] + v_gap)
@@ -110,26 +135,60 @@ def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, sid
             # approach components: i moves along -e toward j, j along +e toward i
             ai = -(mix * ex + miy * ey)
             aj = mjx * ex + mjy * ey
-            if ai > 0.0:
-                dm[i, 0] += w * ai * ex
-                dm[i, 1] += w * ai * ey
-            if aj > 0.0:
-                dm[j, 0] -= w * aj * ex
-                dm[j, 1] -= w * aj * ey
             if ai > 0.0 and aj > 0.0:  # head on: both keep right
                 k = side * w * min(ai, aj)
                 dm[i, 0] -= k * ey   # right of i's heading -e
                 dm[i, 1] += k * ex
                 dm[j, 0] += k * ey   # right of j's heading +e
                 dm[j, 1] -= k * ex
-            bi = -(tvel[i, 0] * ex + tvel[i, 1] * ey)
-            bj = tvel[j, 0] * ex + tvel[j, 1] * ey
-            if bi > 0.0:
-                dv[i, 0] += w * bi * ex
-                dv[i, 1] += w * bi * ey
-            if bj > 0.0:
-                dv[j, 0] -= w * bj * ex
-                dv[j, 1] -= w * bj * ey
+            # the bodies are boxes at one heading: near each other (box offset under
+            # box_near), no approach along either box axis either
+            wc = 0.0
+            sgx = 1.0
+            sgy = 1.0
+            bx = dx * cyaw + dy * syaw     # offset in the common body frame
+            by = -dx * syaw + dy * cyaw
+            dcheb = max(abs(bx), abs(by))
+            if dcheb < box_near:
+                wc = min(max((box_near - dcheb) / (box_near - box_full), 0.0), 1.0)
+                sgx = 1.0 if bx >= 0.0 else -1.0
+                sgy = 1.0 if by >= 0.0 else -1.0
+            a1x = sgx * cyaw
+            a1y = sgx * syaw
+            a2x = -sgy * syaw
+            a2y = sgy * cyaw
+            # i moves toward j along -e (and -a1, -a2), j toward i along +e
+            for who in range(2):
+                k = i if who == 0 else j
+                toward = -1.0 if who == 0 else 1.0
+                for part in range(2):   # 0: motion (target - position), 1: feed-forward
+                    if part == 0:
+                        ux_ = tpos[k, 0] - pos[k, 0]
+                        uy_ = tpos[k, 1] - pos[k, 1]
+                    else:
+                        ux_ = tvel[k, 0]
+                        uy_ = tvel[k, 1]
+                    tx_ = 0.0
+                    ty_ = 0.0
+                    for ax in range(3):
+                        if ax == 0:
+                            fx_, fy_, wt = ex, ey, w
+                        elif ax == 1:
+                            fx_, fy_, wt = a1x, a1y, wc
+                        else:
+                            fx_, fy_, wt = a2x, a2y, wc
+                        extra = 0.0
+                        if part == 1:   # brake an approach already flown, too
+                            extra = max(toward * (vel[k, 0] * fx_ + vel[k, 1] * fy_), 0.0)
+                        qx, qy = _drop_approach(ux_ + tx_, uy_ + ty_, fx_, fy_, wt, toward, extra)
+                        tx_ += qx
+                        ty_ += qy
+                    if part == 0:
+                        dm[k, 0] += tx_
+                        dm[k, 1] += ty_
+                    else:
+                        dv[k, 0] += tx_
+                        dv[k, 1] += ty_
             if d < radius:
                 push = 0.5 * gain * (radius - d)
                 dm[i, 0] += push * ex
@@ -140,17 +199,31 @@ def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, sid
         nx_ = tpos[i, 0] + dm[i, 0]
         ny_ = tpos[i, 1] + dm[i, 1]
         z_new = raster_lookup(zgrid, res, nx_, ny_)
-        # a push that would send a low drone into a keep-out is dropped
-        if not (z_new - tol > pos[i, 2] and z_new > raster_lookup(zgrid, res, tpos[i, 0], tpos[i, 1])):
-            tpos[i, 0] = nx_
-            tpos[i, 1] = ny_
-            tvel[i, 0] += dv[i, 0]
-            tvel[i, 1] += dv[i, 1]
+        if z_new - tol > pos[i, 2] and z_new > raster_lookup(zgrid, res, tpos[i, 0], tpos[i, 1]):
+            # the push would send a low drone into a keep-out: it waits where it is instead
+            nx_ = pos[i, 0]
+            ny_ = pos[i, 1]
+            z_new = raster_lookup(zgrid, res, nx_, ny_)
+        tpos[i, 0] = nx_
+        tpos[i, 1] = ny_
+        if z_new > tpos[i, 2]:   # a target moved over a keep-out keeps its required height
+            tpos[i, 2] = z_new
+        tvel[i, 0] += dv[i, 0]
+        tvel[i, 1] += dv[i, 1]
         if tpos[i, 2] < floor[i]:
             tpos[i, 2] = floor[i]
             tvel[i, 2] = max(tvel[i, 2], 0.0)
         if tpos[i, 2] > ceiling[i]:
-            tpos[i, 2] = ceiling[i]
+            if ceiling[i] < raster_lookup(zgrid, res, tpos[i, 0], tpos[i, 1]):
+                # its way on needs the height it may not climb to yet: wait where it is
+                tpos[i, 0] = pos[i, 0]
+                tpos[i, 1] = pos[i, 1]
+                tvel[i, 0] = 0.0
+                tvel[i, 1] = 0.0
+                # (over a roof, never below roof + clearance: it is there already, near enough)
+                tpos[i, 2] = max(ceiling[i], raster_lookup(roofgrid, res, pos[i, 0], pos[i, 1]))
+            else:
+                tpos[i, 2] = ceiling[i]
             tvel[i, 2] = min(tvel[i, 2], 0.0)
 
 
@@ -158,12 +231,15 @@ class Separation:
     """The separation layer (see the module docstring).
 
     `keep_out`, if given, is the flyOverBuildings layer that runs before this one: a push
-    that would move a drone's target into a keep-out the drone is too low for is dropped.
+    that would move a drone's target into a keep-out the drone is too low for makes it wait
+    where it is instead.
     """
 
     def __init__(self, radius: float = 3.0, contact: float = CONTACT, dz_band: float = DZ_BAND,
-                 horizon: float = HORIZON, gain: float = GAIN, side: float = SIDE, keep_out=None) -> None:
+                 horizon: float = HORIZON, gain: float = GAIN, side: float = SIDE, keep_out=None,
+                 yaw: float = 0.0) -> None:
         self.keep_out = keep_out
+        self.yaw = float(yaw)   # rad, the heading every drone holds (box axes)
         self._open = np.full((1, 1), -np.inf)
         self.radius = float(radius)
         self.contact = min(float(contact), 0.9 * self.radius)
@@ -184,8 +260,13 @@ class Separation:
 
     def apply(self, t: float, positions: np.ndarray, velocities: np.ndarray, targets: Targets) -> Targets:
         raster = getattr(self.keep_out, "raster", None)
-        zgrid, res = (raster.z, raster.res) if raster is not None else (self._open, 1.0)
+        roofs = getattr(self.keep_out, "roofs", None)
+        if raster is not None and roofs is not None:
+            zgrid, roofgrid, res = raster.z, roofs.z, raster.res
+        else:
+            zgrid, roofgrid, res = self._open, self._open, 1.0
         _separate(positions, velocities, targets.position, targets.velocity, self.radius, self.contact,
-                  self.dz_band, self.horizon, self.gain, self.side, V_LEVEL, V_RADIUS, V_GAP, V_REACH, zgrid, res, KEEP_OUT_TOLERANCE, self._dm, self._dv,
+                  self.dz_band, self.horizon, self.gain, self.side, BOX_NEAR, BOX_FULL,
+                  math.cos(self.yaw), math.sin(self.yaw), V_LEVEL, V_RADIUS, V_GAP, V_REACH, zgrid, roofgrid, res, KEEP_OUT_TOLERANCE, self._dm, self._dv,
                   self.floor, self.ceiling)
         return targets

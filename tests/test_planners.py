@@ -437,7 +437,7 @@ def test_rectangular_drone_crosses_any_building_without_entering_it(x0, y0, w, d
     planner.core.goals = np.array([[gx, 28.0]])
     pos = start.copy()
     vel = np.zeros((1, 3))
-    for k in range(400):
+    for k in range(700):
         tg = planner.plan(k * DT, pos, vel)
         step = tg.position - pos
         hstep = np.hypot(*step[0, :2])

@@ -1,0 +1,57 @@
+"""Every planner flown in MuJoCo by the cascade controller: no building contact, and with
+separation on, no drone-drone contact.
+
+Ten drones, 120 simulated seconds (1200 ticks) on the tall-dense preset, per planner and
+per trial seed (start poses and planner randomness).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controllers import CascadeController
+from planners import make_planner, planner_names
+from urbansim.citygen import preset_city
+from urbansim.sim import Simulation
+from urbansim.world import WorldConfig, build_world
+
+TICKS = 1200      # 120 s at the 0.1 s tick
+AGENTS = 10
+SEEDS = (0, 1, 2)
+
+
+@pytest.fixture(scope="module")
+def city():
+    return preset_city("tall-dense", 0)
+
+
+def fly(city, name: str, seed: int, **overrides):
+    world = build_world(city, WorldConfig(n_agents=AGENTS, seed=seed))
+    planner = make_planner(name, **overrides)
+    sim = Simulation(world, planner, CascadeController(), rng=np.random.default_rng(seed))
+    contacts, failures = [], []
+    climbed = 0
+    for _ in range(TICKS):
+        state = sim.step()
+        contacts += state.new_contacts
+        failures += state.new_failures
+        climbed = max(climbed, float(state.positions[:, 2].max()))
+    return contacts, failures, climbed
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+@pytest.mark.parametrize("name", planner_names())
+def test_planner_flies_tall_dense_without_contact(city, name, seed):
+    contacts, failures, climbed = fly(city, name, seed)
+    buildings = [c for c in contacts if c.other == "building"]
+    drones = [c for c in contacts if c.other == "agent"]
+    ground = [c for c in contacts if c.other == "ground"]
+    assert not failures, failures[:3]
+    assert not buildings, f"{name}: {len(buildings)} building contacts, first {buildings[:3]}"
+    assert not drones, f"{name}: {len(drones)} drone-drone contacts, first {drones[:3]}"
+    assert not ground, ground[:3]
+    if name != "avoiding-ergodic":
+        assert climbed > 10.0   # the check did bite: drones crossed tall roofs
+    else:
+        assert climbed < 4.6    # avoiding-ergodic stays at the sensing altitude
