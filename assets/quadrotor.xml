@@ -6,8 +6,8 @@
   sites, rotor constants from the <custom> numerics), so the two cannot disagree.
 
   Frames: body x forward, y left, z up (FLU), rotor sites in the body frame.
-  Thrust does not go through MuJoCo actuators: urbansim applies each rotor's thrust and
-  yaw reaction as a body wrench (mjData.xfrc_applied). Site-transmission actuators make
+  Thrust does not go through MuJoCo actuators: urbansim applies each rotor's thrust,
+  yaw reaction and the air's drag as a body wrench (mjData.xfrc_applied). Site-transmission actuators make
   mj_transmission cost grow with actuators x dofs, which does not scale to swarms; an
   applied wrench costs the same per drone at any swarm size.
 -->
@@ -22,6 +22,10 @@
     <!-- spin direction of rotors 0..3 seen from above: +1 counter-clockwise, -1 clockwise.
          A CCW rotor's reaction torque on the body is clockwise, i.e. about -z. -->
     <numeric name="rotor_spin" data="1 -1 1 -1"/>
+    <!-- air drag, applied with the thrust: F = -0.5 rho Cd A |v| v on each hull face
+         (areas from the hull box below) and a linear damping of the body rates -->
+    <numeric name="drag_coefficient" data="1.0"/>
+    <numeric name="rotational_damping" data="0.01"/>
   </custom>
 
   <worldbody>

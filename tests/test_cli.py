@@ -41,7 +41,7 @@ def test_city_command_writes_four_files(tmp_path, capsys):
     names = sorted(p.name for p in out.iterdir())
     assert names == ["city.glb", "city.json", "city.png", "city.xml"]
     model = mujoco.MjModel.from_xml_path(str(out / "city.xml"))
-    assert model.nbody == 1 + 3
+    assert model.njnt == 3 and all(model.joint(i).name == f"drone{i}/root" for i in range(3))
     city = json.loads((out / "city.json").read_text())
     assert len(city["buildings"]) == 16
     summary = capsys.readouterr().out

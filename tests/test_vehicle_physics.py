@@ -101,3 +101,26 @@ def test_yaw_torque_sign_and_magnitude():
     assert alpha == pytest.approx(tau_z / v.inertia[2], rel=0.01)
     # and nothing else moves: no roll/pitch torque, no net extra thrust
     assert np.abs(w.qvel[0, 3:5]).max() < 1e-9
+
+
+@pytest.mark.parametrize("axis,area", [(0, 1.0 * 0.3), (1, 1.0 * 0.3), (2, 1.0 * 1.0)])
+def test_quadratic_drag_decelerates_a_coasting_drone_as_the_analytic_solution(axis, area):
+    # hover thrust cancels gravity; the only other force is drag, m dv/dt = -k v^2 with
+    # k = 0.5 rho Cd A, whose solution is v(t) = v0 / (1 + k v0 t / m)
+    world = _world()
+    params = world.vehicle
+    world.qvel[0, axis] = 5.0
+    hover = np.full((1, 4), params.hover_rotor_thrust)
+    seconds = 2.0
+    _fly(world, hover, int(round(seconds / world.timestep)))
+    k = 0.5 * 1.225 * params.drag_coefficient * area
+    expected = 5.0 / (1 + k * 5.0 * seconds / params.mass)
+    assert world.qvel[0, axis] == pytest.approx(expected, rel=0.01)
+    assert expected < 4.0  # the effect is large enough to be seen
+
+
+def test_no_drag_when_switched_off():
+    world = _world(drag=False)
+    world.qvel[0, 0] = 5.0
+    _fly(world, np.full((1, 4), world.vehicle.hover_rotor_thrust), 500)
+    assert world.qvel[0, 0] == pytest.approx(5.0, abs=1e-9)

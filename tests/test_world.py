@@ -22,7 +22,7 @@ def test_model_has_ground_buildings_drones_cameras():
     city = preset_city("tall-dense", 0)
     world = build_world(city, WorldConfig(n_agents=7, seed=1))
     m = world.model
-    assert m.nbody == 1 + 7
+    assert m.nbody == 1 + len({body for body in m.geom_bodyid[world.building_geom_ids]}) + 7
     assert len(world.building_geom_ids) == len(city.buildings)
     assert (m.geom_group[world.building_geom_ids] == GROUP_BUILDING).all()
     # each box geom is the building it was built from

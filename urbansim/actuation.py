@@ -1,4 +1,4 @@
-"""Rotor thrust to body wrench: motor lag, thrust limits, yaw reaction.
+"""Rotor thrust to body wrench: motor lag, thrust limits, yaw reaction, air drag.
 
 Thrust is applied as a world-frame wrench at each drone's centre of mass
 (mjData.xfrc_applied) rather than through MuJoCo actuators, whose site transmission
@@ -17,6 +17,8 @@ import numpy as np
 
 from urbansim.vehicle import VehicleParams
 
+AIR_DENSITY = 1.225  # kg/m^3, sea level
+
 
 FAULT_NONE = 0
 FAULT_COMMAND = 1   # the controller's command was not finite
@@ -25,8 +27,8 @@ FAULT_CUT = 3       # cut from outside (left the world, diverged)
 
 
 @numba.njit(cache=True, fastmath=False)
-def _rotor_step(command, thrust, alpha, max_thrust, alloc, qpos, qvel, park, fault, xfrc,
-                impulse, dt):  # pragma: no cover - jitted
+def _rotor_step(command, thrust, alpha, max_thrust, alloc, drag, rot_drag, qpos, qvel, park, fault,
+                xfrc, impulse, dt):  # pragma: no cover - jitted
     n = command.shape[0]
     for i in range(n):
         ok = fault[i] == FAULT_NONE
@@ -91,9 +93,23 @@ def _rotor_step(command, thrust, alpha, max_thrust, alloc, qpos, qvel, park, fau
         r20 = 2 * (x * z - w * y)
         r21 = 2 * (y * z + w * x)
         r22 = 1 - 2 * (x * x + y * y)
-        xfrc[i, 0] = r02 * total
-        xfrc[i, 1] = r12 * total
-        xfrc[i, 2] = r22 * total
+        # quadratic drag on the hull's three faces, in the body frame: v_b = R^T v
+        vx = qvel[i, 0]
+        vy = qvel[i, 1]
+        vz = qvel[i, 2]
+        bx = r00 * vx + r10 * vy + r20 * vz
+        by = r01 * vx + r11 * vy + r21 * vz
+        bz = r02 * vx + r12 * vy + r22 * vz
+        fx = -drag[0] * abs(bx) * bx
+        fy = -drag[1] * abs(by) * by
+        fz = total - drag[2] * abs(bz) * bz
+        # body rates are already in the body frame (MuJoCo free joint)
+        tx -= rot_drag[0] * qvel[i, 3]
+        ty -= rot_drag[1] * qvel[i, 4]
+        tz -= rot_drag[2] * qvel[i, 5]
+        xfrc[i, 0] = r00 * fx + r01 * fy + r02 * fz
+        xfrc[i, 1] = r10 * fx + r11 * fy + r12 * fz
+        xfrc[i, 2] = r20 * fx + r21 * fy + r22 * fz
         xfrc[i, 3] = r00 * tx + r01 * ty + r02 * tz
         xfrc[i, 4] = r10 * tx + r11 * ty + r12 * tz
         xfrc[i, 5] = r20 * tx + r21 * ty + r22 * tz
@@ -101,6 +117,11 @@ def _rotor_step(command, thrust, alpha, max_thrust, alloc, qpos, qvel, park, fau
 
 class RotorBank:
     """The rotors of every drone: thrust state (n, 4) in N, lagging behind the commands.
+
+    The same kernel adds the air's drag: quadratic on each face of the 1 x 1 x 0.3 m hull
+    (the box model MuJoCo's inertia-box fluid option uses, here with the hull's real faces)
+    and a linear damping of body rates. Computing it here, in the loop that already visits
+    every drone, costs nothing measurable; MuJoCo's fluid pass cost ~10% of a step.
 
     `apply(command)` advances the motor lag by one physics step and writes the wrench;
     call it once before every `mj_step`. A drone whose command or state is not finite is
@@ -110,13 +131,17 @@ class RotorBank:
     """
 
     def __init__(self, params: VehicleParams, n_agents: int, timestep: float,
-                 qpos: np.ndarray, qvel: np.ndarray, xfrc: np.ndarray, park: np.ndarray) -> None:
+                 qpos: np.ndarray, qvel: np.ndarray, xfrc: np.ndarray, park: np.ndarray,
+                 air_density: float = AIR_DENSITY) -> None:
         self.params = params
         self.timestep = timestep
         # exact discretisation of the first-order lag for a command held over one step
         self.alpha = 1.0 - math.exp(-timestep / params.motor_time_constant)
         self.max_thrust = params.max_rotor_thrust
         self.allocation = np.ascontiguousarray(params.allocation_matrix())
+        # F = -0.5 rho Cd A |v| v per body axis; zero air density switches drag off
+        self.drag = 0.5 * air_density * params.drag_coefficient * np.asarray(params.face_areas)
+        self.rotational_drag = np.full(3, params.rotational_damping * (air_density > 0))
         self.thrust = np.zeros((n_agents, 4))  # N, current rotor thrusts
         self.fault = np.zeros(n_agents, dtype=np.int8)  # FAULT_* code; non-zero: rotors cut for good
         self.impulse = np.zeros(n_agents)  # N s, time integral of total thrust (energy proxy)
@@ -143,7 +168,8 @@ class RotorBank:
         self._xfrc[mask] = 0.0
 
     def apply(self, command: np.ndarray) -> None:
-        _rotor_step(command, self.thrust, self.alpha, self.max_thrust, self.allocation,
+        _rotor_step(command, self.thrust, self.alpha, self.max_thrust, self.allocation, self.drag,
+                    self.rotational_drag,
                     self._qpos, self._qvel, self._park, self.fault, self._xfrc, self.impulse,
                     self.timestep)
 

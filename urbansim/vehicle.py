@@ -30,6 +30,14 @@ class VehicleParams:
     thrust_to_weight: float                  # total max thrust / weight
     yaw_moment_per_thrust: float             # m, reaction torque per newton of thrust
     camera_offset: float                     # m, camera site below the body origin (negative z)
+    drag_coefficient: float = 1.0            # -, quadratic drag on each hull face
+    rotational_damping: float = 0.0          # N m s/rad, linear damping of body rates
+
+    @property
+    def face_areas(self) -> tuple[float, float, float]:
+        """Hull face areas seen by air moving along body x, y, z, m^2."""
+        hx, hy, hz = (2 * v for v in self.half_size)
+        return (hy * hz, hx * hz, hx * hy)
 
     @property
     def weight(self) -> float:
@@ -90,6 +98,8 @@ def _load(path: str) -> VehicleParams:
         thrust_to_weight=float(numeric("thrust_to_weight")[0]),
         yaw_moment_per_thrust=float(numeric("yaw_moment_per_thrust")[0]),
         camera_offset=float(model.site("camera").pos[2]),
+        drag_coefficient=float(numeric("drag_coefficient")[0]),
+        rotational_damping=float(numeric("rotational_damping")[0]),
     )
     if not (params.mass > 0 and params.motor_time_constant > 0 and params.thrust_to_weight > 1):
         raise ConfigError(path, "vehicle needs mass > 0 kg, motor_time_constant > 0 s and thrust_to_weight > 1")

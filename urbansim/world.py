@@ -17,7 +17,7 @@ import numpy as np
 import shapely
 
 from urbansim import defaults
-from urbansim.actuation import RotorBank
+from urbansim.actuation import AIR_DENSITY, RotorBank
 from urbansim.atomic import write_atomic
 from urbansim.city import City
 from urbansim.errors import ConfigError, require_positive
@@ -29,8 +29,6 @@ GROUP_DRONE = 2
 GROUP_BUILDING = 3
 BUILDING_GEOMGROUP = np.array([0, 0, 0, 1, 0, 0], dtype=np.uint8)  # for mj_ray / mj_multiRay
 
-AIR_DENSITY = 1.225      # kg/m^3, sea level
-AIR_VISCOSITY = 1.8e-5   # Pa s
 
 
 @dataclass(frozen=True)
@@ -43,10 +41,11 @@ class WorldConfig:
     start_clearance: float = 1.0   # m, free gap between a start pose and any building
     start_separation: float = 3.0  # m, minimum distance between two start positions
     timestep: float = defaults.PHYSICS_TIMESTEP  # s
-    drag: bool = True              # MuJoCo's fluid (inertia-box) drag on the drones
+    drag: bool = True              # quadratic air drag on the drones' hulls
     contacts: bool = True          # collisions between drones, buildings and ground
     vehicle_xml: str = str(QUADROTOR_XML)
     ceiling_margin: float = 20.0   # m above the tallest roof that still counts as inside
+    building_tile: float = 12.0    # m, buildings in one tile of this size share a static body
 
     def validate(self) -> None:
         if not isinstance(self.n_agents, int) or isinstance(self.n_agents, bool) or self.n_agents < 1:
@@ -201,9 +200,8 @@ def build_spec(city: City, config: WorldConfig, start_positions: np.ndarray) -> 
     spec.modelname = f"urbansim_{city.name}"
     spec.option.timestep = config.timestep
     spec.option.gravity = (0.0, 0.0, -GRAVITY)
-    if config.drag:
-        spec.option.density = AIR_DENSITY
-        spec.option.viscosity = AIR_VISCOSITY
+    # drag is applied with the rotor wrench (urbansim.actuation); MuJoCo's fluid pass stays off
+    spec.option.density = 0.0
     spec.visual.global_.offwidth = 1920
     spec.visual.global_.offheight = 1080
     spec.visual.map.zfar = 200.0
@@ -226,18 +224,29 @@ def build_spec(city: City, config: WorldConfig, start_positions: np.ndarray) -> 
     world.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=(l1 / 2, l2 / 2, 1.0),
                    pos=(l1 / 2, l2 / 2, 0.0), material="ground", group=GROUP_GROUND)
     contype = 1 if config.contacts else 0
+    # buildings are grouped into static bodies by map tile: MuJoCo's broadphase sorts
+    # bodies, so a drone is only tested against the tiles near it (in the world body it would
+    # meet every building every step), while few bodies keep the kinematics pass short
+    tiles: dict[tuple[int, int], mujoco.MjsBody] = {}
     for i, b in enumerate(city.buildings):
+        cx, cy = b.polygon.centroid.coords[0]
+        key = (int(cx // config.building_tile), int(cy // config.building_tile))
+        if key not in tiles:
+            tiles[key] = world.add_body(name=f"block{key[0]}_{key[1]}")
+        building = tiles[key]
         if b.is_axis_aligned_box:
             x0, y0, x1, y1 = b.bounds
-            world.add_geom(name=f"building{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+            building.add_geom(name=f"building{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                            size=((x1 - x0) / 2, (y1 - y0) / 2, b.height / 2),
                            pos=((x0 + x1) / 2, (y0 + y1) / 2, b.height / 2),
-                           material="building", group=GROUP_BUILDING, contype=contype, conaffinity=contype)
+                           material="building", group=GROUP_BUILDING, contype=contype, conaffinity=contype,
+                           density=0.0)
         else:
             vertices = [(x, y, z) for x, y in b.footprint for z in (0.0, b.height)]
             spec.add_mesh(name=f"building{i}", uservert=np.asarray(vertices).ravel().tolist())
-            world.add_geom(name=f"building{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"building{i}",
-                           material="building", group=GROUP_BUILDING, contype=contype, conaffinity=contype)
+            building.add_geom(name=f"building{i}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"building{i}",
+                           material="building", group=GROUP_BUILDING, contype=contype, conaffinity=contype,
+                           density=0.0)
     aspect = 16 / 9
     fovy = 45.0
     height = _camera_framing_height(city.extent, fovy, aspect) + city.tallest
@@ -294,7 +303,8 @@ def build_world(city: City, config: WorldConfig = WorldConfig(), keep_spec: bool
         building_geom_ids=ids(mujoco.mjtObj.mjOBJ_GEOM, [f"building{i}" for i in range(len(city.buildings))]),
         ground_geom_id=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "ground")),
         qpos=qpos, qvel=qvel, xfrc=xfrc,
-        rotors=RotorBank(vehicle, n, config.timestep, qpos, qvel, xfrc, park_positions(city, n)),
+        rotors=RotorBank(vehicle, n, config.timestep, qpos, qvel, xfrc, park_positions(city, n),
+                         air_density=AIR_DENSITY if config.drag else 0.0),
         spec=spec if keep_spec else None,
     )
     world.reset()
