@@ -20,6 +20,12 @@ from urbansim.vehicle import VehicleParams
 AIR_DENSITY = 1.225  # kg/m^3, sea level
 
 
+STATE_IMPULSE = 4   # columns of the packed per-drone state: thrust 0..3, impulse, park x y z
+STATE_PARK = 5
+CONST_DRAG = 3      # packed constants: alpha, max thrust, dt, drag x y z, rate damping, allocation
+CONST_ROT_DRAG = 6
+CONST_ALLOC = 9
+
 FAULT_NONE = 0
 FAULT_COMMAND = 1   # the controller's command was not finite
 FAULT_STATE = 2     # the drone's own state was not finite
@@ -27,9 +33,12 @@ FAULT_CUT = 3       # cut from outside (left the world, diverged)
 
 
 @numba.njit(cache=True, fastmath=False)
-def _rotor_step(command, thrust, alpha, max_thrust, alloc, drag, rot_drag, qpos, qvel, park, fault,
-                xfrc, impulse, dt):  # pragma: no cover - jitted
+def _rotor_step(command, qpos, qvel, xfrc, state, const, fault):  # pragma: no cover - jitted
+    # few arguments on purpose: numba's dispatch costs ~0.2 us per array, at 250 Hz
     n = command.shape[0]
+    alpha = const[0]
+    max_thrust = const[1]
+    dt = const[2]
     for i in range(n):
         ok = fault[i] == FAULT_NONE
         if ok:
@@ -47,7 +56,7 @@ def _rotor_step(command, thrust, alpha, max_thrust, alloc, drag, rot_drag, qpos,
                 # MuJoCo resets the whole world when any state is not finite: park this
                 # drone, at rest, where nothing else flies, so the others fly on
                 for r in range(3):
-                    qpos[i, r] = park[i, r]
+                    qpos[i, r] = state[i, STATE_PARK + r]
                 qpos[i, 3] = 1.0
                 for r in range(4, 7):
                     qpos[i, r] = 0.0
@@ -61,15 +70,15 @@ def _rotor_step(command, thrust, alpha, max_thrust, alloc, drag, rot_drag, qpos,
             c = 0.0
             if ok:
                 c = min(max(command[i, r], 0.0), max_thrust)
-            f = thrust[i, r] + alpha * (c - thrust[i, r])
+            f = state[i, r] + alpha * (c - state[i, r])
             if not ok:
                 f = 0.0  # a failed drone's rotors are cut at once
-            thrust[i, r] = f
-            total += alloc[0, r] * f
-            tx += alloc[1, r] * f
-            ty += alloc[2, r] * f
-            tz += alloc[3, r] * f
-        impulse[i] += total * dt
+            state[i, r] = f
+            total += const[CONST_ALLOC + 0 + r] * f
+            tx += const[CONST_ALLOC + 4 + r] * f
+            ty += const[CONST_ALLOC + 8 + r] * f
+            tz += const[CONST_ALLOC + 12 + r] * f
+        state[i, STATE_IMPULSE] += total * dt
         if not ok:
             for k in range(6):
                 xfrc[i, k] = 0.0
@@ -100,13 +109,13 @@ def _rotor_step(command, thrust, alpha, max_thrust, alloc, drag, rot_drag, qpos,
         bx = r00 * vx + r10 * vy + r20 * vz
         by = r01 * vx + r11 * vy + r21 * vz
         bz = r02 * vx + r12 * vy + r22 * vz
-        fx = -drag[0] * abs(bx) * bx
-        fy = -drag[1] * abs(by) * by
-        fz = total - drag[2] * abs(bz) * bz
+        fx = -const[CONST_DRAG + 0] * abs(bx) * bx
+        fy = -const[CONST_DRAG + 1] * abs(by) * by
+        fz = total - const[CONST_DRAG + 2] * abs(bz) * bz
         # body rates are already in the body frame (MuJoCo free joint)
-        tx -= rot_drag[0] * qvel[i, 3]
-        ty -= rot_drag[1] * qvel[i, 4]
-        tz -= rot_drag[2] * qvel[i, 5]
+        tx -= const[CONST_ROT_DRAG + 0] * qvel[i, 3]
+        ty -= const[CONST_ROT_DRAG + 1] * qvel[i, 4]
+        tz -= const[CONST_ROT_DRAG + 2] * qvel[i, 5]
         xfrc[i, 0] = r00 * fx + r01 * fy + r02 * fz
         xfrc[i, 1] = r10 * fx + r11 * fy + r12 * fz
         xfrc[i, 2] = r20 * fx + r21 * fy + r22 * fz
@@ -142,13 +151,16 @@ class RotorBank:
         # F = -0.5 rho Cd A |v| v per body axis; zero air density switches drag off
         self.drag = 0.5 * air_density * params.drag_coefficient * np.asarray(params.face_areas)
         self.rotational_drag = np.full(3, params.rotational_damping * (air_density > 0))
-        self.thrust = np.zeros((n_agents, 4))  # N, current rotor thrusts
+        self._const = np.concatenate([[self.alpha, self.max_thrust, timestep], self.drag,
+                                      self.rotational_drag, self.allocation.ravel()])
+        self._state = np.zeros((n_agents, STATE_PARK + 3))
+        self._state[:, STATE_PARK:] = park  # (n, 3) where a diverged drone is put
+        self.thrust = self._state[:, :4]  # (n, 4) view, N, current rotor thrusts
+        self.impulse = self._state[:, STATE_IMPULSE]  # (n,) view, N s, integral of total thrust
         self.fault = np.zeros(n_agents, dtype=np.int8)  # FAULT_* code; non-zero: rotors cut for good
-        self.impulse = np.zeros(n_agents)  # N s, time integral of total thrust (energy proxy)
         self._qpos = qpos
         self._qvel = qvel
         self._xfrc = xfrc
-        self._park = np.ascontiguousarray(park, dtype=float)  # (n, 3) where a diverged drone is put
 
     def reset(self, thrust: float = 0.0) -> None:
         self.thrust[:] = thrust
@@ -168,10 +180,7 @@ class RotorBank:
         self._xfrc[mask] = 0.0
 
     def apply(self, command: np.ndarray) -> None:
-        _rotor_step(command, self.thrust, self.alpha, self.max_thrust, self.allocation, self.drag,
-                    self.rotational_drag,
-                    self._qpos, self._qvel, self._park, self.fault, self._xfrc, self.impulse,
-                    self.timestep)
+        _rotor_step(command, self._qpos, self._qvel, self._xfrc, self._state, self._const, self.fault)
 
     def wrench_body(self) -> np.ndarray:
         """[collective thrust, tau_x, tau_y, tau_z] per drone, (n, 4), body frame."""
