@@ -15,14 +15,57 @@ from __future__ import annotations
 
 import warnings
 
+import numba
 import numpy as np
-import shapely
 
 from urbansim import defaults
 from urbansim.city import City
 from urbansim.errors import ConfigError
 
 RULES = ("map", "altitude", "building")
+MOVED_MAP, MOVED_ALTITUDE, MOVED_BUILDING = 1, 2, 4
+
+
+@numba.njit(cache=True)
+def _guard_kernel(p, lo, hi, z_lo, z_hi, bounds, normals, offsets, roof, moved):  # pragma: no cover - jitted
+    # runs every planner tick; numpy's per-call overhead on (n, n_buildings) arrays cost ~40 us
+    for i in range(p.shape[0]):
+        code = 0
+        x = min(max(p[i, 0], lo[0]), hi[0])
+        y = min(max(p[i, 1], lo[1]), hi[1])
+        if x != p[i, 0] or y != p[i, 1]:
+            code |= MOVED_MAP
+        z = min(max(p[i, 2], z_lo), z_hi)
+        if z != p[i, 2]:
+            code |= MOVED_ALTITUDE
+        for j in range(bounds.shape[0]):
+            if z >= roof[j] or x < bounds[j, 0] or x > bounds[j, 2] or y < bounds[j, 1] or y > bounds[j, 3]:
+                continue
+            inside = True
+            for k in range(normals.shape[1]):
+                if normals[j, k, 0] * x + normals[j, k, 1] * y > offsets[j, k] + 1e-12:
+                    inside = False
+                    break
+            if inside:
+                z = roof[j]
+                code |= MOVED_BUILDING
+        p[i, 0] = x
+        p[i, 1] = y
+        p[i, 2] = z
+        moved[i] = code
+
+
+def _half_planes(footprints: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Outward edge normals (nb, V, 2) and offsets (nb, V) of convex CCW footprints, padded
+    with always-true rows, so that a point is inside iff normal . p <= offset on every row."""
+    width = max((len(f) for f in footprints), default=1)
+    normals = np.zeros((len(footprints), width, 2))
+    offsets = np.zeros((len(footprints), width))
+    for j, f in enumerate(footprints):
+        edges = np.roll(f, -1, axis=0) - f
+        normals[j, :len(f)] = np.column_stack([edges[:, 1], -edges[:, 0]])
+        offsets[j, :len(f)] = np.einsum("ij,ij->i", normals[j, :len(f)], f)
+    return normals, offsets
 
 
 class TargetGuard:
@@ -54,13 +97,12 @@ class TargetGuard:
         self._hi = np.array([l1 - margin, l2 - margin])
         polys = [b.polygon.buffer(footprint_margin, join_style="mitre") if footprint_margin > 0 else b.polygon
                  for b in city.buildings]
-        self._polys = polys
-        self._bounds = np.array([p.bounds for p in polys]).reshape(-1, 4)
-        self._roof = np.array([b.height for b in city.buildings]) + clearance
-        self._exact = np.array([not (b.is_axis_aligned_box and footprint_margin == 0) for b in city.buildings],
-                               dtype=bool)
-        for p in polys:
-            shapely.prepare(p)
+        self._bounds = np.array([p.bounds for p in polys], dtype=float).reshape(-1, 4)
+        self._roof = np.array([b.height for b in city.buildings], dtype=float) + clearance
+        # footprints are convex (City.validate), and so are their mitred buffers
+        self._normals, self._offsets = _half_planes(
+            [np.asarray(p.exterior.coords[:-1]) if p.exterior.is_ccw else np.asarray(p.exterior.coords[:-1])[::-1]
+             for p in polys])
         self.reset(0)
 
     def reset(self, n_agents: int) -> None:
@@ -76,27 +118,14 @@ class TargetGuard:
         if self.clipped.shape[0] != n:
             self.reset(n)
         original = p.copy()
-        xy = np.clip(p[:, :2], self._lo, self._hi)
-        by_map = (xy != p[:, :2]).any(axis=1)
-        p[:, :2] = xy
-        z = np.clip(p[:, 2], self.min_altitude, self.max_altitude)
-        by_alt = z != p[:, 2]
-        p[:, 2] = z
-        by_building = np.zeros(n, dtype=bool)
-        if len(self._polys):
-            b = self._bounds
-            x, y = p[:, 0:1], p[:, 1:2]
-            inside = (x >= b[:, 0]) & (x <= b[:, 2]) & (y >= b[:, 1]) & (y <= b[:, 3])   # (n, nb)
-            low = p[:, 2:3] < self._roof
-            cand = inside & low
-            if cand.any():
-                for i, j in zip(*np.nonzero(cand)):
-                    if self._exact[j] and not shapely.intersects_xy(self._polys[j], p[i, 0], p[i, 1]):
-                        continue
-                    if p[i, 2] < self._roof[j]:
-                        p[i, 2] = self._roof[j]
-                        by_building[i] = True
-                # a raise may exceed the ceiling only if a roof does; the ceiling is above all roofs
+        codes = np.zeros(n, dtype=np.int8)
+        _guard_kernel(p, self._lo, self._hi, self.min_altitude, self.max_altitude, self._bounds,
+                      self._normals, self._offsets, self._roof, codes)
+        if not codes.any():
+            return p, codes.astype(bool)
+        by_map = (codes & MOVED_MAP) != 0
+        by_alt = (codes & MOVED_ALTITUDE) != 0
+        by_building = (codes & MOVED_BUILDING) != 0
         moved = by_map | by_alt | by_building
         if moved.any():
             self.clipped += moved
