@@ -11,7 +11,7 @@ import json
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import mujoco
 import numpy as np
@@ -47,30 +47,35 @@ def bare_physics_seconds_per_step(world: Any, n_steps: int) -> float:
     return (time.perf_counter() - start) / n_steps
 
 
-def measure_mission(config: MissionConfig, ticks: int, warmup: int = 20) -> dict[str, Any]:
-    """Fly `ticks` profiled ticks after a warm-up; compare with bare physics on the same model."""
+def measure_mission(config: MissionConfig, ticks: int, warmup: int = 20, rounds: int = 6) -> dict[str, Any]:
+    """Fly `ticks` profiled ticks after a warm-up, in `rounds` chunks interleaved with bare
+    physics on a twin world of the same model; each cost is the best chunk (least disturbed
+    by the rest of the machine), and the spread between chunks is reported beside it."""
     mission = build_mission(config, profile=True)
+    twin = build_mission(config).world
     sim = mission.simulation
     sim.reset()
     for _ in range(warmup):  # compiles kernels, fills caches
         sim.step()
-    sim.times = type(sim.times)()
-    start = time.perf_counter()
-    for _ in range(ticks):
-        sim.step()
-    wall = time.perf_counter() - start
-    stages = sim.times.as_dict()
-    world = mission.world
-    bare = bare_physics_seconds_per_step(world, min(ticks * sim.substeps, 5000))
-    simulated = ticks * config.tick
-    bare_wall = bare * ticks * sim.substeps
+    per_round = max(1, ticks // rounds)
+    mission_tick, bare_tick, stage_rounds = [], [], []
+    for _ in range(rounds):
+        sim.times = type(sim.times)()
+        start = time.perf_counter()
+        for _ in range(per_round):
+            sim.step()
+        mission_tick.append((time.perf_counter() - start) / per_round)
+        stage_rounds.append({k: v / per_round for k, v in sim.times.as_dict().items()})
+        bare_tick.append(bare_physics_seconds_per_step(twin, per_round * sim.substeps) * sim.substeps)
+    best = int(np.argmin(mission_tick))
+    wall, bare = mission_tick[best], min(bare_tick)
     return {
-        "city": config.city, "agents": config.agents, "planner": config.planner, "ticks": ticks,
-        "wall_s": wall, "rtf": simulated / wall, "bare_rtf": simulated / bare_wall,
-        "cost_ratio": wall / bare_wall,
-        "per_tick_us": {k: 1e6 * v / ticks for k, v in stages.items()},
-        "bare_physics_per_tick_us": 1e6 * bare * sim.substeps,
-        "per_drone_tick_us": 1e6 * wall / ticks / config.agents,
+        "city": config.city, "agents": config.agents, "planner": config.planner, "ticks": per_round * rounds,
+        "rtf": config.tick / wall, "bare_rtf": config.tick / bare, "cost_ratio": wall / bare,
+        "spread": max(mission_tick) / min(mission_tick),
+        "per_tick_us": {k: 1e6 * v for k, v in stage_rounds[best].items()},
+        "bare_physics_per_tick_us": 1e6 * bare,
+        "per_drone_tick_us": 1e6 * wall / config.agents,
     }
 
 
@@ -86,22 +91,25 @@ def memory_growth(config: MissionConfig, short: int, long: int) -> dict[str, flo
             "growth_mb": rss_long - rss_short}
 
 
-def run_benchmark(quick: bool = False, planner: str = "ergodic",
+def run_benchmark(quick: bool = False, planners: Sequence[str] = ("ergodic",),
                   log: Callable[[str], None] = print) -> dict[str, Any]:
     ticks = 100 if quick else 600
+    planner = planners[0]
     base = MissionConfig(agents=25, planner=planner, steps=ticks)
     report: dict[str, Any] = {"missions": [], "scaling": [], "memory": None, "large": None}
-    log(f"mission cost, {base.agents} drones, {planner}, {ticks} ticks each (after warm-up)")
-    header = (f"{'city':<12}{'RTF':>7}{'bare RTF':>10}{'cost/bare':>10}   per tick us: "
+    log(f"mission cost, {base.agents} drones, {ticks} ticks each (after warm-up); per-tick stage costs in us")
+    header = (f"{'city':<12}{'planner':<18}{'RTF':>5}{'bare RTF':>9}{'cost/bare':>10}  "
               f"{'physics':>8}{'control':>8}{'planner':>8}{'sensing':>8}{'metrics':>8}{'other':>7}")
     log(header)
     for city in ("tall-dense", "short-dense"):
-        r = measure_mission(replace(base, city=city), ticks)
-        report["missions"].append(r)
-        s = r["per_tick_us"]
-        log(f"{city:<12}{r['rtf']:>7.0f}{r['bare_rtf']:>10.0f}{r['cost_ratio']:>10.2f}   {'':13}"
-            f"{s['physics']:>8.0f}{s['control']:>8.0f}{s['planner']:>8.0f}{s['sensing']:>8.0f}"
-            f"{s['metrics']:>8.0f}{s['other']:>7.0f}")
+        for name in planners:
+            r = measure_mission(replace(base, city=city, planner=name), ticks)
+            report["missions"].append(r)
+            s = r["per_tick_us"]
+            log(f"{city:<12}{name:<18}{r['rtf']:>5.0f}{r['bare_rtf']:>9.0f}{r['cost_ratio']:>10.2f}  "
+                f"{s['physics']:>8.0f}{s['control']:>8.0f}{s['planner']:>8.0f}{s['sensing']:>8.0f}"
+                f"{s['metrics']:>8.0f}{s['other']:>7.0f}"
+                + (f"  (noisy: chunks differ {r['spread']:.2f}x)" if r["spread"] > 1.3 else ""))
     log(f"targets: cost/bare <= {TARGET_COST_RATIO}, RTF >= {TARGET_RTF}")
 
     log("\nscaling on mixed: per-drone cost of one tick")
@@ -131,7 +139,9 @@ def add_parser(sub: argparse._SubParsersAction, formatter: Any) -> None:
                                    "against bare mj_step on the same model, per stage; swarm scaling; "
                                    "memory over a long mission; a 250-drone mission.")
     p.add_argument("--quick", action="store_true", help="shorter runs (a smoke check, noisier numbers)")
-    p.add_argument("--planner", default="ergodic", help="planner flown in the benchmark missions")
+    p.add_argument("--planners", default="ergodic",
+                   help="comma-separated planners for the mission table ('all' for every one); "
+                        "the first also flies the scaling, memory and 250-drone runs")
     p.add_argument("--json", default=None, help="also write the measurements to this JSON file")
     p.set_defaults(func=cmd_bench)
 
@@ -139,7 +149,13 @@ def add_parser(sub: argparse._SubParsersAction, formatter: Any) -> None:
 def cmd_bench(args: argparse.Namespace) -> int:
     if args.json is not None and not Path(args.json).parent.exists():
         raise ConfigError("--json", f"folder {str(Path(args.json).parent)!r} does not exist")
-    report = run_benchmark(quick=args.quick, planner=args.planner)
+    from planners import planner_names
+
+    names = planner_names() if args.planners == "all" else [p.strip() for p in args.planners.split(",") if p.strip()]
+    for name in names:
+        if name not in planner_names():
+            raise ConfigError("--planners", f"unknown planner {name!r}; choose from {', '.join(planner_names())} or 'all'")
+    report = run_benchmark(quick=args.quick, planners=names)
     if args.json:
         write_atomic(args.json, json.dumps(report, indent=2))
     return 0
