@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from controllers import CascadeController
+from eval.bench import bare_physics_seconds_per_step
 from planners import make_planner, planner_names
 from urbansim.citygen import preset_city
 from urbansim.sim import Simulation
@@ -43,14 +44,8 @@ class Timed:
 
 
 def physics_ms(world, substeps: int, ticks: int) -> float:
-    model, data = world.model, world.data
-    for _ in range(substeps * 10):
-        mujoco.mj_step(model, data)
-    start = time.perf_counter()
-    for _ in range(ticks):
-        for _ in range(substeps):
-            mujoco.mj_step(model, data)
-    return 1e3 * (time.perf_counter() - start) / ticks
+    """Bare physics of one tick on the same model: drones hovering on a fixed wrench."""
+    return 1e3 * substeps * bare_physics_seconds_per_step(world, substeps * ticks)
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ from controllers import CascadeController
 from urbansim.city import Building, City
 from urbansim.errors import ConfigError
 from urbansim.protocols import Targets
-from urbansim.sim import Simulation, steps_per_tick
+from urbansim.sim import Simulation, SimulationDiverged, steps_per_tick
 from urbansim.world import WorldConfig, build_world
 
 
@@ -93,7 +93,7 @@ def test_drone_with_nan_state_is_failed_cut_and_the_others_fly_on():
     sim.run(5)
     world.qvel[2, 0] = np.nan
     sim.run(50)
-    assert [(f.agent, f.reason) for f in recorder.failures] == [(2, "state not finite")]
+    assert [(f.agent, f.reason) for f in recorder.failures] == [(2, "state not finite or out of range")]
     assert recorder.failures[0].time == pytest.approx(0.6)
     assert world.rotors.failed.tolist() == [False, False, True, False]
     assert (world.rotors.thrust[2] == 0).all()
@@ -111,3 +111,21 @@ def test_drone_leaving_the_world_is_failed_with_reason():
     assert [(f.agent, f.reason) for f in recorder.failures] == [(1, "left the world")]
     assert world.rotors.failed[1] and not world.rotors.failed[[0, 2]].any()
     assert (world.xfrc[1] == 0).all()
+
+
+def test_huge_but_finite_state_is_caught_before_mujoco_resets_the_world():
+    recorder = Recorder()
+    world, sim = make_sim(n=3, observers=[recorder])
+    sim.run(3)
+    world.qvel[0, 3] = 1e12  # MuJoCo would call this diverged and reset every drone
+    sim.run(10)
+    assert [f.agent for f in recorder.failures] == [0]
+    assert np.allclose(world.positions[1:], world.start_positions[1:], atol=0.05)
+
+
+def test_physics_blow_up_is_an_error_not_a_silent_reset():
+    world, sim = make_sim(n=2)
+    sim.run(2)
+    world.model.opt.gravity[2] = np.nan  # every acceleration turns non-finite
+    with pytest.raises(SimulationDiverged, match="reset the world"):
+        sim.run(5)

@@ -26,6 +26,7 @@ CONST_DRAG = 3      # packed constants: alpha, max thrust, dt, drag x y z, rate 
 CONST_ROT_DRAG = 6
 CONST_ALLOC = 9
 
+STATE_LIMIT = 1e8   # |qpos|, |qvel| beyond this (or not finite) is a diverged drone
 FAULT_NONE = 0
 FAULT_COMMAND = 1   # the controller's command was not finite
 FAULT_STATE = 2     # the drone's own state was not finite
@@ -45,11 +46,12 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault):  # pragma: no c
             for r in range(4):
                 if not math.isfinite(command[i, r]):
                     fault[i] = FAULT_COMMAND
+            # MuJoCo treats |value| > 1e10 as diverged too; stop well before it
             for r in range(7):
-                if not math.isfinite(qpos[i, r]):
+                if not abs(qpos[i, r]) < STATE_LIMIT:
                     fault[i] = FAULT_STATE
             for r in range(6):
-                if not math.isfinite(qvel[i, r]):
+                if not abs(qvel[i, r]) < STATE_LIMIT:
                     fault[i] = FAULT_STATE
             ok = fault[i] == FAULT_NONE
             if fault[i] == FAULT_STATE:

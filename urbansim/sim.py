@@ -114,6 +114,19 @@ class ContactMonitor:
         self._active = pairs
 
 
+class SimulationDiverged(RuntimeError):
+    """MuJoCo's physics blew up and reset mjData: every drone's state is lost."""
+
+
+def data_reset_count(data: mujoco.MjData) -> int:
+    """How many times MuJoCo has reset `data` after non-finite positions, velocities or accelerations."""
+    return sum(data.warning[w].number for w in _RESET_WARNINGS)
+
+
+_RESET_WARNINGS = (int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADQVEL),
+                   int(mujoco.mjtWarning.mjWARN_BADQPOS))
+
+
 def steps_per_tick(tick: float, timestep: float) -> int:
     """Physics steps in one tick; the tick must be a whole number of steps."""
     if not (math.isfinite(tick) and tick > 0):
@@ -140,6 +153,7 @@ class Simulation:
         self.tick_length = tick
         self.substeps = steps_per_tick(tick, world.timestep)
         self.observers = list(observers)
+        self._resets = 0
         self.rng = rng
         self.contacts = ContactMonitor(world)
         self.failures: list[FailureEvent] = []
@@ -160,6 +174,7 @@ class Simulation:
         self.failures = []
         self.tick = 0
         self.step_index = 0
+        self._resets = data_reset_count(w.data)
         self.controller.reset(w)
         self.planner.reset(w.city, w.n_agents, w.positions.copy(), self.rng)
         self._started = True
@@ -183,6 +198,10 @@ class Simulation:
             self._fly_tick_timed(contacts, times)
             t0 = clock()
         self.tick += 1
+        if data_reset_count(w.data) != self._resets:
+            raise SimulationDiverged(
+                f"MuJoCo found non-finite accelerations and reset the world at t = {self.time:.3f} s; "
+                f"the mission cannot continue (last tick's targets: {targets.position.round(2).tolist()})")
         new_failures = self._check_faults()
         active = ~w.rotors.failed
         if times is not None:
@@ -273,7 +292,7 @@ class Simulation:
         for i in np.flatnonzero(newly):
             code = rotors.fault[i]
             if code == FAULT_STATE:
-                reason = "state not finite"
+                reason = "state not finite or out of range"
             elif code == FAULT_COMMAND:
                 reason = "controller command not finite"
             elif outside[i]:
