@@ -16,6 +16,7 @@ from typing import Callable, Sequence
 
 from urbansim import defaults
 from urbansim.errors import ConfigError
+from urbansim.sim import SimulationDiverged
 
 EXIT_BAD_INPUT = 2
 
@@ -194,6 +195,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"urbansim: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except SimulationDiverged as exc:
+        print(f"urbansim: error: simulation diverged: {exc}; no results were written", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("urbansim: interrupted; no partial results were written", file=sys.stderr)
         return 130
