@@ -257,6 +257,9 @@ def build_spec(city: City, config: WorldConfig, start_positions: np.ndarray) -> 
     vehicle_text = Path(config.vehicle_xml).read_text()
     for i, p in enumerate(start_positions):
         vehicle = mujoco.MjSpec.from_string(vehicle_text)
+        # the rotor constants live in VehicleParams; n copies of them would only slow attach
+        for numeric in list(vehicle.numerics):
+            vehicle.delete(numeric)
         frame = world.add_frame(pos=tuple(float(v) for v in p))
         body = frame.attach_body(vehicle.body(VEHICLE_BODY), f"drone{i}/", "")
         if not config.contacts:
