@@ -109,6 +109,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timestep", type=float, default=defaults.PHYSICS_TIMESTEP, help="physics timestep in seconds")
     p.add_argument("--points", type=int, default=10000, help="ground points sampled for the metrics")
     p.add_argument("--log-every", type=int, default=10, help="ticks between rows of timeseries.csv")
+    p.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one field of the planner's config (repeatable), e.g. overlap=0.2 "
+                        "or K=12; see planners/README.md for the fields, units and ranges")
     p.add_argument("--no-separation", action="store_true",
                    help="switch the drone-drone separation layer off (contacts are still counted)")
     p.add_argument("--out", default="out/run", help="output directory (created if missing)")
@@ -123,7 +126,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     config = MissionConfig(city=args.city, city_seed=args.city_seed, planner=args.planner,
                            agents=args.agents, steps=args.steps, seed=args.seed, tick=args.tick,
                            timestep=args.timestep, points=args.points, log_every=args.log_every,
-                           separation=not args.no_separation)
+                           separation=not args.no_separation,
+                           planner_options=_planner_options(args.planner_option))
     config.validate()
     out = Path(args.out)
     progress = None if args.quiet else _progress_bar(config.steps, config.tick)
@@ -135,6 +139,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(summary_table(result))
     print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'} and {out / 'mission.png'}")
     return 0
+
+
+def _planner_options(pairs: Sequence[str]) -> tuple[tuple[str, object], ...]:
+    """KEY=VALUE strings to config overrides; values read as JSON (numbers, true/false)."""
+    import json
+
+    options = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError("--planner-option", f"must look like KEY=VALUE, got {pair!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        options[key.strip()] = value
+    return tuple(sorted(options.items()))
 
 
 def _progress_bar(total: int, tick: float) -> Callable[[int, float], None]:

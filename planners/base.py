@@ -46,7 +46,7 @@ def param(default: Any, unit: str = "", *, low: float | None = None, high: float
 
 
 def _check_field(name: str, value: Any, default: Any, meta: dict[str, Any]) -> None:
-    unit = f" {meta['unit']}" if meta.get("unit") else ""
+    unit = f" {meta['unit']}" if meta.get("unit") not in (None, "", "-") else ""
     if isinstance(default, bool):
         if not isinstance(value, (bool, np.bool_)):
             raise ConfigError(name, f"must be true or false, got {value!r}")
@@ -65,12 +65,13 @@ def _check_field(name: str, value: Any, default: Any, meta: dict[str, Any]) -> N
             raise ConfigError(name, f"must be a finite number{unit}, got {value!r}")
     low, high = meta.get("low"), meta.get("high")
     v = float(value)
-    if low is not None and (v <= low if meta.get("low_open") else v < low):
-        rel = ">" if meta.get("low_open") else ">="
-        raise ConfigError(name, f"must be {rel} {low}{unit}, got {value!r}")
-    if high is not None and (v >= high if meta.get("high_open") else v > high):
-        rel = "<" if meta.get("high_open") else "<="
-        raise ConfigError(name, f"must be {rel} {high}{unit}, got {value!r}")
+    too_low = low is not None and (v <= low if meta.get("low_open") else v < low)
+    too_high = high is not None and (v >= high if meta.get("high_open") else v > high)
+    if too_low or too_high:
+        left = "(" if meta.get("low_open") or low is None else "["
+        right = ")" if meta.get("high_open") or high is None else "]"
+        span = f"{left}{'-inf' if low is None else low}, {'inf' if high is None else high}{right}"
+        raise ConfigError(name, f"must be in {span}{unit}, got {value!r}")
 
 
 @dataclass(frozen=True)

@@ -63,6 +63,11 @@ BAD_INPUT = [
     (["run", "--tick", "0.005"], "tick"),
     (["run", "--timestep", "-0.01"], "timestep"),
     (["run", "--city", "nowhere/missing.json"], "missing.json"),
+    (["run", "--planner", "lawnmower", "--planner-option", "overlap=1.0"], "overlap"),
+    (["run", "--planner", "ergodic", "--planner-option", "K=0"], "K"),
+    (["run", "--planner", "ergodic", "--planner-option", "u_max=-3"], "u_max"),
+    (["run", "--planner", "voronoi", "--planner-option", "no_such_field=1"], "no_such_field"),
+    (["run", "--planner-option", "novalue"], "planner-option"),
 ]
 
 
