@@ -136,6 +136,16 @@ LATENCY = 0.2      # s, controller reaction folded into the stop distance
 STOP_MARGIN = 0.6  # m, one tick of travel plus a sample spacing
 
 
+def hold_goals(goals: np.ndarray, altitude: float, yaw: float) -> Targets:
+    """Targets that hold each drone at its (n, 2) goal at `altitude`, observing, at rest."""
+    n = goals.shape[0]
+    position = np.empty((n, 3))
+    position[:, :2] = goals
+    position[:, 2] = altitude
+    return Targets(position=position, velocity=np.zeros((n, 3)), yaw=np.full(n, yaw),
+                   observing=np.ones(n, dtype=bool))
+
+
 def stop_distance(speed: float, brake_accel: float) -> float:
     """Distance (m) a drone at `speed` needs to stop, with latency and a margin."""
     return speed * speed / (2.0 * brake_accel) + speed * LATENCY + STOP_MARGIN

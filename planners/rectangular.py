@@ -25,7 +25,8 @@ import numpy as np
 import shapely
 from scipy.optimize import linear_sum_assignment
 
-from planners.base import PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, param, standard_layers
+from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, hold_goals, param,
+                           standard_layers)
 from planners.flyover import FlyOver
 from planners.voronoi import free_space_goals, reachable_region
 from urbansim.city import City
@@ -95,12 +96,7 @@ class RectangularCore:
 
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
         c = self.config
-        n = self.n
-        position = np.empty((n, 3))
-        position[:, :2] = self.goals
-        position[:, 2] = c.altitude
-        return Targets(position=position, velocity=np.zeros((n, 3)), yaw=np.full(n, c.yaw),
-                       observing=np.ones(n, dtype=bool))
+        return hold_goals(self.goals, c.altitude, c.yaw)
 
 
 def build(config: RectangularConfig) -> LayeredPlanner:

@@ -33,7 +33,8 @@ import numpy as np
 import shapely
 from scipy.spatial import Voronoi
 
-from planners.base import PLANNERS, EDGE_MARGIN, FlyoverConfig, LayeredPlanner, PlannerEntry, param, standard_layers
+from planners.base import (PLANNERS, EDGE_MARGIN, FlyoverConfig, LayeredPlanner, PlannerEntry, hold_goals,
+                           param, standard_layers)
 from planners.flyover import FlyOver
 from urbansim.city import City
 from urbansim.protocols import Targets
@@ -197,12 +198,7 @@ class VoronoiCore:
         if self.tick_index % c.refresh_ticks == 0:
             self.refresh(positions[:, :2])
         self.tick_index += 1
-        n = self.n
-        position = np.empty((n, 3))
-        position[:, :2] = self.goals
-        position[:, 2] = c.altitude
-        return Targets(position=position, velocity=np.zeros((n, 3)), yaw=np.full(n, c.yaw),
-                       observing=np.ones(n, dtype=bool))
+        return hold_goals(self.goals, c.altitude, c.yaw)
 
 
 def build(config: VoronoiConfig) -> LayeredPlanner:
