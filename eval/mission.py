@@ -214,6 +214,9 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
     wall = time.perf_counter() - start
     metrics = mission.metrics.final()
     metrics["failures"] = [asdict(f) for f in sim.failures]
+    guard = getattr(sim.controller, "guard", None)
+    if guard is not None:  # targets the controller had to move: never silent
+        metrics["target_clips"] = int(guard.clipped.sum())
     result = MissionResult(config=config, metrics=metrics, timeseries=list(mission.metrics.timeseries),
                            wall_time=wall,
                            stage_times=None if sim.times is None else sim.times.as_dict())

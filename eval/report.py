@@ -18,6 +18,7 @@ _ROWS = [
     ("time_above_band_mean", "time above sensing band", "s", "{:.1f}"),
     ("distance_flown_mean", "distance flown per drone", "m", "{:.0f}"),
     ("energy_proxy_total", "thrust impulse (energy proxy)", "N s", "{:.0f}"),
+    ("target_clips", "targets moved by the guard", "", "{}"),
 ]
 
 
