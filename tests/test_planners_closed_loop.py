@@ -55,3 +55,22 @@ def test_planner_flies_tall_dense_without_contact(city, name, seed):
         assert climbed > 10.0   # the check did bite: drones crossed tall roofs
     else:
         assert climbed < 4.6    # avoiding-ergodic stays at the sensing altitude
+
+
+@pytest.mark.parametrize("preset", ["tall-dense", "tall-sparse", "short-dense", "short-sparse", "mixed"])
+def test_avoiding_ergodic_flown_positions_stay_out_of_every_footprint(preset):
+    import shapely
+
+    city = preset_city(preset, 1)
+    world = build_world(city, WorldConfig(n_agents=AGENTS, seed=3))
+    sim = Simulation(world, make_planner("avoiding-ergodic"), CascadeController(), rng=np.random.default_rng(3))
+    footprints = city.footprints
+    shapely.prepare(footprints)
+    closest = np.inf
+    for _ in range(600):
+        state = sim.step()
+        xy = state.positions[:, :2]
+        closest = min(closest, float(shapely.distance(shapely.points(xy[:, 0], xy[:, 1]), footprints).min()))
+        assert not [c for c in state.new_contacts if c.other == "building"]
+    half_width = world.vehicle.half_size[0]
+    assert closest > half_width, f"a drone centre came {closest:.2f} m from a wall"
