@@ -25,12 +25,16 @@ STATE_PARK = 5
 CONST_DRAG = 3      # packed constants: alpha, max thrust, dt, drag x y z, rate damping, allocation
 CONST_ROT_DRAG = 6
 CONST_ALLOC = 9
+CONST_BOX = 25      # world box x0 x1 y0 y1 z0 z1, then max speed squared
 
 STATE_LIMIT = 1e8   # |qpos|, |qvel| beyond this (or not finite) is a diverged drone
 FAULT_NONE = 0
 FAULT_COMMAND = 1   # the controller's command was not finite
 FAULT_STATE = 2     # the drone's own state was not finite
-FAULT_CUT = 3       # cut from outside (left the world, diverged)
+FAULT_CUT = 3       # cut from outside the kernel
+FAULT_OUTSIDE = 4   # left the world box
+FAULT_SPEED = 5     # faster than any flight: diverged
+MAX_SPEED = 60.0    # m/s
 
 
 @numba.njit(cache=True, fastmath=False)
@@ -53,6 +57,13 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault):  # pragma: no c
             for r in range(6):
                 if not abs(qvel[i, r]) < STATE_LIMIT:
                     fault[i] = FAULT_STATE
+            if fault[i] == FAULT_NONE:
+                if not (const[CONST_BOX] <= qpos[i, 0] <= const[CONST_BOX + 1]
+                        and const[CONST_BOX + 2] <= qpos[i, 1] <= const[CONST_BOX + 3]
+                        and const[CONST_BOX + 4] <= qpos[i, 2] <= const[CONST_BOX + 5]):
+                    fault[i] = FAULT_OUTSIDE
+                elif qvel[i, 0] ** 2 + qvel[i, 1] ** 2 + qvel[i, 2] ** 2 > const[CONST_BOX + 6]:
+                    fault[i] = FAULT_SPEED
             ok = fault[i] == FAULT_NONE
             if fault[i] == FAULT_STATE:
                 # MuJoCo resets the whole world when any state is not finite: park this
@@ -135,14 +146,16 @@ class RotorBank:
     every drone, costs nothing measurable; MuJoCo's fluid pass cost ~10% of a step.
 
     `apply(command)` advances the motor lag by one physics step and writes the wrench;
-    call it once before every `mj_step`. A drone whose command or state is not finite is
-    marked failed and its rotors are cut for the rest of the run; one with a non-finite
+    call it once before every `mj_step`. A drone whose command or state is not finite, that
+    leaves `world_box` or flies faster than MAX_SPEED is marked failed (`fault` says why)
+    and its rotors are cut for the rest of the run; one with a non-finite
     state is also parked at rest at its `park` position, since MuJoCo would otherwise
     reset the whole world at the next step.
     """
 
     def __init__(self, params: VehicleParams, n_agents: int, timestep: float,
                  qpos: np.ndarray, qvel: np.ndarray, xfrc: np.ndarray, park: np.ndarray,
+                 world_box: tuple[float, ...] = (-np.inf, np.inf, -np.inf, np.inf, -np.inf, np.inf),
                  air_density: float = AIR_DENSITY) -> None:
         self.params = params
         self.timestep = timestep
@@ -154,7 +167,9 @@ class RotorBank:
         self.drag = 0.5 * air_density * params.drag_coefficient * np.asarray(params.face_areas)
         self.rotational_drag = np.full(3, params.rotational_damping * (air_density > 0))
         self._const = np.concatenate([[self.alpha, self.max_thrust, timestep], self.drag,
-                                      self.rotational_drag, self.allocation.ravel()])
+                                      self.rotational_drag, self.allocation.ravel(), world_box,
+                                      [MAX_SPEED ** 2]])
+        assert len(self._const) == CONST_BOX + 7
         self._state = np.zeros((n_agents, STATE_PARK + 3))
         self._state[:, STATE_PARK:] = park  # (n, 3) where a diverged drone is put
         self.thrust = self._state[:, :4]  # (n, 4) view, N, current rotor thrusts

@@ -16,12 +16,19 @@ import mujoco
 import numpy as np
 
 from urbansim import defaults
-from urbansim.actuation import FAULT_COMMAND, FAULT_STATE
+from urbansim.actuation import (FAULT_COMMAND, FAULT_CUT, FAULT_OUTSIDE, FAULT_SPEED, FAULT_STATE,
+                                MAX_SPEED)
 from urbansim.errors import ConfigError
 from urbansim.protocols import FlightController, GroundSensor, Planner, Targets, TickObserver
 from urbansim.world import World
 
-MAX_SPEED = 60.0  # m/s; a drone faster than this has diverged
+FAULT_REASONS = {
+    FAULT_STATE: "state not finite or out of range",
+    FAULT_COMMAND: "controller command not finite",
+    FAULT_OUTSIDE: "left the world",
+    FAULT_SPEED: f"diverged: speed above {MAX_SPEED} m/s",
+    FAULT_CUT: "rotors cut",
+}
 
 
 @dataclass(frozen=True)
@@ -154,6 +161,7 @@ class Simulation:
         self.substeps = steps_per_tick(tick, world.timestep)
         self.observers = list(observers)
         self._resets = 0
+        self._reported = np.zeros(world.n_agents, dtype=bool)
         self.rng = rng
         self.contacts = ContactMonitor(world)
         self.failures: list[FailureEvent] = []
@@ -175,6 +183,7 @@ class Simulation:
         self.tick = 0
         self.step_index = 0
         self._resets = data_reset_count(w.data)
+        self._reported = np.zeros(w.n_agents, dtype=bool)
         self.controller.reset(w)
         self.planner.reset(w.city, w.n_agents, w.positions.copy(), self.rng)
         self._started = True
@@ -278,40 +287,19 @@ class Simulation:
         return state
 
     def _check_faults(self) -> list[FailureEvent]:
-        """Report drones the rotor kernel failed, and fail those that left or diverged."""
+        """Report the drones the rotor kernel failed since the last tick."""
         w = self.world
         rotors = w.rotors
-        speed2 = np.einsum("ij,ij->i", w.velocities, w.velocities)
-        outside = w.outside()
-        too_fast = speed2 > MAX_SPEED ** 2
-        reported = self._reported_failed()
-        newly = (rotors.failed | outside | too_fast) & ~reported
+        newly = rotors.failed & ~self._reported
         if not newly.any():
             return []
-        events: list[FailureEvent] = []
-        for i in np.flatnonzero(newly):
-            code = rotors.fault[i]
-            if code == FAULT_STATE:
-                reason = "state not finite or out of range"
-            elif code == FAULT_COMMAND:
-                reason = "controller command not finite"
-            elif outside[i]:
-                reason = "left the world"
-            else:
-                reason = f"diverged: speed above {MAX_SPEED} m/s"
-            events.append(FailureEvent(int(i), self.time, reason))
-            if code == FAULT_STATE:
-                # a parked drone: out of every collision and held against gravity
-                w.model.geom_contype[w.drone_geom_ids[i]] = 0
-                w.model.geom_conaffinity[w.drone_geom_ids[i]] = 0
-                w.model.body_gravcomp[w.drone_body_ids[i]] = 1.0
-                w.qvel[i] = 0.0
-        rotors.cut(newly)
+        events = [FailureEvent(int(i), self.time, FAULT_REASONS[int(rotors.fault[i])]) for i in np.flatnonzero(newly)]
+        for i in np.flatnonzero(newly & (rotors.fault == FAULT_STATE)):
+            # a parked drone: out of every collision and held against gravity
+            w.model.geom_contype[w.drone_geom_ids[i]] = 0
+            w.model.geom_conaffinity[w.drone_geom_ids[i]] = 0
+            w.model.body_gravcomp[w.drone_body_ids[i]] = 1.0
+            w.qvel[i] = 0.0
+        self._reported |= newly
         self.failures.extend(events)
         return events
-
-    def _reported_failed(self) -> np.ndarray:
-        mask = np.zeros(self.world.n_agents, dtype=bool)
-        for f in self.failures:
-            mask[f.agent] = True
-        return mask

@@ -44,7 +44,7 @@ class WorldConfig:
     drag: bool = True              # quadratic air drag on the drones' hulls
     contacts: bool = True          # collisions between drones, buildings and ground
     vehicle_xml: str = str(QUADROTOR_XML)
-    ceiling_margin: float = 20.0   # m above the tallest roof that still counts as inside
+    ceiling_margin: float = 50.0   # m above the tallest roof (or the start) that still counts as inside
     building_tile: float = 12.0    # m, buildings in one tile of this size share a static body
 
     def validate(self) -> None:
@@ -107,7 +107,8 @@ class World:
 
     @property
     def ceiling(self) -> float:
-        return self.city.tallest + defaults.ROOF_CLEARANCE + self.config.ceiling_margin
+        """m, the top of the world box."""
+        return world_box(self.city, self.config)[5]
 
     def reset(self) -> None:
         """Back to the start poses, level, at rest, rotors at hover thrust."""
@@ -122,15 +123,6 @@ class World:
         self.qvel[:] = 0.0
         self.rotors.reset(self.vehicle.hover_rotor_thrust)
         mujoco.mj_forward(self.model, self.data)
-
-    def outside(self) -> np.ndarray:
-        """(n,) True where a drone has left the world box (map extent, ground to ceiling)."""
-        p = self.positions
-        l1, l2 = self.city.extent
-        margin = 5.0
-        return ((p[:, 0] < -margin) | (p[:, 0] > l1 + margin) | (p[:, 1] < -margin)
-                | (p[:, 1] > l2 + margin) | (p[:, 2] < -1.0) | (p[:, 2] > self.ceiling)
-                | ~np.isfinite(p).all(axis=1))
 
     def save_xml(self, path: str | Path) -> None:
         """Write the model as plain MJCF that `mujoco.MjModel.from_xml_path` loads alone."""
@@ -179,6 +171,16 @@ def sample_start_positions(city: City, config: WorldConfig, rng: np.random.Gener
                 break
     xy = np.asarray(chosen)
     return np.column_stack([xy, np.full(n, config.start_altitude)])
+
+
+WORLD_MARGIN = 5.0  # m past the map edge that still counts as inside the world
+
+
+def world_box(city: City, config: WorldConfig) -> tuple[float, float, float, float, float, float]:
+    """(x0, x1, y0, y1, z0, z1) m: a drone beyond it has left the world."""
+    l1, l2 = city.extent
+    ceiling = max(city.tallest + defaults.ROOF_CLEARANCE, config.start_altitude) + config.ceiling_margin
+    return (-WORLD_MARGIN, l1 + WORLD_MARGIN, -WORLD_MARGIN, l2 + WORLD_MARGIN, -1.0, ceiling)
 
 
 def park_positions(city: City, n: int) -> np.ndarray:
@@ -307,7 +309,7 @@ def build_world(city: City, config: WorldConfig = WorldConfig(), keep_spec: bool
         ground_geom_id=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "ground")),
         qpos=qpos, qvel=qvel, xfrc=xfrc,
         rotors=RotorBank(vehicle, n, config.timestep, qpos, qvel, xfrc, park_positions(city, n),
-                         air_density=AIR_DENSITY if config.drag else 0.0),
+                         world_box=world_box(city, config), air_density=AIR_DENSITY if config.drag else 0.0),
         spec=spec if keep_spec else None,
     )
     world.reset()
