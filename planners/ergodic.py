@@ -55,8 +55,8 @@ GUARD_LATENCY = 0.15   # s, controller reaction assumed by the avoidance guard
 
 
 @dataclass(frozen=True)
-class ErgodicConfig(FlyoverConfig):
-    """Ergodic: SMC toward the uniform density over the whole map, then flyOverBuildings."""
+class SpectralFields:
+    """The ergodic law's own fields, shared by the three ergodic planners."""
 
     K: int = param(10, "terms per axis", low=1, high=64, doc="Fourier basis terms per axis")
     lookahead: float = param(0.05, "s", low=0.0, high=5.0,
@@ -65,6 +65,11 @@ class ErgodicConfig(FlyoverConfig):
                          doc="the velocity command turns toward u_j at most this fast")
     leash: float = param(0.2, "m", low=0.0, high=10.0,
                          doc="the reference position is kept this close to the drone's actual one")
+
+
+@dataclass(frozen=True)
+class ErgodicConfig(FlyoverConfig, SpectralFields):
+    """Ergodic: SMC toward the uniform density over the whole map, then flyOverBuildings."""
 
 
 @dataclass(frozen=True)
@@ -76,16 +81,9 @@ class BiasedErgodicConfig(ErgodicConfig):
 
 
 @dataclass(frozen=True)
-class AvoidingErgodicConfig(PlannerConfig):
+class AvoidingErgodicConfig(PlannerConfig, SpectralFields):
     """Obstacle-avoiding ergodic: SMC toward free space blended with a repulsive field."""
 
-    K: int = param(10, "terms per axis", low=1, high=64, doc="Fourier basis terms per axis")
-    lookahead: float = param(0.05, "s", low=0.0, high=5.0,
-                             doc="target = reference position + velocity x lookahead")
-    accel: float = param(4.0, "m/s^2", low=0.0, low_open=True, high=100.0,
-                         doc="the velocity command turns toward u_j at most this fast")
-    leash: float = param(0.2, "m", low=0.0, high=10.0,
-                         doc="the reference position is kept this close to the drone's actual one")
     quadrature: float = param(0.05, "m", low=0.005, high=1.0,
                               doc="grid step for mu_k over footprints that are not axis-aligned boxes")
     influence: float = param(3.5, "m", low=0.5, high=50.0,
