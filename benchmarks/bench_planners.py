@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import mujoco
 import numpy as np
 
 from controllers import CascadeController

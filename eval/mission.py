@@ -12,10 +12,9 @@ import io
 import json
 import math
 import platform
-import sys
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -25,8 +24,8 @@ import urbansim
 from urbansim import defaults
 from urbansim.atomic import write_atomic
 from urbansim.city import City
-from urbansim.errors import ConfigError, require_positive
-from urbansim.sim import Simulation, TickState, steps_per_tick
+from urbansim.errors import ConfigError, reject_unknown_keys, require_positive
+from urbansim.sim import Simulation, steps_per_tick
 from urbansim.world import World, WorldConfig, build_world
 
 METRICS_FILE = "metrics.json"
@@ -72,10 +71,7 @@ class MissionConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "MissionConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ConfigError("config", f"unknown keys {sorted(unknown)}; allowed: {sorted(known)}")
+        reject_unknown_keys(data, cls, "config")
         data = dict(data)
         if "planner_options" in data:
             data["planner_options"] = tuple(sorted(dict(data["planner_options"]).items()))

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,7 @@ import shapely
 from shapely.geometry import Polygon, box
 from shapely.geometry.base import BaseGeometry
 
-from urbansim.errors import ConfigError
+from urbansim.errors import ConfigError, reject_unknown_keys
 
 JSON_FORMAT = "urbansim.city/1"
 
@@ -94,10 +94,7 @@ class CityParams:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "CityParams":
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ConfigError("params", f"unknown keys {sorted(unknown)}; allowed: {sorted(known)}")
+        reject_unknown_keys(data, cls, "params")
         try:
             kwargs = dict(data)
             kwargs["extent"] = tuple(float(v) for v in data["extent"])

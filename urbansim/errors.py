@@ -50,3 +50,13 @@ def require_range(value: float, field: str, low: float, high: float, unit: str =
         right = ")" if high_open else "]"
         suffix = f" {unit}" if unit else ""
         raise ConfigError(field, f"must be in {left}{low}, {high}{right}{suffix}, got {value!r}")
+
+
+def reject_unknown_keys(data: dict, dataclass_type: type, field: str) -> None:
+    """Raise `ConfigError(field)` if `data` has keys that are not fields of `dataclass_type`."""
+    from dataclasses import fields
+
+    known = {f.name for f in fields(dataclass_type)}
+    unknown = set(data) - known
+    if unknown:
+        raise ConfigError(field, f"unknown keys {sorted(unknown)}; allowed: {sorted(known)}")

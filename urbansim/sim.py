@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import math
 import time as _time
-from dataclasses import dataclass, field
-from typing import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import Callable, Sequence
 
 import mujoco
 import numpy as np
@@ -254,7 +254,11 @@ class Simulation:
         self.step_index = k0 + self.substeps
 
     def _fly_tick_timed(self, contacts: list[ContactEvent], times: StageTimes) -> None:
-        """`_fly_tick` with the controller and physics timed apart."""
+        """`_fly_tick` with the controller and physics timed apart.
+
+        A copy rather than a flag in `_fly_tick`: the hot path stays free of clock reads
+        and branches, and benchmarks pay for their own timers.
+        """
         w = self.world
         model, data, qpos, qvel = w.model, w.data, w.qpos, w.qvel
         controller_step = self.controller.step
