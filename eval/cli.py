@@ -45,7 +45,11 @@ def _add_city(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--agents", type=int, default=10, help="drones placed in city.xml (>= 1)")
     p.add_argument("--extent", type=float, nargs=2, metavar=("L1", "L2"),
                    help="explicit city: map size in metres (x, y); with --buildings and --heights")
-    p.add_argument("--buildings", type=int, default=20, help="explicit city: number of buildings")
+    count = p.add_mutually_exclusive_group()
+    count.add_argument("--buildings", type=int, default=None,
+                       help="explicit city: number of buildings (20 when neither this nor --density is given)")
+    count.add_argument("--density", type=float, default=None,
+                       help="explicit city: buildings per hectare of map, instead of --buildings")
     p.add_argument("--heights", type=float, nargs=2, metavar=("MIN", "MAX"), default=(3.0, 15.0),
                    help="explicit city: building height range in metres (tallest = MAX)")
     p.add_argument("--street-width", type=float, default=6.0,
@@ -61,8 +65,9 @@ def cmd_city(args: argparse.Namespace) -> int:
     if args.seed < 0:
         raise ConfigError("--seed", f"must be a whole number >= 0, got {args.seed}")
     if args.extent is not None:
-        city = custom_city(tuple(args.extent), seed=args.seed, n_buildings=args.buildings,
-                           height_range=tuple(args.heights), street_width=args.street_width)
+        count = {"density": args.density} if args.density is not None else {"n_buildings": args.buildings or 20}
+        city = custom_city(tuple(args.extent), seed=args.seed, height_range=tuple(args.heights),
+                           street_width=args.street_width, **count)
     else:
         city = preset_city(args.preset, args.seed)
     world = build_world(city, WorldConfig(n_agents=args.agents, seed=args.seed))

@@ -56,6 +56,7 @@ BAD_INPUT = [
     (["city", "--extent", "-5", "10"], "extent"),
     (["city", "--extent", "20", "20", "--buildings", "500"], "buildings"),
     (["city", "--extent", "60", "60", "--heights", "1", "3"], "height"),
+    (["city", "--extent", "60", "60", "--density", "-2"], "density"),
     (["run", "--planner", "no-such-planner"], "planner"),
     (["run", "--agents", "0"], "agents"),
     (["run", "--steps", "-1"], "steps"),
@@ -137,3 +138,14 @@ def test_killed_run_leaves_no_partial_files(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert sorted(os.listdir(out)) == []
+
+
+def test_city_from_explicit_parameters(tmp_path):
+    out = tmp_path / "custom"
+    assert main(["city", "--extent", "80", "60", "--density", "25", "--heights", "5", "18", "--street-width", "5",
+                 "--seed", "2", "--out", str(out), "--agents", "4"]) == 0
+    city = json.loads((out / "city.json").read_text())
+    assert city["extent"] == [80.0, 60.0]
+    assert len(city["buildings"]) == round(25 * 80 * 60 / 1e4)
+    heights = [b["height"] for b in city["buildings"]]
+    assert max(heights) == 18.0 and min(heights) >= 5.0
