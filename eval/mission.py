@@ -218,11 +218,12 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
                            stage_times=None if sim.times is None else sim.times.as_dict())
     if out is not None:
         from eval.plots import plot_mission
+        from eval.report import city_label
 
         c = config
         plot_mission(out / FIGURE_FILE, mission.world.city, mission.metrics.points,
                      mission.metrics.per_point()["visits"], recorder.trajectories(), result.timeseries,
-                     title=f"{c.planner}, {c.agents} drones, {c.city} (map seed {c.city_seed}), "
+                     title=f"{c.planner}, {c.agents} drones, {city_label(c)}, "
                            f"{c.steps * c.tick:.0f} s: {metrics['coverage_percent']:.1f}% covered")
         write_result(result, out)
     return result

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from eval.mission import MissionResult
+from eval.mission import MissionConfig, MissionResult
 
 _ROWS = [
     ("coverage_percent", "coverage", "%", "{:.1f}"),
@@ -31,11 +31,18 @@ def _fmt(template: str, value: Any) -> str:
         return str(value)
 
 
+def city_label(config: MissionConfig) -> str:
+    """The preset and its map seed, or the city file."""
+    from urbansim.citygen import PRESETS
+
+    return f"{config.city} (map seed {config.city_seed})" if config.city in PRESETS else config.city
+
+
 def summary_table(result: MissionResult) -> str:
     c = result.config
     m = result.metrics
     lines = [
-        f"mission: {c.planner} x {c.agents} drones on {c.city} (map seed {c.city_seed}), trial seed {c.seed}",
+        f"mission: {c.planner} x {c.agents} drones on {city_label(c)}, trial seed {c.seed}",
         f"flown:   {result.simulated_time:.1f} s simulated in {result.wall_time:.1f} s wall "
         f"({result.real_time_factor:.0f}x real time)",
         "",
