@@ -116,6 +116,8 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
                    help="override one field of the planner's config (repeatable), e.g. overlap=0.2 "
                         "or K=12; see planners/README.md for the fields, units and ranges")
+    p.add_argument("--gains", default=None, metavar="PATH",
+                   help="controller gains TOML (from urbansim tune --optimize); default: assets/gains.toml")
     p.add_argument("--no-separation", action="store_true",
                    help="switch the drone-drone separation layer off (contacts are still counted)")
     p.add_argument("--out", default="out/run", help="output directory (created if missing)")
@@ -131,7 +133,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                            agents=args.agents, steps=args.steps, seed=args.seed, tick=args.tick,
                            timestep=args.timestep, points=args.points, log_every=args.log_every,
                            separation=not args.no_separation,
-                           planner_options=_planner_options(args.planner_option))
+                           planner_options=_planner_options(args.planner_option), gains=args.gains)
     config.validate()
     out = Path(args.out)
     progress = None if args.quiet else _progress_bar(config.steps, config.tick)

@@ -50,6 +50,7 @@ class MissionConfig:
     log_every: int = 10            # ticks between time-series rows
     separation: bool = True        # the planners' drone-drone separation layer
     planner_options: tuple[tuple[str, Any], ...] = ()  # extra planner config overrides
+    gains: str | None = None       # controller gains TOML; None: the shipped assets/gains.toml
 
     def validate(self) -> None:
         for name in ("agents", "steps", "points", "log_every"):
@@ -159,17 +160,30 @@ class Mission:
     metrics: Any
 
 
+BRAKE_MARGIN = 0.7  # planners plan stops at this share of the controller's acceleration limit
+
+
+def planner_capabilities(gains: Any) -> dict[str, float]:
+    """What the planners may assume of the flight controller, read from its gains.
+
+    Planners plan climbs, crossings and stops with these numbers; a controller that brakes
+    or climbs more gently than they assume would fly its drones into walls.
+    """
+    return {"u_max": gains.u_max, "climb_rate": gains.climb_rate, "descent_rate": gains.descent_rate,
+            "brake_accel": round(BRAKE_MARGIN * gains.xy_acc, 6)}
+
+
 def build_mission(config: MissionConfig, observers: Sequence[Any] = (), profile: bool = False) -> Mission:
     """Assemble everything a mission needs; raises ConfigError for bad input."""
-    from controllers import CascadeController, TargetGuard
+    from controllers import CascadeController, TargetGuard, load_gains
     from eval.metrics import CoverageMetrics
     from planners import make_planner
     from urbansim.sensing import CameraParams, DownwardCamera, sample_ground_points
 
     config.validate()
     city = load_city(config.city, config.city_seed)
-    options = dict(config.planner_options)
-    options.setdefault("separation", config.separation)
+    gains = load_gains(config.gains)
+    options = {**planner_capabilities(gains), "separation": config.separation, **dict(config.planner_options)}
     planner = make_planner(config.planner, **options)
     world = build_world(city, WorldConfig(n_agents=config.agents, seed=config.seed,
                                           timestep=config.timestep))
@@ -179,7 +193,7 @@ def build_mission(config: MissionConfig, observers: Sequence[Any] = (), profile:
     camera = DownwardCamera(world, points, CameraParams())
     metrics = CoverageMetrics(points, tick=config.tick, n_agents=config.agents, log_every=config.log_every,
                               start_positions=world.start_positions)
-    controller = CascadeController(guard=TargetGuard(city))
+    controller = CascadeController(gains=gains, guard=TargetGuard(city))
     simulation = Simulation(world, planner, controller, rng=np.random.default_rng(planner_seed),
                             sensor=camera, tick=config.tick, observers=[metrics, *observers],
                             profile=profile)

@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controllers import CascadeController
+from controllers import CascadeController, load_gains
+from eval.mission import planner_capabilities
 from planners import make_planner, planner_names
 from urbansim.citygen import preset_city
 from urbansim.sim import Simulation
@@ -19,6 +20,9 @@ from urbansim.world import WorldConfig, build_world
 TICKS = 1200      # 120 s at the 0.1 s tick
 AGENTS = 10
 SEEDS = (0, 1, 2)
+GAINS = load_gains()
+# the planners plan stops and climbs with what this controller can do, as missions do
+CAPABILITIES = planner_capabilities(GAINS)
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +32,8 @@ def city():
 
 def fly(city, name: str, seed: int, **overrides):
     world = build_world(city, WorldConfig(n_agents=AGENTS, seed=seed))
-    planner = make_planner(name, **overrides)
-    sim = Simulation(world, planner, CascadeController(), rng=np.random.default_rng(seed))
+    planner = make_planner(name, **{**CAPABILITIES, **overrides})
+    sim = Simulation(world, planner, CascadeController(GAINS), rng=np.random.default_rng(seed))
     contacts, failures = [], []
     climbed = 0
     for _ in range(TICKS):
@@ -63,7 +67,8 @@ def test_avoiding_ergodic_flown_positions_stay_out_of_every_footprint(preset):
 
     city = preset_city(preset, 1)
     world = build_world(city, WorldConfig(n_agents=AGENTS, seed=3))
-    sim = Simulation(world, make_planner("avoiding-ergodic"), CascadeController(), rng=np.random.default_rng(3))
+    sim = Simulation(world, make_planner("avoiding-ergodic", **CAPABILITIES), CascadeController(GAINS),
+                     rng=np.random.default_rng(3))
     footprints = city.footprints
     shapely.prepare(footprints)
     closest = np.inf
