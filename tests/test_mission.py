@@ -66,3 +66,21 @@ def test_same_config_same_metrics_json(tmp_path):
 def test_mission_config_round_trips():
     config = MissionConfig(planner="lawnmower", agents=7, planner_options=(("overlap", 0.2),))
     assert MissionConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+def test_planners_plan_with_the_controllers_limits(tmp_path):
+    from controllers import load_gains, save_gains
+    from eval.mission import BRAKE_MARGIN, build_mission
+
+    gentle = load_gains().with_values(xy_acc=2.0, climb_rate=1.2, u_max=2.5, xy_vel_max=5.0)
+    path = tmp_path / "gentle.toml"
+    save_gains(gentle, path)
+    mission = build_mission(MissionConfig(agents=2, steps=1, points=100, gains=str(path)))
+    planner_config = mission.simulation.planner.config
+    assert planner_config.brake_accel == pytest.approx(BRAKE_MARGIN * 2.0)
+    assert planner_config.climb_rate == 1.2 and planner_config.u_max == 2.5
+    assert mission.simulation.controller.gains == gentle
+    # an explicit planner option still wins
+    mission = build_mission(MissionConfig(agents=2, steps=1, points=100, gains=str(path),
+                                          planner_options=(("u_max", 2.0),)))
+    assert mission.simulation.planner.config.u_max == 2.0
