@@ -72,6 +72,17 @@ def _check_dir(path: Path, flag: str) -> None:
         raise ConfigError(flag, f"{path} exists and is not a directory")
 
 
+def schedule_table(gains) -> str:
+    """Which loop of the cascade runs at which rate, at the default physics timestep."""
+    from controllers import CascadeController
+    from urbansim import defaults
+
+    rows = CascadeController(gains).schedule(defaults.PHYSICS_TIMESTEP)
+    lines = [f"loop schedule at {1 / defaults.PHYSICS_TIMESTEP:.0f} Hz physics:"]
+    lines += [f"  {r.stage:<6}{r.hz:>6.0f} Hz  every {r.every_steps} step(s)  {r.loop}" for r in rows]
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run `urbansim tune` from parsed arguments; returns the exit code."""
     try:
@@ -114,6 +125,7 @@ def _run(args: argparse.Namespace) -> int:
               f"({wall:.0f} s); gains written to {save}")
         gains = result.gains
 
+    print(schedule_table(gains), flush=True)
     evaluation = evaluate(gains, names, robustness=True)
     print(f"{'manoeuvre':<14} metrics")
     for name, m in evaluation.metrics.items():
