@@ -280,7 +280,7 @@ def test_avoiding_ergodic_never_enters_a_footprint(preset):
 
 
 # -- voronoi ---------------------------------------------------------------------------------
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(n=st.integers(1, 30), seed=st.integers(0, 10 ** 6))
 def test_voronoi_cells_partition_the_map(n, seed):
     extent = (50.96, 39.33)
@@ -424,7 +424,7 @@ def test_repaired_lawnmower_cycle_is_high_wherever_it_is_near_a_tall_building():
             assert (raster.lookup(pts) <= a[2] + 1e-9).all()
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(x0=st.floats(8.0, 20.0), y0=st.floats(8.0, 14.0), w=st.floats(2.0, 10.0), d=st.floats(2.0, 8.0),
        h=st.floats(2.5, 30.0), sx=st.floats(1.5, 38.5), gx=st.floats(1.5, 38.5))
 def test_rectangular_drone_crosses_any_building_without_entering_it(x0, y0, w, d, h, sx, gx):
