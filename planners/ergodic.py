@@ -47,7 +47,7 @@ import shapely
 
 from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PackedPolygons, PlannerConfig, PlannerEntry,
                            HALF_WIDTH, convex_sdist, pack_buildings, param, standard_layers)
-from planners.flyover import FlyOver
+from planners.flyover import flying_over
 from urbansim.city import City
 from urbansim.protocols import Targets
 
@@ -422,7 +422,7 @@ class AvoidanceGuard:
 def _build(name: str, density: str):
     def build(config: ErgodicConfig) -> LayeredPlanner:
         core = ErgodicCore(config, density)
-        return LayeredPlanner(name, config, core, standard_layers(config, FlyOver(config) if config.flyover else None))
+        return flying_over(name, config, core)
     return build
 
 

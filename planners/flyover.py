@@ -53,7 +53,8 @@ import math
 import numba
 import numpy as np
 
-from planners.base import AltitudeRaster, FlyoverConfig, LATENCY, STOP_MARGIN, raster_lookup, stop_distance
+from planners.base import (LATENCY, STOP_MARGIN, AltitudeRaster, Core, FlyoverConfig, LayeredPlanner, raster_lookup,
+                           standard_layers, stop_distance)
 from urbansim import defaults
 from urbansim.city import City
 from urbansim.protocols import Targets
@@ -397,3 +398,9 @@ def lead_distance(config: FlyoverConfig, speed: float) -> float:
     """How far ahead of a keep-out an offline path, flown at `speed`, must already be at
     altitude: its stop distance plus 0.5 m (the online layer then never has to hold it)."""
     return stop_distance(speed, config.brake_accel) + 0.5
+
+
+def flying_over(name: str, config: FlyoverConfig, core: Core) -> LayeredPlanner:
+    """The pipeline of every planner that crosses tall buildings: `core`, then the standard
+    layers with flyOverBuildings (left out when `config.flyover` is off)."""
+    return LayeredPlanner(name, config, core, standard_layers(config, FlyOver(config) if config.flyover else None))

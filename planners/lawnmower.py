@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from planners.base import PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, param, standard_layers
-from planners.flyover import FlyOver, lead_distance, repair_path, required_altitude_raster
+from planners.base import PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, param
+from planners.flyover import flying_over, lead_distance, repair_path, required_altitude_raster
 from urbansim.city import City
 from urbansim.defaults import SENSING_BAND
 from urbansim.errors import ConfigError
@@ -210,8 +210,7 @@ class LawnmowerCore:
 
 def build(config: LawnmowerConfig) -> LayeredPlanner:
     core = LawnmowerCore(config)
-    return LayeredPlanner("lawnmower", config, core,
-                          standard_layers(config, FlyOver(config) if config.flyover else None))
+    return flying_over("lawnmower", config, core)
 
 
 PLANNERS.register("lawnmower", PlannerEntry(LawnmowerConfig, build,

@@ -25,9 +25,8 @@ import numpy as np
 import shapely
 from scipy.optimize import linear_sum_assignment
 
-from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, hold_goals, param,
-                           standard_layers)
-from planners.flyover import FlyOver
+from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, hold_goals, param)
+from planners.flyover import flying_over
 from planners.voronoi import free_space_goals, reachable_region
 from urbansim.city import City
 from urbansim.protocols import Targets
@@ -100,8 +99,7 @@ class RectangularCore:
 
 
 def build(config: RectangularConfig) -> LayeredPlanner:
-    return LayeredPlanner("rectangular", config, RectangularCore(config),
-                          standard_layers(config, FlyOver(config) if config.flyover else None))
+    return flying_over("rectangular", config, RectangularCore(config))
 
 
 PLANNERS.register("rectangular", PlannerEntry(RectangularConfig, build,

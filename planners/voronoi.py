@@ -34,8 +34,8 @@ import shapely
 from scipy.spatial import Voronoi
 
 from planners.base import (PLANNERS, EDGE_MARGIN, FlyoverConfig, LayeredPlanner, PlannerEntry, hold_goals,
-                           param, standard_layers)
-from planners.flyover import FlyOver
+                           param)
+from planners.flyover import flying_over
 from urbansim.city import City
 from urbansim.protocols import Targets
 
@@ -202,8 +202,7 @@ class VoronoiCore:
 
 
 def build(config: VoronoiConfig) -> LayeredPlanner:
-    return LayeredPlanner("voronoi", config, VoronoiCore(config),
-                          standard_layers(config, FlyOver(config) if config.flyover else None))
+    return flying_over("voronoi", config, VoronoiCore(config))
 
 
 PLANNERS.register("voronoi", PlannerEntry(VoronoiConfig, build,
