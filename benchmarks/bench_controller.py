@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script 
 from controllers import CascadeController
 from urbansim.city import City
 from urbansim.protocols import Targets
+from urbansim.spec import MissionSpec, SensingSpec
 from urbansim.world import WorldConfig, build_world
 
 SIZES = (1, 10, 25, 100)
@@ -61,10 +62,11 @@ def _time_controller(world, ctrl, steps, k0):
 
 
 def measure(n: int, steps: int, repeats: int) -> dict[str, float]:
-    world = build_world(City("open", (100.0, 100.0), ()), WorldConfig(n_agents=n, start_altitude=10.0),
+    world = build_world(MissionSpec(city=City("open", (100.0, 100.0), ()), sensing=SensingSpec(altitude=10.0)),
+                        WorldConfig(n_agents=n),
                         keep_spec=False)
     ctrl = CascadeController()
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     ctrl.set_targets(Targets(position=world.positions.copy()))
     command = np.full((n, 4), world.vehicle.hover_rotor_thrust)
     k = 0

@@ -20,6 +20,7 @@ from eval.bench import bare_physics_seconds_per_step
 from planners import make_planner, planner_names
 from urbansim.citygen import preset_city
 from urbansim.sim import Simulation
+from urbansim.spec import MissionSpec
 from urbansim.world import WorldConfig, build_world
 
 TARGET_MS = 0.2   # per planner tick, all layers included
@@ -57,7 +58,7 @@ def main() -> None:
     warm = 100
     rows = []
     for name in planner_names():
-        world = build_world(city, WorldConfig(n_agents=args.agents, seed=0))
+        world = build_world(MissionSpec(city=city), WorldConfig(n_agents=args.agents, seed=0))
         timed = Timed(make_planner(name))
         sim = Simulation(world, timed, CascadeController(), rng=np.random.default_rng(0))
         sim.run(warm + args.ticks)

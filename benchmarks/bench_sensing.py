@@ -22,9 +22,9 @@ import numpy as np
 from eval.metrics import CoverageMetrics
 from urbansim import defaults
 from urbansim.citygen import preset_city
-from urbansim.protocols import Targets
 from urbansim.sensing import DownwardCamera, reference_visibility, sample_ground_points
-from urbansim.sim import TickState, steps_per_tick
+from urbansim.protocols import Targets, TickState
+from urbansim.spec import MissionSpec
 from urbansim.world import WorldConfig, build_world
 
 
@@ -67,10 +67,11 @@ def flight(world, rng: np.random.Generator, ticks: int) -> tuple[np.ndarray, np.
 
 def bench_city(name: str, n_agents: int, n_points: int) -> dict[str, float]:
     city = preset_city(name, 0)
-    world = build_world(city, WorldConfig(n_agents=n_agents, seed=0))
+    spec = MissionSpec(city=city)
+    world = build_world(spec, WorldConfig(n_agents=n_agents, seed=0))
     rng = np.random.default_rng(0)
     points = sample_ground_points(city, n_points, rng)
-    camera = DownwardCamera(world, points)
+    camera = DownwardCamera(spec, points)
     ticks = 64
     path_pos, path_quat = flight(world, rng, ticks)
     active = np.ones(n_agents, dtype=bool)
@@ -93,8 +94,8 @@ def bench_city(name: str, n_agents: int, n_points: int) -> dict[str, float]:
     t_ref = per_call(lambda: reference_visibility(world, cams, points, radii), 20, repeats=3)
     seen_path = [camera.observe(path_pos[k], path_quat[k], active)[1] for k in range(ticks)]
 
-    metrics = CoverageMetrics(points, tick=defaults.TICK, n_agents=n_agents, log_every=10)
-    state = TickState(tick=1, time=defaults.TICK, positions=pos, quaternions=quat,
+    metrics = CoverageMetrics(points, spec, n_agents=n_agents, log_every=10)
+    state = TickState(ticks=1, time=spec.tick, positions=pos, quaternions=quat,
                       velocities=np.zeros((n_agents, 3)), targets=Targets(pos.copy()),
                       observing=observing, seen=seen_path[0], rotor_thrust=np.zeros((n_agents, 4)),
                       impulse=np.zeros(n_agents), failed=np.zeros(n_agents, dtype=bool),
@@ -103,7 +104,7 @@ def bench_city(name: str, n_agents: int, n_points: int) -> dict[str, float]:
 
     def metric_tick(masks) -> None:
         tick[0] += 1
-        state.tick = tick[0]
+        state.ticks = tick[0]
         state.positions = path_pos[tick[0] % ticks]
         state.seen = masks[tick[0] % len(masks)]
         metrics.on_tick(state)
@@ -114,7 +115,7 @@ def bench_city(name: str, n_agents: int, n_points: int) -> dict[str, float]:
     flip = [seen_path[0], ~seen_path[0]]
     t_metrics_worst = per_call(lambda: metric_tick(flip), 5000)
 
-    substeps = steps_per_tick(defaults.TICK, world.timestep)
+    substeps = spec.steps_per_tick
     model, data = world.model, world.data
 
     def physics_tick() -> None:

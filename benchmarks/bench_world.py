@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 from urbansim.citygen import preset_city
+from urbansim.spec import MissionSpec
 from urbansim.world import WorldConfig, build_world
 
 
@@ -18,11 +19,11 @@ def best_of(fn, repeats: int = 3) -> float:
 
 
 def main() -> None:
-    city = preset_city("mixed", 0)
-    build_world(city, WorldConfig(n_agents=5))  # warm caches and compiled kernels
+    spec = MissionSpec(city=preset_city("mixed", 0))
+    build_world(spec, WorldConfig(n_agents=5))  # warm caches and compiled kernels
     rows = []
     for n in (10, 25, 100, 250):
-        seconds = best_of(lambda: build_world(city, WorldConfig(n_agents=n)))
+        seconds = best_of(lambda: build_world(spec, WorldConfig(n_agents=n)))
         rows.append((n, seconds))
     base = rows[0][1] / rows[0][0]
     print(f"{'drones':>7}{'build s':>10}{'ms/drone':>10}{'vs n=10':>9}")

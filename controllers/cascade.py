@@ -542,31 +542,32 @@ class CascadeController:
         self._warned_nonfinite = np.zeros(0, dtype=bool)
 
     # -- protocol ---------------------------------------------------------------------------
-    def reset(self, world) -> None:
-        """Bind to `world` (vehicle, timestep, n); targets = where each drone is now."""
-        n = world.n_agents
+    def reset(self, vehicle: VehicleParams, timestep: float, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Bind to n = len(qpos) drones of `vehicle` stepped every `timestep` s; `qpos` (n, 7)
+        and `qvel` (n, 6) are the live state views. Targets = where each drone is now."""
+        n = qpos.shape[0]
         self._n = n
-        self._timestep = world.timestep
-        self._qpos = world.qpos
-        self.params = pack_params(self.gains, world.vehicle, world.timestep)
+        self._timestep = timestep
+        self._qpos = qpos
+        self.params = pack_params(self.gains, vehicle, timestep)
         s = np.zeros((n, S_SIZE))
-        pos = np.asarray(world.qpos[:, :3], dtype=float)
-        yaw = yaw_of(world.qpos[:, 3:7])
+        pos = np.asarray(qpos[:, :3], dtype=float)
+        yaw = yaw_of(qpos[:, 3:7])
         s[:, T_POS:T_POS + 3] = pos
         s[:, T_YAW] = yaw
         s[:, H_POS:H_POS + 3] = pos
         s[:, H_YAW] = yaw
         s[:, MODE] = MODE_TRACK
-        s[:, VEL_PREV:VEL_PREV + 3] = world.qvel[:, :3]
-        s[:, RATE_PREV:RATE_PREV + 3] = world.qvel[:, 3:6]
+        s[:, VEL_PREV:VEL_PREV + 3] = qvel[:, :3]
+        s[:, RATE_PREV:RATE_PREV + 3] = qvel[:, 3:6]
         s[:, Q_SP] = np.cos(yaw / 2)
         s[:, Q_SP + 3] = np.sin(yaw / 2)
-        s[:, THRUST_SP] = world.vehicle.weight
+        s[:, THRUST_SP] = vehicle.weight
         self.state = s
-        self._out = np.full((n, 4), world.vehicle.hover_rotor_thrust)
+        self._out = np.full((n, 4), vehicle.hover_rotor_thrust)
         self.nonfinite_targets = np.zeros(n, dtype=np.int64)
         self._warned_nonfinite = np.zeros(n, dtype=bool)
-        if self.guard is not None and hasattr(self.guard, "reset"):
+        if self.guard is not None:
             self.guard.reset(n)
 
     def set_targets(self, targets: Targets) -> None:
@@ -643,7 +644,7 @@ class CascadeController:
     # -- helpers ----------------------------------------------------------------------------
     def _require_bound(self) -> int:
         if self._qpos is None:
-            raise RuntimeError("CascadeController.reset(world) must be called before use")
+            raise RuntimeError("CascadeController.reset(vehicle, timestep, qpos, qvel) must be called before use")
         return self._n
 
     def _mask(self, mask: np.ndarray | None) -> np.ndarray:

@@ -16,14 +16,18 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import tomli_w
 
+from urbansim import defaults
 from urbansim.atomic import write_atomic
+from urbansim.config import Config, param
+from urbansim.defaults import BRAKE_MARGIN
 from urbansim.errors import ConfigError
+from urbansim.spec import FlightLimits
 
 GAINS_TOML = Path(__file__).resolve().parent.parent / "assets" / "gains.toml"
 
@@ -32,13 +36,13 @@ INF = math.inf
 
 def _g(section: str, default: float, unit: str, low: float, high: float = INF,
        low_open: bool = False, high_open: bool = False, doc: str = "") -> Any:
-    """A gain field: its TOML section, unit and allowed range travel as metadata."""
-    return field(default=default, metadata={"section": section, "unit": unit, "low": low, "high": high,
-                                            "low_open": low_open, "high_open": high_open, "doc": doc})
+    """A gain field: `urbansim.config.param` with its TOML section."""
+    return param(float(default), unit, low=low, high=None if high == INF else high, low_open=low_open,
+                 high_open=high_open, doc=doc, section=section)
 
 
 @dataclass(frozen=True)
-class ControllerGains:
+class ControllerGains(Config):
     """Every number the cascade controller uses; SI units unless the name says deg."""
 
     # -- loop rates -----------------------------------------------------------------------
@@ -48,7 +52,7 @@ class ControllerGains:
     # -- position: P, shaped into a velocity setpoint ---------------------------------------
     xy_p: float = _g("position", 2.3, "1/s", 0.0, low_open=True, doc="horizontal position P (MPC_XY_P)")
     z_p: float = _g("position", 4.0, "1/s", 0.0, low_open=True, doc="vertical position P (MPC_Z_P)")
-    xy_acc: float = _g("position", 3.8, "m/s^2", 0.0, 20.0, low_open=True,
+    xy_acc: float = _g("position", defaults.XY_ACCEL, "m/s^2", 0.0, 20.0, low_open=True,
                        doc="horizontal braking used to shape the approach: v <= sqrt(2 a |e|)")
     z_acc: float = _g("position", 4.5, "m/s^2", 0.0, 20.0, low_open=True,
                       doc="vertical braking used to shape the approach: v <= sqrt(2 a |e|)")
@@ -83,12 +87,12 @@ class ControllerGains:
     yawrate_i: float = _g("rate", 2.0, "1/s^2", 0.0, doc="MC_YAWRATE_I")
     yawrate_d: float = _g("rate", 0.0, "-", 0.0, doc="MC_YAWRATE_D, on the measured rate")
     # -- limits -----------------------------------------------------------------------------
-    u_max: float = _g("limits", 3.0, "m/s", 0.0, 30.0, low_open=True,
+    u_max: float = _g("limits", defaults.U_MAX, "m/s", 0.0, 30.0, low_open=True,
                       doc="horizontal cruise speed: most the position loop asks for (MPC_XY_CRUISE)")
     xy_vel_max: float = _g("limits", 5.0, "m/s", 0.0, 30.0, low_open=True,
                            doc="horizontal velocity setpoint limit, feed-forward included (MPC_XY_VEL_MAX)")
-    climb_rate: float = _g("limits", 2.5, "m/s", 0.0, 20.0, low_open=True, doc="MPC_Z_VEL_MAX_UP")
-    descent_rate: float = _g("limits", 1.5, "m/s", 0.0, 20.0, low_open=True, doc="MPC_Z_VEL_MAX_DN")
+    climb_rate: float = _g("limits", defaults.CLIMB_RATE, "m/s", 0.0, 20.0, low_open=True, doc="MPC_Z_VEL_MAX_UP")
+    descent_rate: float = _g("limits", defaults.DESCENT_RATE, "m/s", 0.0, 20.0, low_open=True, doc="MPC_Z_VEL_MAX_DN")
     max_tilt_deg: float = _g("limits", 30.0, "deg", 0.0, 80.0, low_open=True, doc="MPC_TILTMAX_AIR")
     max_roll_rate_deg: float = _g("limits", 220.0, "deg/s", 0.0, 2000.0, low_open=True, doc="MC_ROLLRATE_MAX")
     max_pitch_rate_deg: float = _g("limits", 220.0, "deg/s", 0.0, 2000.0, low_open=True, doc="MC_PITCHRATE_MAX")
@@ -107,24 +111,7 @@ class ControllerGains:
     land_cut_height: float = _g("land", 0.3, "m", 0.0, 10.0, low_open=True,
                                 doc="body height above ground at which land() cuts the rotors")
 
-    def validate(self) -> "ControllerGains":
-        """Raise `ConfigError('section.key', ...)` for any value outside its range; returns self."""
-        for f in fields(self):
-            m = f.metadata
-            value = getattr(self, f.name)
-            name = f"{m['section']}.{f.name}"
-            left = "(" if m["low_open"] else "["
-            right = ")" if m["high_open"] or m["high"] == INF else "]"
-            high = "inf" if m["high"] == INF else f"{m['high']:g}"
-            allowed = f"a finite number in {left}{m['low']:g}, {high}{right} {m['unit']}"
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(name, f"must be {allowed}, got {value!r}")
-            ok = math.isfinite(value)
-            if ok:
-                ok = (value > m["low"]) if m["low_open"] else (value >= m["low"])
-                ok = ok and ((value < m["high"]) if m["high_open"] else (value <= m["high"]))
-            if not ok:
-                raise ConfigError(name, f"must be {allowed}, got {value!r}")
+    def check(self) -> None:
         if self.outer_hz > self.inner_hz:
             raise ConfigError("rates.outer_hz", f"must be <= rates.inner_hz = {self.inner_hz:g} Hz, "
                                                 f"got {self.outer_hz:g}")
@@ -137,7 +124,16 @@ class ControllerGains:
         if self.xy_vel_max < self.u_max:
             raise ConfigError("limits.xy_vel_max", f"must be >= limits.u_max = {self.u_max:g} m/s, "
                                                    f"got {self.xy_vel_max:g}")
-        return self
+
+    def flight_limits(self) -> FlightLimits:
+        """What planners may assume of a controller flying these gains.
+
+        Planners plan climbs, crossings and stops with these numbers; a controller that
+        brakes or climbs more gently than they assume would fly its drones into walls, so
+        stops are planned at `BRAKE_MARGIN` of the braking the position loop shapes with.
+        """
+        return FlightLimits(u_max=self.u_max, climb_rate=self.climb_rate, descent_rate=self.descent_rate,
+                            brake_accel=round(BRAKE_MARGIN * self.xy_acc, 6))
 
     def divisors(self, timestep: float) -> tuple[int, int]:
         """Physics steps per outer and per inner loop update at `timestep` s.

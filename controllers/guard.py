@@ -2,10 +2,11 @@
 
 `TargetGuard.apply(positions)` returns cleaned (n, 3) targets and the (n,) mask of drones
 whose target it moved. Rules, in order:
-1. x, y clipped to the map minus `margin` (m);
+1. x, y clipped to the map box, the spec's `edge_margin` inside the map (the same code as
+   the planners' map bounds, `urbansim.bounds`);
 2. z clipped to [`min_altitude`, `max_altitude`] (m);
 3. a target inside a building's footprint (grown by `footprint_margin`) and below its
-   roof + `clearance` is raised to roof + `clearance`.
+   roof + the spec's `clearance` is raised to roof + `clearance`.
 Every clip is counted per drone in `clipped` (and per rule in `clipped_by`), and the first
 clip of each drone emits one `RuntimeWarning` naming the drone, the target and the rule.
 `report()` summarises the counts.
@@ -18,21 +19,20 @@ import warnings
 import numba
 import numpy as np
 
-from urbansim import defaults
-from urbansim.city import City
+from urbansim.bounds import clamp_to_box, map_box
 from urbansim.errors import ConfigError
+from urbansim.spec import MissionSpec
 
 RULES = ("map", "altitude", "building")
 MOVED_MAP, MOVED_ALTITUDE, MOVED_BUILDING = 1, 2, 4
 
 
 @numba.njit(cache=True)
-def _guard_kernel(p, lo, hi, z_lo, z_hi, bounds, normals, offsets, roof, moved):  # pragma: no cover - jitted
+def _guard_kernel(p, box, z_lo, z_hi, bounds, normals, offsets, roof, moved):  # pragma: no cover - jitted
     # runs every planner tick; numpy's per-call overhead on (n, n_buildings) arrays cost ~40 us
     for i in range(p.shape[0]):
         code = 0
-        x = min(max(p[i, 0], lo[0]), hi[0])
-        y = min(max(p[i, 1], lo[1]), hi[1])
+        x, y = clamp_to_box(p[i, 0], p[i, 1], box)
         if x != p[i, 0] or y != p[i, 1]:
             code |= MOVED_MAP
         z = min(max(p[i, 2], z_lo), z_hi)
@@ -71,14 +71,10 @@ def _half_planes(footprints: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 class TargetGuard:
     """Clips targets against one city; counts and reports every clip."""
 
-    def __init__(self, city: City, margin: float = 1.0, clearance: float = defaults.ROOF_CLEARANCE,
-                 min_altitude: float = 0.5, max_altitude: float | None = None,
+    def __init__(self, spec: MissionSpec, min_altitude: float = 0.5, max_altitude: float | None = None,
                  footprint_margin: float = 0.0, warn: bool = True) -> None:
-        l1, l2 = city.extent
-        if not (0.0 <= margin < min(l1, l2) / 2):
-            raise ConfigError("guard.margin", f"must be in [0, {min(l1, l2) / 2:g}) m, got {margin!r}")
-        if not (np.isfinite(clearance) and clearance >= 0):
-            raise ConfigError("guard.clearance", f"must be a finite number >= 0 m, got {clearance!r}")
+        city = spec.city
+        clearance = spec.clearance
         if max_altitude is None:
             max_altitude = city.tallest + clearance + 10.0
         if not (np.isfinite(min_altitude) and np.isfinite(max_altitude) and 0.0 <= min_altitude < max_altitude):
@@ -88,13 +84,11 @@ class TargetGuard:
             raise ConfigError("guard.max_altitude", f"must be >= tallest roof + clearance = "
                                                     f"{city.tallest + clearance:g} m, got {max_altitude!r}")
         self.city = city
-        self.margin = float(margin)
         self.clearance = float(clearance)
         self.min_altitude = float(min_altitude)
         self.max_altitude = float(max_altitude)
         self.warn = warn
-        self._lo = np.array([margin, margin])
-        self._hi = np.array([l1 - margin, l2 - margin])
+        self._box = map_box(spec)
         polys = [b.polygon.buffer(footprint_margin, join_style="mitre") if footprint_margin > 0 else b.polygon
                  for b in city.buildings]
         self._bounds = np.array([p.bounds for p in polys], dtype=float).reshape(-1, 4)
@@ -119,7 +113,7 @@ class TargetGuard:
             self.reset(n)
         original = p.copy()
         codes = np.zeros(n, dtype=np.int8)
-        _guard_kernel(p, self._lo, self._hi, self.min_altitude, self.max_altitude, self._bounds,
+        _guard_kernel(p, self._box, self.min_altitude, self.max_altitude, self._bounds,
                       self._normals, self._offsets, self._roof, codes)
         if not codes.any():
             return p, codes.astype(bool)

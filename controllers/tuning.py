@@ -37,9 +37,7 @@ import numpy as np
 
 from controllers.cascade import CascadeController
 from controllers.gains import ControllerGains
-from urbansim import defaults
 from urbansim.protocols import Targets
-from urbansim.sim import steps_per_tick
 
 MANOEUVRES = ("hover", "lateral_step", "climb", "yaw_step", "circle", "figure_eight", "tilt_recovery")
 ALTITUDE = 20.0          # m, start altitude of every manoeuvre but tilt_recovery
@@ -157,24 +155,27 @@ def tuning_world(motor_lag_factor: float = 1.0):
     error it must tolerate).
     """
     from urbansim.city import City
+    from urbansim.spec import MissionSpec, SensingSpec
     from urbansim.vehicle import QUADROTOR_XML
     from urbansim.world import WorldConfig, build_world
+
+    def open_world(vehicle_xml: str) -> MissionSpec:
+        # the manoeuvres start hovering at ALTITUDE: that is this open world's sensing altitude
+        return MissionSpec(city=City("open", (100.0, 100.0), ()), sensing=SensingSpec(altitude=ALTITUDE),
+                           vehicle_xml=vehicle_xml)
 
     xml = str(QUADROTOR_XML)
     if motor_lag_factor != 1.0:
         import tempfile
 
-        spec = mujoco.MjSpec.from_file(xml)
-        numeric = spec.numeric("motor_time_constant")
+        vehicle = mujoco.MjSpec.from_file(xml)
+        numeric = vehicle.numeric("motor_time_constant")
         numeric.data = [float(numeric.data[0]) * motor_lag_factor]
         with tempfile.TemporaryDirectory(prefix="urbansim-tune-") as tmp:
             path = Path(tmp) / f"quadrotor_lag{motor_lag_factor:g}.xml"
-            path.write_text(spec.to_xml())
-            return build_world(City("open", (100.0, 100.0), ()),
-                               WorldConfig(n_agents=1, seed=0, start_altitude=ALTITUDE, vehicle_xml=str(path)),
-                               keep_spec=False)
-    return build_world(City("open", (100.0, 100.0), ()),
-                       WorldConfig(n_agents=1, seed=0, start_altitude=ALTITUDE, vehicle_xml=xml), keep_spec=False)
+            path.write_text(vehicle.to_xml())
+            return build_world(open_world(str(path)), WorldConfig(n_agents=1, seed=0), keep_spec=False)
+    return build_world(open_world(xml), WorldConfig(n_agents=1, seed=0), keep_spec=False)
 
 
 def _reference(name: str, start: np.ndarray) -> Callable[[np.ndarray], tuple[np.ndarray, ...]] | None:
@@ -229,9 +230,9 @@ def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Tra
     mujoco.mj_forward(model, data)
     yaw0 = 0.0
     controller = CascadeController(gains)
-    controller.reset(world)
+    controller.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     dt = world.timestep
-    tick = steps_per_tick(defaults.TICK, dt)
+    substeps = world.spec.steps_per_tick  # physics steps per planner tick
     steps = int(round(DURATIONS[name] / dt))
     traj = _reference(name, start)
     pos = np.empty((steps, 3))
@@ -246,8 +247,8 @@ def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Tra
     else:
         # sampled at the planner tick, as in a mission; recorded after every physics step
         ref = traj((np.arange(steps) + 1) * dt)[0]
-        ticks = np.arange(0, steps, tick) * dt
-        tick_p, tick_v, tick_a = traj(ticks)
+        tick_times = np.arange(0, steps, substeps) * dt
+        tick_p, tick_v, tick_a = traj(tick_times)
     qpos, qvel = world.qpos, world.qvel
     apply = world.rotors.apply
     step = controller.step
@@ -255,8 +256,8 @@ def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Tra
     ground = world.ground_geom_id
     contact = False
     for k in range(steps):
-        if traj is not None and k % tick == 0:
-            j = k // tick
+        if traj is not None and k % substeps == 0:
+            j = k // substeps
             controller.set_targets(Targets(position=tick_p[j:j + 1], velocity=tick_v[j:j + 1],
                                            acceleration=tick_a[j:j + 1], yaw=np.array([yaw0])))
         c = step(k, qpos, qvel)

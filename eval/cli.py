@@ -21,9 +21,8 @@ EXIT_BAD_INPUT = 2
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse's own errors: same shape, exit 2
-        self.print_usage(sys.stderr)
-        print(f"urbansim: error: {message}", file=sys.stderr)
+    def error(self, message: str) -> None:  # argparse's own errors: the same one line, exit 2
+        print(f"urbansim: error: {message} (see {self.prog} --help)", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT)
 
 
@@ -60,6 +59,7 @@ def _add_city(sub: argparse._SubParsersAction) -> None:
 def cmd_city(args: argparse.Namespace) -> int:
     from urbansim.citygen import custom_city, preset_city
     from urbansim.export import city_summary, export_glb, export_map_png
+    from urbansim.spec import MissionSpec
     from urbansim.world import WorldConfig, build_world
 
     if args.seed < 0:
@@ -70,7 +70,7 @@ def cmd_city(args: argparse.Namespace) -> int:
                            street_width=args.street_width, **count)
     else:
         city = preset_city(args.preset, args.seed)
-    world = build_world(city, WorldConfig(n_agents=args.agents, seed=args.seed))
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=args.agents, seed=args.seed))
     out = _prepare_out(args.out)
     # write everything into a staging folder first: DIR gets all four files or none
     staging = Path(tempfile.mkdtemp(dir=out, prefix=".staging-"))
@@ -94,47 +94,77 @@ def _prepare_out(path: str) -> Path:
     return prepare_out_dir(path)
 
 
+def add_config_flags(parser: argparse.ArgumentParser, config_type: type, skip: Sequence[str] = (),
+                     extra_help: dict[str, str] | None = None) -> list[str]:
+    """One flag per declared field of `config_type` (`urbansim.config`), with its unit,
+    allowed values and meaning as help; returns the field names it added.
+
+    A true-by-default switch becomes `--no-NAME`, a false one `--NAME`; the values are
+    checked by the config itself, so the flag and the field can never disagree.
+    """
+    added = []
+    for info in config_type.describe():
+        if info.name in skip:
+            continue
+        flag = "--" + info.name.replace("_", "-")
+        meaning = info.doc + (f" ({extra_help[info.name]})" if extra_help and info.name in extra_help else "")
+        if info.kind == "bool":
+            # "%(default).0s" prints nothing: it only stops argparse appending "(default: True)"
+            if info.default:
+                parser.add_argument("--no-" + info.name.replace("_", "-"), dest=info.name, action="store_false",
+                                    help=f"switch off: {meaning} (on by default)%(default).0s")
+            else:
+                parser.add_argument(flag, dest=info.name, action="store_true",
+                                    help=f"{meaning} (off by default)%(default).0s")
+            parser.set_defaults(**{info.name: info.default})
+        else:
+            kind = {"int": int, "float": float}.get(info.kind, str)
+            parser.add_argument(flag, dest=info.name, type=_typed(kind, flag), default=info.default,
+                                metavar=info.name.upper(), help=f"{meaning}; {info.allowed}")
+        added.append(info.name)
+    return added
+
+
+def _typed(kind: type, flag: str) -> Callable[[str], object]:
+    """argparse type that names the flag and the expected kind when a value does not parse."""
+    def parse(text: str) -> object:
+        try:
+            return kind(text)
+        except ValueError:
+            noun = {int: "a whole number", float: "a number"}.get(kind, "a text")
+            raise argparse.ArgumentTypeError(f"must be {noun}, got {text!r}") from None
+    parse.__name__ = kind.__name__
+    return parse
+
+
 def _add_run(sub: argparse._SubParsersAction) -> None:
+    from eval.mission import MissionConfig
+    from planners import planner_names
+    from urbansim.citygen import PRESETS
+
     p = sub.add_parser("run", formatter_class=_formatter, help="fly a coverage mission and write its metrics",
                        description="Fly a coverage mission: a planner's targets tracked by the cascaded "
                                    "controller on MuJoCo physics, downward cameras ray-cast against the "
-                                   "buildings, and the paper's four metrics. Writes DIR/metrics.json and "
-                                   "DIR/timeseries.csv atomically.")
-    p.add_argument("--city", default="tall-dense", help="a preset name or a path to a city JSON file")
-    p.add_argument("--city-seed", type=int, default=0, help="seed of a preset city's map (integer >= 0)")
-    p.add_argument("--planner", default="ergodic",
-                   help="lawnmower, ergodic, biased-ergodic, avoiding-ergodic, voronoi or rectangular")
-    p.add_argument("--agents", type=int, default=10, help="number of drones (>= 1)")
-    p.add_argument("--steps", type=int, default=600,
-                   help="mission length in ticks (one tick = --tick seconds; 600 = 60 s)")
-    p.add_argument("--seed", type=int, default=0, help="trial seed: start poses, points, planner (>= 0)")
-    p.add_argument("--tick", type=float, default=defaults.TICK,
-                   help="planner, sensor and metric period in seconds (whole number of physics steps)")
-    p.add_argument("--timestep", type=float, default=defaults.PHYSICS_TIMESTEP, help="physics timestep in seconds")
-    p.add_argument("--points", type=int, default=10000, help="ground points sampled for the metrics")
-    p.add_argument("--log-every", type=int, default=10, help="ticks between rows of timeseries.csv")
+                                   "buildings, and the paper's four metrics. Writes DIR/metrics.json, "
+                                   "DIR/timeseries.csv and DIR/mission.png atomically. Every mission "
+                                   "flag is a field of eval.mission.MissionConfig.")
+    fields_ = add_config_flags(p, MissionConfig, skip=("planner_options",),
+                               extra_help={"planner": ", ".join(planner_names()),
+                                           "city": "presets: " + ", ".join(PRESETS.names())})
     p.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
-                   help="override one field of the planner's config (repeatable), e.g. overlap=0.2 "
+                   help="override one option of the planner's config (repeatable), e.g. overlap=0.2 "
                         "or K=12; see planners/README.md for the fields, units and ranges")
-    p.add_argument("--gains", default=None, metavar="PATH",
-                   help="controller gains TOML (from urbansim tune --optimize); default: assets/gains.toml")
-    p.add_argument("--no-separation", action="store_true",
-                   help="switch the drone-drone separation layer off (contacts are still counted)")
     p.add_argument("--out", default="out/run", help="output directory (created if missing)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_run)
+    p.set_defaults(func=cmd_run, config_fields=fields_)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from eval.mission import MissionConfig, run_mission
     from eval.report import summary_table
 
-    config = MissionConfig(city=args.city, city_seed=args.city_seed, planner=args.planner,
-                           agents=args.agents, steps=args.steps, seed=args.seed, tick=args.tick,
-                           timestep=args.timestep, points=args.points, log_every=args.log_every,
-                           separation=not args.no_separation,
-                           planner_options=_planner_options(args.planner_option), gains=args.gains)
-    config.validate()
+    values = {name: getattr(args, name) for name in args.config_fields}
+    config = MissionConfig(**values, planner_options=_planner_options(args.planner_option)).validate()
     out = Path(args.out)
     progress = None if args.quiet else _progress_bar(config.steps, config.tick)
     try:

@@ -36,8 +36,9 @@ from typing import Any
 import numba
 import numpy as np
 
-from urbansim import defaults
-from urbansim.errors import ConfigError, require_positive
+from urbansim.config import check_count
+from urbansim.errors import ConfigError
+from urbansim.spec import MissionSpec
 
 # accumulator slots (int64), updated by the point kernel; time spent is kept per visit
 # (closed visits' ticks, plus open visits counted from their start), so a tick costs work
@@ -112,36 +113,25 @@ def _agents_step(positions, failed, last, have_last, distance, above_ticks, obse
             observing_ticks[i] += 1
 
 
-def _int_at_least(value: Any, field: str, low: int) -> int:
-    if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
-        raise ConfigError(field, f"must be a whole number >= {low}, got {value!r}")
-    return int(value)
-
-
 class CoverageMetrics:
     """Streams `TickState`s into the paper's metrics; `final()` and `timeseries` report them.
 
-    `points` (m, 2) are the sampled ground points (only their number matters here), `tick`
-    the tick length in s, `n_agents` the team size, `log_every` the ticks between rows of
-    `timeseries`.
+    `points` (m, 2) are the sampled ground points (only their number matters here), `spec`
+    the mission's shared quantities (the tick and the sensing band come from it),
+    `n_agents` the team size, `log_every` the ticks between rows of `timeseries`.
     """
 
-    def __init__(self, points: np.ndarray, tick: float = defaults.TICK, n_agents: int = 1,
-                 log_every: int = 10, sensing_altitude: float = defaults.SENSING_ALTITUDE,
-                 band: float = defaults.SENSING_BAND, start_positions: np.ndarray | None = None) -> None:
+    def __init__(self, points: np.ndarray, spec: MissionSpec, n_agents: int = 1, log_every: int = 10,
+                 start_positions: np.ndarray | None = None) -> None:
         points = np.asarray(points, dtype=float)
         if points.ndim != 2 or points.shape[1] != 2 or len(points) < 1:
             raise ConfigError("points", f"must be a non-empty (m, 2) array of ground xy, got shape {points.shape}")
-        require_positive(tick, "tick", "s")
         self.n_points = len(points)
         self.points = points.copy()
-        self.tick = float(tick)
-        self.n_agents = _int_at_least(n_agents, "agents", 1)
-        self.log_every = _int_at_least(log_every, "log_every", 1)
-        require_positive(sensing_altitude, "sensing_altitude", "m")
-        if not (isinstance(band, (int, float)) and math.isfinite(band) and band >= 0):
-            raise ConfigError("band", f"must be a finite distance >= 0 m, got {band!r}")
-        self.above_band_altitude = float(sensing_altitude) + float(band)
+        self.tick = float(spec.tick)
+        self.n_agents = check_count("agents", n_agents)
+        self.log_every = check_count("log_every", log_every)
+        self.above_band_altitude = spec.above_band
         self._start = None if start_positions is None else np.asarray(start_positions, dtype=float).reshape(-1, 3)
         if self._start is not None and len(self._start) != self.n_agents:
             raise ConfigError("start_positions", f"needs {self.n_agents} rows, got {len(self._start)}")
@@ -181,11 +171,11 @@ class CoverageMetrics:
     # -- streaming -------------------------------------------------------------------
     def on_tick(self, state: Any) -> None:
         """Take one tick's state (a `TickState` or anything with the same fields)."""
-        self.update(state.tick, state.time, state.seen, positions=state.positions,
+        self.update(state.ticks, state.time, state.seen, positions=state.positions,
                     observing=state.observing, failed=state.failed, impulse=state.impulse,
                     new_contacts=state.new_contacts, new_failures=state.new_failures)
 
-    def update(self, tick: int, time: float, seen: np.ndarray | None, positions: np.ndarray | None = None,
+    def update(self, ticks: int, time: float, seen: np.ndarray | None, positions: np.ndarray | None = None,
                observing: np.ndarray | None = None, failed: np.ndarray | None = None,
                impulse: np.ndarray | None = None, new_contacts: Any = (), new_failures: Any = ()) -> None:
         """One tick, by field; what is None is left out of this tick's accounting."""
@@ -195,7 +185,7 @@ class CoverageMetrics:
             seen = np.asarray(seen, dtype=np.bool_)
             if seen.shape != (self.n_points,):
                 raise ValueError(f"seen must be ({self.n_points},) bool, got shape {seen.shape}")
-        tick = int(tick)
+        tick = int(ticks)  # the index of this tick: ticks completed
         _points_step(seen, tick, self._prev, self._visits, self._start_tick, self._end_tick,
                      self._spent_closed, self._gap_sum, self._gap_n, self._acc)
         self._last_tick = tick
@@ -239,13 +229,13 @@ class CoverageMetrics:
         acc = self._acc
         return int(acc[_SPENT_CLOSED] + acc[_OPEN] * (self._last_tick + 1) - acc[_OPEN_START_SUM])
 
-    def row(self, tick: int | None = None) -> dict[str, Any]:
+    def row(self, ticks: int | None = None) -> dict[str, Any]:
         """The metrics now, as one time-series row of scalars."""
         acc = self._acc
         m, n = self.n_points, self.n_agents
         paper, mean, std = self._revisit()
         return {
-            "tick": int(self.ticks if tick is None else tick),
+            "ticks": int(self.ticks if ticks is None else ticks),
             "time": self.time,
             "coverage_percent": float(100.0 * acc[_COVERED] / m),
             "visits_mean": float(acc[_VISITS] / m),
@@ -267,7 +257,7 @@ class CoverageMetrics:
         acc = self._acc
         n = self.n_agents
         out = self.row()
-        del out["tick"], out["failed_count"]
+        del out["failed_count"]
         above = self._above_ticks * self.tick
         out.update({
             "ticks": self.ticks,

@@ -16,7 +16,7 @@ import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 
@@ -24,59 +24,87 @@ import urbansim
 from urbansim import defaults
 from urbansim.atomic import write_atomic
 from urbansim.city import City
-from urbansim.errors import ConfigError, reject_unknown_keys, require_positive
-from urbansim.sim import Simulation, steps_per_tick
-from urbansim.world import World, WorldConfig, build_world
+from urbansim.config import Config, param
+from urbansim.errors import ConfigError
+from urbansim.sensing import MAX_POINTS
+from urbansim.sim import Simulation
+from urbansim.spec import MissionSpec, SensingSpec, steps_per_tick
+from urbansim.world import MAX_AGENTS, World, WorldConfig, build_world
+
+if TYPE_CHECKING:
+    from controllers import ControllerGains, TargetGuard
+    from eval.metrics import CoverageMetrics
 
 METRICS_FILE = "metrics.json"
 TIMESERIES_FILE = "timeseries.csv"
 FIGURE_FILE = "mission.png"
 MAX_TRAJECTORY_SAMPLES = 2000  # per drone, so the figure's memory stays bounded
+MAX_STEPS = 10_000_000         # ticks in one mission: about 12 simulated days at 0.1 s
 
 
 @dataclass(frozen=True)
-class MissionConfig:
-    """Everything that decides a mission's outcome. Units SI."""
+class MissionConfig(Config):
+    """Everything that decides a mission's outcome, each field declared once. Units SI.
 
-    city: str = "tall-dense"       # a preset name, or a path to a city JSON file
-    city_seed: int = 0             # seed of a preset city (the map), kept apart from the trial seed
-    planner: str = "ergodic"       # a registered planner name
-    agents: int = 10               # team size
-    steps: int = 600               # planner/sensor ticks to fly (one paper "time step" each)
-    seed: int = 0                  # trial seed: start poses, sampled points, planner randomness
-    tick: float = defaults.TICK            # s per tick
-    timestep: float = defaults.PHYSICS_TIMESTEP  # s per physics step
-    points: int = 10000            # ground points sampled over chi_free for the metrics
-    log_every: int = 10            # ticks between time-series rows
-    separation: bool = True        # the planners' drone-drone separation layer
-    planner_options: tuple[tuple[str, Any], ...] = ()  # extra planner config overrides
-    gains: str | None = None       # controller gains TOML; None: the shipped assets/gains.toml
+    The shared quantities (tick, timestep, altitude, band, tilt limit, field of view,
+    clearance) go into the mission's one `MissionSpec`, from which the planner, camera,
+    metrics, controller guard and start poses are all built.
+    """
 
-    def validate(self) -> None:
-        for name in ("agents", "steps", "points", "log_every"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ConfigError(name, f"must be a whole number >= 1, got {value!r}")
-        for name in ("seed", "city_seed"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise ConfigError(name, f"must be a whole number >= 0, got {value!r}")
-        require_positive(self.timestep, "timestep", "s")
-        require_positive(self.tick, "tick", "s")
+    city: str = param("tall-dense", doc="a preset name, or a path to a city JSON file")
+    city_seed: int = param(0, low=0, doc="seed of a preset city's map, kept apart from the trial seed")
+    planner: str = param("ergodic", doc="a registered planner name")
+    agents: int = param(10, low=1, high=MAX_AGENTS, doc="team size")
+    steps: int = param(600, "ticks", low=1, high=MAX_STEPS, doc="mission length in ticks (one paper time step each)")
+    seed: int = param(0, low=0, doc="trial seed: start poses, sampled points, planner randomness")
+    tick: float = param(defaults.TICK, "s", low=0.0, low_open=True, high=60.0,
+                        doc="planner, sensor and metric period (a whole number of physics steps)")
+    timestep: float = param(defaults.PHYSICS_TIMESTEP, "s", low=1e-5, high=0.1, doc="physics timestep")
+    altitude: float = param(defaults.SENSING_ALTITUDE, "m", low=1.0, high=100.0,
+                            doc="sensing altitude: the drones fly, hover and observe at this height")
+    band: float = param(defaults.SENSING_BAND, "m", low=0.0, high=5.0,
+                        doc="a drone observes while within this of the sensing altitude")
+    max_tilt_deg: float = param(defaults.SENSING_MAX_TILT_DEG, "deg", low=0.0, high=90.0,
+                                doc="a drone observes while its camera is at most this far from level")
+    fov_deg: float = param(defaults.CAMERA_FOV_DEG, "deg", low=0.0, low_open=True, high=170.0,
+                           doc="camera field of view; footprint radius = camera height x tan(fov/2)")
+    clearance: float = param(defaults.ROOF_CLEARANCE, "m", low=0.5, high=50.0,
+                             doc="height kept above a roof while crossing it")
+    points: int = param(10000, low=1, high=MAX_POINTS, doc="ground points sampled over the free ground")
+    log_every: int = param(10, "ticks", low=1, doc="ticks between rows of timeseries.csv")
+    separation: bool = param(True, doc="the planners' drone-drone separation layer")
+    planner_options: tuple[tuple[str, Any], ...] = param((), kind="any",
+                                                          doc="extra planner options, (key, value) pairs")
+    gains: str | None = param(None, optional=True, kind="str",
+                              doc="controller gains TOML; none: the shipped assets/gains.toml")
+
+    def check(self) -> None:
+        if not isinstance(self.planner_options, tuple) or not all(
+                isinstance(p, tuple) and len(p) == 2 and isinstance(p[0], str) for p in self.planner_options):
+            raise ConfigError("planner_options", f"must be (key, value) pairs, got {self.planner_options!r}")
+        if "separation" in dict(self.planner_options):
+            raise ConfigError("planner_options.separation", "is set by MissionConfig.separation (--no-separation); "
+                                                            "give it there, once")
+        self.sensing()  # the sensing rules check each other (band below the altitude, ...)
         steps_per_tick(self.tick, self.timestep)
 
+    def sensing(self) -> SensingSpec:
+        return SensingSpec(altitude=self.altitude, band=self.band, max_tilt_deg=self.max_tilt_deg,
+                           fov_deg=self.fov_deg).validate()
+
     def to_dict(self) -> dict[str, Any]:
-        data = asdict(self)
+        data = super().to_dict()
         data["planner_options"] = {k: v for k, v in self.planner_options}
         return data
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "MissionConfig":
-        reject_unknown_keys(data, cls, "config")
-        data = dict(data)
-        if "planner_options" in data:
-            data["planner_options"] = tuple(sorted(dict(data["planner_options"]).items()))
-        return cls(**data)
+    def from_dict(cls, data: Any, where: str = "config") -> "MissionConfig":
+        if isinstance(data, dict) and "planner_options" in data:
+            options = data["planner_options"]
+            if not isinstance(options, dict):
+                raise ConfigError(f"{where}.planner_options", f"must be a table of key = value, got {options!r}")
+            data = {**data, "planner_options": tuple(sorted(options.items()))}
+        return super().from_dict(data, where)
 
 
 @dataclass
@@ -137,6 +165,13 @@ def versions() -> dict[str, str]:
             "python": platform.python_version()}
 
 
+def city_label(config: MissionConfig) -> str:
+    """The preset and its map seed, or the city file."""
+    from urbansim.citygen import PRESETS
+
+    return f"{config.city} (map seed {config.city_seed})" if config.city in PRESETS else config.city
+
+
 def load_city(city: str, seed: int) -> City:
     """A preset by name, or a city JSON file by path."""
     from urbansim.citygen import PRESETS, preset_city
@@ -155,22 +190,18 @@ class Mission:
     """A built, not yet flown, mission: world, planner, controller, sensor and metrics."""
 
     config: MissionConfig
+    spec: MissionSpec
     world: World
     simulation: Simulation
-    metrics: Any
+    metrics: CoverageMetrics
+    guard: TargetGuard
 
 
-BRAKE_MARGIN = 0.7  # planners plan stops at this share of the controller's acceleration limit
-
-
-def planner_capabilities(gains: Any) -> dict[str, float]:
-    """What the planners may assume of the flight controller, read from its gains.
-
-    Planners plan climbs, crossings and stops with these numbers; a controller that brakes
-    or climbs more gently than they assume would fly its drones into walls.
-    """
-    return {"u_max": gains.u_max, "climb_rate": gains.climb_rate, "descent_rate": gains.descent_rate,
-            "brake_accel": round(BRAKE_MARGIN * gains.xy_acc, 6)}
+def mission_spec(config: MissionConfig, city: City, gains: ControllerGains) -> MissionSpec:
+    """The one owner of every quantity the mission's parts share, from its config, its
+    city and the gains its controller flies (whose limits the planners plan with)."""
+    return MissionSpec(city=city, tick=config.tick, timestep=config.timestep, sensing=config.sensing(),
+                       clearance=config.clearance, limits=gains.flight_limits())
 
 
 def build_mission(config: MissionConfig, observers: Sequence[Any] = (), profile: bool = False) -> Mission:
@@ -178,26 +209,26 @@ def build_mission(config: MissionConfig, observers: Sequence[Any] = (), profile:
     from controllers import CascadeController, TargetGuard, load_gains
     from eval.metrics import CoverageMetrics
     from planners import make_planner
-    from urbansim.sensing import CameraParams, DownwardCamera, sample_ground_points
+    from urbansim.sensing import DownwardCamera, sample_ground_points
 
     config.validate()
     city = load_city(config.city, config.city_seed)
     gains = load_gains(config.gains)
-    options = {**planner_capabilities(gains), "separation": config.separation, **dict(config.planner_options)}
-    planner = make_planner(config.planner, **options)
-    world = build_world(city, WorldConfig(n_agents=config.agents, seed=config.seed,
-                                          timestep=config.timestep))
+    spec = mission_spec(config, city, gains)
+    planner = make_planner(config.planner, separation=config.separation, **dict(config.planner_options))
+    planner.config.check_spec(spec)  # options that contradict the mission fail before any work
+    world = build_world(spec, WorldConfig(n_agents=config.agents, seed=config.seed))
     seeds = np.random.SeedSequence([config.seed, 0xC0FE])
     points_seed, planner_seed = seeds.spawn(2)
     points = sample_ground_points(city, config.points, np.random.default_rng(points_seed))
-    camera = DownwardCamera(world, points, CameraParams())
-    metrics = CoverageMetrics(points, tick=config.tick, n_agents=config.agents, log_every=config.log_every,
+    camera = DownwardCamera(spec, points)
+    metrics = CoverageMetrics(points, spec, n_agents=config.agents, log_every=config.log_every,
                               start_positions=world.start_positions)
-    controller = CascadeController(gains=gains, guard=TargetGuard(city))
+    guard = TargetGuard(spec)
+    controller = CascadeController(gains=gains, guard=guard)
     simulation = Simulation(world, planner, controller, rng=np.random.default_rng(planner_seed),
-                            sensor=camera, tick=config.tick, observers=[metrics, *observers],
-                            profile=profile)
-    return Mission(config, world, simulation, metrics)
+                            sensor=camera, observers=[metrics, *observers], profile=profile)
+    return Mission(config, spec, world, simulation, metrics, guard)
 
 
 def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
@@ -220,19 +251,17 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
     for _ in range(config.steps):
         sim.step()
         if progress is not None:
-            progress(sim.tick, time.perf_counter() - start)
+            progress(sim.ticks, time.perf_counter() - start)
     wall = time.perf_counter() - start
     metrics = mission.metrics.final()
     metrics["failures"] = [asdict(f) for f in sim.failures]
-    guard = getattr(sim.controller, "guard", None)
-    if guard is not None:  # targets the controller had to move: never silent
-        metrics["target_clips"] = int(guard.clipped.sum())
+    # targets the controller had to move: never silent
+    metrics["target_clips"] = int(mission.guard.clipped.sum())
     result = MissionResult(config=config, metrics=metrics, timeseries=list(mission.metrics.timeseries),
                            wall_time=wall,
                            stage_times=None if sim.times is None else sim.times.as_dict())
     if out is not None:
         from eval.plots import plot_mission
-        from eval.report import city_label
 
         c = config
         plot_mission(out / FIGURE_FILE, mission.world.city, mission.metrics.points,

@@ -26,7 +26,7 @@ class TrajectoryRecorder:
         self.samples: list[np.ndarray] = []
 
     def on_tick(self, state: Any) -> None:
-        if state.tick % self.every == 0:
+        if state.ticks % self.every == 0:
             self.samples.append(state.positions.copy())
 
     def trajectories(self) -> np.ndarray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from eval.mission import MissionConfig, MissionResult
+from eval.mission import MissionResult, city_label
 
 _ROWS = [
     ("coverage_percent", "coverage", "%", "{:.1f}"),
@@ -29,13 +29,6 @@ def _fmt(template: str, value: Any) -> str:
         return template.format(value)
     except (ValueError, TypeError):
         return str(value)
-
-
-def city_label(config: MissionConfig) -> str:
-    """The preset and its map seed, or the city file."""
-    from urbansim.citygen import PRESETS
-
-    return f"{config.city} (map seed {config.city_seed})" if config.city in PRESETS else config.city
 
 
 def summary_table(result: MissionResult) -> str:

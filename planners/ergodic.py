@@ -45,11 +45,13 @@ import numba
 import numpy as np
 import shapely
 
-from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PackedPolygons, PlannerConfig, PlannerEntry,
-                           HALF_WIDTH, convex_sdist, pack_buildings, param, standard_layers)
+from planners.base import PLANNERS, FlyoverConfig, LayeredPlanner, PlannerConfig, PlannerEntry, param, standard_layers
 from planners.flyover import flying_over
+from planners.geometry import PackedPolygons, convex_sdist, pack_buildings
 from urbansim.city import City
+from urbansim.config import require
 from urbansim.protocols import Targets
+from urbansim.spec import MissionSpec
 
 GUARD_LATENCY = 0.15   # s, controller reaction assumed by the avoidance guard
 
@@ -65,6 +67,9 @@ class SpectralFields:
                          doc="the velocity command turns toward u_j at most this fast")
     leash: float = param(0.2, "m", low=0.0, high=10.0,
                          doc="the reference position is kept this close to the drone's actual one")
+    quadrature: float = param(0.05, "m", low=0.005, high=1.0,
+                              doc="grid step for mu_k over footprints that are not axis-aligned boxes "
+                                  "(free-space densities)")
 
 
 @dataclass(frozen=True)
@@ -76,27 +81,22 @@ class ErgodicConfig(FlyoverConfig, SpectralFields):
 class BiasedErgodicConfig(ErgodicConfig):
     """Biased ergodic: SMC toward the uniform density over free space, then flyOverBuildings."""
 
-    quadrature: float = param(0.05, "m", low=0.005, high=1.0,
-                              doc="grid step for mu_k over footprints that are not axis-aligned boxes")
-
 
 @dataclass(frozen=True)
 class AvoidingErgodicConfig(PlannerConfig, SpectralFields):
     """Obstacle-avoiding ergodic: SMC toward free space blended with a repulsive field."""
 
-    quadrature: float = param(0.05, "m", low=0.005, high=1.0,
-                              doc="grid step for mu_k over footprints that are not axis-aligned boxes")
     influence: float = param(3.5, "m", low=0.5, high=50.0,
                              doc="distance from a footprint where the repulsive field starts (alpha = 1)")
     wall_margin: float = param(0.5, "m", low=0.0, high=5.0,
-                               doc="gap beyond the 0.5 m half-width where alpha reaches 0")
+                               doc="gap beyond the vehicle's half-width where alpha reaches 0")
 
-    def check(self) -> None:
-        from urbansim.errors import ConfigError
-
-        if self.influence <= HALF_WIDTH + self.wall_margin:
-            raise ConfigError("influence", f"must exceed the wall distance {HALF_WIDTH + self.wall_margin} m, "
-                                           f"got {self.influence}")
+    def check_spec(self, spec: MissionSpec) -> None:
+        super().check_spec(spec)
+        wall = spec.half_width + self.wall_margin
+        require(self.influence > wall, "influence",
+                f"must exceed the wall distance {wall:g} m (the vehicle's half-width {spec.half_width:g} m + "
+                f"wall_margin), got {self.influence:g}")
 
 
 # -- Fourier terms ---------------------------------------------------------------------
@@ -329,13 +329,15 @@ class ErgodicCore:
         self.density = density
         self.avoid = avoid
 
-    def reset(self, city: City, n_agents: int, start_positions: np.ndarray, rng: np.random.Generator) -> None:
+    def reset(self, spec: MissionSpec, start_positions: np.ndarray, rng: np.random.Generator) -> None:
         c = self.config
-        self.n = n_agents
+        city = spec.city
+        self.spec = spec
+        self.n = n_agents = len(start_positions)
         self.k1, self.k2 = wavenumbers(city.extent, c.K)
         self.inv_h = 1.0 / normalisers(city.extent, c.K)
         self.lam = sobolev_weights(city.extent, c.K)
-        self.mu = target_coefficients(city, c.K, self.density, getattr(c, "quadrature", 0.05))
+        self.mu = target_coefficients(city, c.K, self.density, c.quadrature)
         self.C = np.zeros((c.K, c.K))
         self.time = 0.0
         self.t_last: float | None = None
@@ -348,8 +350,8 @@ class ErgodicCore:
         self.obstacles: PackedPolygons | None = None
         if self.avoid:
             assert isinstance(c, AvoidingErgodicConfig)
-            self.obstacles = pack_buildings(city, min_height=c.altitude - c.clearance)
-            self.d_wall = HALF_WIDTH + c.wall_margin
+            self.obstacles = pack_buildings(city, min_height=spec.altitude - spec.clearance)
+            self.d_wall = spec.half_width + c.wall_margin
 
     def metric(self) -> float:
         """The ergodic metric sum_k Lambda_k (C_k / (N t) - mu_k)^2 so far."""
@@ -359,7 +361,8 @@ class ErgodicCore:
 
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
         c = self.config
-        dt = c.tick if self.t_last is None else max(t - self.t_last, 0.0)
+        s = self.spec
+        dt = s.tick if self.t_last is None else max(t - self.t_last, 0.0)
         self.t_last = t
         self.time += dt
         xy = np.ascontiguousarray(positions[:, :2])
@@ -374,7 +377,7 @@ class ErgodicCore:
         n = self.n
         # the command: a reference point moving at a velocity that turns toward u_j with a
         # bounded acceleration, leashed to the drone, so the controller can follow it
-        step = c.u_max * direction - self.velocity
+        step = s.u_max * direction - self.velocity
         norm = np.sqrt(np.einsum("ij,ij->i", step, step))
         limit = c.accel * dt
         scale = np.where(norm > limit, limit / np.maximum(norm, 1e-300), 1.0)
@@ -388,7 +391,7 @@ class ErgodicCore:
         velocity[:, :2] = self.velocity
         position = np.empty((n, 3))
         position[:, :2] = self.reference + self.velocity * c.lookahead
-        position[:, 2] = c.altitude
+        position[:, 2] = s.altitude
         self.reference = self.reference + self.velocity * dt
         return Targets(position=position, velocity=velocity, yaw=np.full(n, c.yaw),
                        observing=np.ones(n, dtype=bool))
@@ -399,23 +402,23 @@ class AvoidanceGuard:
 
     def __init__(self, config: AvoidingErgodicConfig) -> None:
         self.config = config
-        self.obstacles: PackedPolygons | None = None
 
-    def reset(self, city: City, n_agents: int) -> None:
+    def reset(self, spec: MissionSpec, n_agents: int) -> None:
         c = self.config
-        self.obstacles = pack_buildings(city, min_height=c.altitude - c.clearance)
-        self.d_wall = HALF_WIDTH + c.wall_margin
-        self.reach = self.d_wall + c.u_max ** 2 / (2 * c.brake_accel) + 1.0
+        self.spec = spec
+        self.obstacles = pack_buildings(spec.city, min_height=spec.altitude - spec.clearance)
+        self.d_wall = spec.half_width + c.wall_margin
+        self.reach = self.d_wall + spec.u_max ** 2 / (2 * spec.brake_accel) + 1.0
 
     def apply(self, t: float, positions: np.ndarray, velocities: np.ndarray, targets: Targets) -> Targets:
         o = self.obstacles
-        assert o is not None, "reset() first"
         c = self.config
+        s = self.spec
         if o.size:
             _guard(positions, velocities, targets.position, targets.velocity, o.vertices, o.counts, o.bounds,
-                   self.d_wall, c.brake_accel, GUARD_LATENCY, c.lookahead, self.reach, c.altitude)
+                   self.d_wall, s.brake_accel, GUARD_LATENCY, c.lookahead, self.reach, s.altitude)
         else:
-            targets.position[:, 2] = c.altitude
+            targets.position[:, 2] = s.altitude
         return targets
 
 

@@ -53,11 +53,10 @@ import math
 import numba
 import numpy as np
 
-from planners.base import (LATENCY, STOP_MARGIN, AltitudeRaster, Core, FlyoverConfig, LayeredPlanner, raster_lookup,
-                           standard_layers, stop_distance)
-from urbansim import defaults
-from urbansim.city import City
+from planners.base import Core, FlyoverConfig, LayeredPlanner, standard_layers
+from planners.geometry import AltitudeRaster, raster_lookup
 from urbansim.protocols import Targets
+from urbansim.spec import LATENCY, STOP_MARGIN, MissionSpec
 
 TOLERANCE = 0.5     # m, a drone may enter a raised cell this far below its required altitude
 SAMPLES = 17        # samples per probe (at most 0.2 m apart on a 3 m probe)
@@ -238,20 +237,18 @@ class FlyOver:
 
     def __init__(self, config: FlyoverConfig) -> None:
         self.config = config
-        self.raster: AltitudeRaster | None = None
-        self.roofs: AltitudeRaster | None = None
         self.mode = np.zeros(0, dtype=np.int64)       # (n,) FREE, HOLD, CROSS or DESCEND
         self.latch_xy = np.zeros((0, 2))              # (n, 2) m, hold / descent point
         self.latch_dir = np.zeros((0, 2))             # (n, 2) unit direction of the crossing
         self.z_commit = np.zeros(0)                   # (n,) m, altitude the crossing keeps
         self.travelled = np.zeros(0)                  # (n,) m, crossed so far
 
-    def reset(self, city: City, n_agents: int) -> None:
-        c = self.config
-        self.raster = AltitudeRaster(city, c.altitude, c.clearance, c.flyover_margin, RASTER_RES)
+    def reset(self, spec: MissionSpec, n_agents: int) -> None:
+        self.spec = spec
+        self.raster = required_altitude_raster(spec, self.config)
         # roof + clearance over the footprints themselves (no margin), same grid
-        self.roofs = AltitudeRaster(city, c.altitude, c.clearance, 0.0, RASTER_RES)
-        self.clear = stop_distance(c.u_max, c.brake_accel) + 0.5
+        self.roofs = AltitudeRaster(spec.city, spec.altitude, spec.clearance, 0.0, RASTER_RES)
+        self.clear = spec.stop_distance(spec.u_max) + 0.5
         self.mode = np.zeros(n_agents, dtype=np.int64)
         self.latch_xy = np.zeros((n_agents, 2))
         self.latch_dir = np.zeros((n_agents, 2))
@@ -263,16 +260,15 @@ class FlyOver:
         return self.mode == HOLD
 
     def required_altitude(self, xy: np.ndarray) -> np.ndarray:
-        assert self.raster is not None, "reset() first"
         return self.raster.lookup(xy)
 
     def apply(self, t: float, positions: np.ndarray, velocities: np.ndarray, targets: Targets) -> Targets:
         c = self.config
+        s = self.spec
         r = self.raster
-        assert r is not None, "reset() first"
         _flyover(positions, velocities, targets.position, targets.velocity, targets.observing, r.z, r.res,
-                 c.altitude, defaults.SENSING_BAND, TOLERANCE, c.climb_lead, c.brake_accel, LATENCY,
-                 STOP_MARGIN, SAMPLES, MAX_CROSS, self.clear, c.tick, self.mode, self.latch_xy, self.latch_dir, self.z_commit,
+                 s.altitude, s.band, TOLERANCE, c.climb_lead, s.brake_accel, LATENCY,
+                 STOP_MARGIN, SAMPLES, MAX_CROSS, self.clear, s.tick, self.mode, self.latch_xy, self.latch_dir, self.z_commit,
                  self.travelled)
         return targets
 
@@ -389,15 +385,15 @@ def _drop_collinear(path: np.ndarray) -> np.ndarray:
     return np.asarray(out)
 
 
-def required_altitude_raster(city: City, config: FlyoverConfig) -> AltitudeRaster:
-    """The z_req grid `FlyOver` uses for `config` on `city`."""
-    return AltitudeRaster(city, config.altitude, config.clearance, config.flyover_margin, RASTER_RES)
+def required_altitude_raster(spec: MissionSpec, config: FlyoverConfig) -> AltitudeRaster:
+    """The z_req grid `FlyOver` uses for `config` in the mission `spec`."""
+    return AltitudeRaster(spec.city, spec.altitude, spec.clearance, config.flyover_margin, RASTER_RES)
 
 
-def lead_distance(config: FlyoverConfig, speed: float) -> float:
+def lead_distance(spec: MissionSpec, speed: float) -> float:
     """How far ahead of a keep-out an offline path, flown at `speed`, must already be at
     altitude: its stop distance plus 0.5 m (the online layer then never has to hold it)."""
-    return stop_distance(speed, config.brake_accel) + 0.5
+    return spec.stop_distance(speed) + 0.5
 
 
 def flying_over(name: str, config: FlyoverConfig, core: Core) -> LayeredPlanner:

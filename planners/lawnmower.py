@@ -28,10 +28,9 @@ import numpy as np
 
 from planners.base import PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, param
 from planners.flyover import flying_over, lead_distance, repair_path, required_altitude_raster
-from urbansim.city import City
-from urbansim.defaults import SENSING_BAND
 from urbansim.errors import ConfigError
 from urbansim.protocols import Targets
+from urbansim.spec import MissionSpec
 
 CHASE_SPEED = 0.95   # x u_max, the speed an intercept is planned for
 ON_TOLERANCE = 1.5   # m, a drone this close to its schedule point is on schedule
@@ -148,18 +147,20 @@ class LawnmowerCore:
     def __init__(self, config: LawnmowerConfig) -> None:
         self.config = config
 
-    def reset(self, city: City, n_agents: int, start_positions: np.ndarray, rng: np.random.Generator) -> None:
+    def reset(self, spec: MissionSpec, start_positions: np.ndarray, rng: np.random.Generator) -> None:
         c = self.config
-        self.n = n_agents
-        self.swath = 2.0 * c.footprint_radius * (1.0 - c.overlap)
-        self.planar = boustrophedon(city.extent, c.footprint_radius, c.overlap, c.axis)
-        level = c.schedule_speed * c.u_max
+        self.spec = spec
+        self.n = n_agents = len(start_positions)
+        radius = spec.footprint_radius
+        self.swath = 2.0 * radius * (1.0 - c.overlap)
+        self.planar = boustrophedon(spec.city.extent, radius, c.overlap, c.axis)
+        level = c.schedule_speed * spec.u_max
         if c.flyover:
-            raster = required_altitude_raster(city, c)
-            vertices = repair_path(self.planar, raster, c.altitude, ahead=lead_distance(c, level))
+            raster = required_altitude_raster(spec, c)
+            vertices = repair_path(self.planar, raster, spec.altitude, ahead=lead_distance(spec, level))
         else:
-            vertices = np.column_stack([self.planar, np.full(len(self.planar), c.altitude)])
-        self.cycle = Cycle(vertices, level, VERTICAL_SHARE * c.climb_rate, VERTICAL_SHARE * c.descent_rate)
+            vertices = np.column_stack([self.planar, np.full(len(self.planar), spec.altitude)])
+        self.cycle = Cycle(vertices, level, VERTICAL_SHARE * spec.climb_rate, VERTICAL_SHARE * spec.descent_rate)
         if self.cycle.length <= 0:
             raise ConfigError("extent", "the map is too small for a lawnmower cycle")
         phase0 = float(rng.uniform(0.0, self.cycle.length))
@@ -196,7 +197,7 @@ class LawnmowerCore:
             base = np.mod(self.time_offsets[due] + t, self.cycle.period) / self.table_step
             idx = self._idx[:due.sum()]
             wait = self._wait[:due.sum()]
-            _intercepts(positions[due], base, self.table, self.table_step, CHASE_SPEED * c.u_max, 0.5,
+            _intercepts(positions[due], base, self.table, self.table_step, CHASE_SPEED * self.spec.u_max, 0.5,
                         idx, wait)
             self.intercept[due] = self.table[idx]
             self.intercept_time[due] = t + wait
@@ -205,7 +206,7 @@ class LawnmowerCore:
         return Targets(position=np.where(chasing[:, None], self.intercept, sched_p),
                        velocity=np.where(chasing[:, None], 0.0, sched_v),
                        yaw=np.full(self.n, c.yaw),
-                       observing=chasing | (sched_p[:, 2] <= c.altitude + SENSING_BAND))
+                       observing=chasing | (sched_p[:, 2] <= self.spec.above_band))
 
 
 def build(config: LawnmowerConfig) -> LayeredPlanner:

@@ -28,8 +28,8 @@ from scipy.optimize import linear_sum_assignment
 from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, hold_goals, param)
 from planners.flyover import flying_over
 from planners.voronoi import free_space_goals, reachable_region
-from urbansim.city import City
 from urbansim.protocols import Targets
+from urbansim.spec import MissionSpec
 
 
 @dataclass(frozen=True)
@@ -77,15 +77,17 @@ class RectangularCore:
     def __init__(self, config: RectangularConfig) -> None:
         self.config = config
 
-    def reset(self, city: City, n_agents: int, start_positions: np.ndarray, rng: np.random.Generator) -> None:
+    def reset(self, spec: MissionSpec, start_positions: np.ndarray, rng: np.random.Generator) -> None:
         c = self.config
-        self.n = n_agents
+        city = spec.city
+        self.spec = spec
+        self.n = n_agents = len(start_positions)
         self.rects = rectangles(n_agents, city.extent)
         centres = np.column_stack([(self.rects[:, 0] + self.rects[:, 2]) / 2,
                                    (self.rects[:, 1] + self.rects[:, 3]) / 2])
         if c.free_space_targets:
             cells = shapely.box(self.rects[:, 0], self.rects[:, 1], self.rects[:, 2], self.rects[:, 3])
-            centres = free_space_goals(cells, city, reachable_region(city, c))
+            centres = free_space_goals(cells, city, reachable_region(spec, c))
         xy = np.asarray(start_positions, dtype=float)[:, :2]
         cost = np.linalg.norm(xy[:, None, :] - centres[None, :, :], axis=2)
         rows, cols = linear_sum_assignment(cost)
@@ -95,7 +97,7 @@ class RectangularCore:
 
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
         c = self.config
-        return hold_goals(self.goals, c.altitude, c.yaw)
+        return hold_goals(self.goals, self.spec.altitude, c.yaw)
 
 
 def build(config: RectangularConfig) -> LayeredPlanner:

@@ -40,9 +40,19 @@ import math
 import numba
 import numpy as np
 
-from planners.base import raster_lookup
-from urbansim.city import City
+from typing import Protocol
+
+from planners.geometry import AltitudeRaster, raster_lookup
 from urbansim.protocols import Targets
+from urbansim.spec import MissionSpec
+
+
+class KeepOut(Protocol):
+    """A layer that knows where a drone may not be low: its required-altitude raster
+    (with the keep-out margin) and the roofs' raster (without it)."""
+
+    raster: AltitudeRaster
+    roofs: AltitudeRaster
 
 CONTACT = 1.6      # m, horizontal distance at which a pair gets full weight (> the 1.41 m body diagonal)
 DZ_BAND = 1.5      # m, pairs further apart vertically are ignored
@@ -236,8 +246,8 @@ class Separation:
     """
 
     def __init__(self, radius: float = 3.0, contact: float = CONTACT, dz_band: float = DZ_BAND,
-                 horizon: float = HORIZON, gain: float = GAIN, side: float = SIDE, keep_out=None,
-                 yaw: float = 0.0) -> None:
+                 horizon: float = HORIZON, gain: float = GAIN, side: float = SIDE,
+                 keep_out: KeepOut | None = None, yaw: float = 0.0) -> None:
         self.keep_out = keep_out
         self.yaw = float(yaw)   # rad, the heading every drone holds (box axes)
         self._open = np.full((1, 1), -np.inf)
@@ -252,17 +262,16 @@ class Separation:
         self.floor = np.zeros(0)     # (n,) m, lowest altitude target allowed this tick
         self.ceiling = np.zeros(0)   # (n,) m, highest altitude target allowed this tick
 
-    def reset(self, city: City, n_agents: int) -> None:
+    def reset(self, spec: MissionSpec, n_agents: int) -> None:
         self._dm = np.zeros((n_agents, 2))
         self._dv = np.zeros((n_agents, 2))
         self.floor = np.full(n_agents, -np.inf)
         self.ceiling = np.full(n_agents, np.inf)
 
     def apply(self, t: float, positions: np.ndarray, velocities: np.ndarray, targets: Targets) -> Targets:
-        raster = getattr(self.keep_out, "raster", None)
-        roofs = getattr(self.keep_out, "roofs", None)
-        if raster is not None and roofs is not None:
-            zgrid, roofgrid, res = raster.z, roofs.z, raster.res
+        if self.keep_out is not None:
+            raster = self.keep_out.raster
+            zgrid, roofgrid, res = raster.z, self.keep_out.roofs.z, raster.res
         else:
             zgrid, roofgrid, res = self._open, self._open, 1.0
         _separate(positions, velocities, targets.position, targets.velocity, self.radius, self.contact,

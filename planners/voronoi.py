@@ -33,11 +33,12 @@ import numpy as np
 import shapely
 from scipy.spatial import Voronoi
 
-from planners.base import (PLANNERS, EDGE_MARGIN, FlyoverConfig, LayeredPlanner, PlannerEntry, hold_goals,
+from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, hold_goals,
                            param)
 from planners.flyover import flying_over
 from urbansim.city import City
 from urbansim.protocols import Targets
+from urbansim.spec import MissionSpec
 
 
 @dataclass(frozen=True)
@@ -146,13 +147,12 @@ def lloyd_step(points: np.ndarray, extent: tuple[float, float]) -> np.ndarray:
     return cell_centroids(points, extent)
 
 
-def reachable_region(city: City, config: FlyoverConfig) -> shapely.Geometry:
-    """Where a drone can stand at h~: the map (less the edge margin) minus the flyover
+def reachable_region(spec: MissionSpec, config: FlyoverConfig) -> shapely.Geometry:
+    """Where a drone can stand at h~: the map box (less the edge margin) minus the flyover
     keep-out of every footprint too tall to pass over."""
-    l1, l2 = city.extent
-    m = min(EDGE_MARGIN, l1 / 4, l2 / 4)
-    region = shapely.box(m, m, l1 - m, l2 - m)
-    tall = [b.polygon for b in city.buildings if b.height > config.altitude - config.clearance]
+    city = spec.city
+    region = shapely.box(*spec.map_box)
+    tall = [b.polygon for b in city.buildings if b.height > spec.altitude - spec.clearance]
     if tall:
         region = region.difference(shapely.union_all(tall).buffer(config.flyover_margin + 0.3))
     return region
@@ -179,12 +179,13 @@ class VoronoiCore:
     def __init__(self, config: VoronoiConfig) -> None:
         self.config = config
 
-    def reset(self, city: City, n_agents: int, start_positions: np.ndarray, rng: np.random.Generator) -> None:
-        self.city = city
-        self.n = n_agents
-        self.extent = city.extent
+    def reset(self, spec: MissionSpec, start_positions: np.ndarray, rng: np.random.Generator) -> None:
+        self.spec = spec
+        self.city = spec.city
+        self.n = len(start_positions)
+        self.extent = spec.city.extent
         self.goals = np.asarray(start_positions, dtype=float)[:, :2].copy()
-        self.region = reachable_region(city, self.config) if self.config.free_space_targets else None
+        self.region = reachable_region(spec, self.config) if self.config.free_space_targets else None
         self.tick_index = 0
 
     def refresh(self, xy: np.ndarray) -> None:
@@ -198,7 +199,7 @@ class VoronoiCore:
         if self.tick_index % c.refresh_ticks == 0:
             self.refresh(positions[:, :2])
         self.tick_index += 1
-        return hold_goals(self.goals, c.altitude, c.yaw)
+        return hold_goals(self.goals, self.spec.altitude, c.yaw)
 
 
 def build(config: VoronoiConfig) -> LayeredPlanner:

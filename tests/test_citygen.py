@@ -17,11 +17,12 @@ from hypothesis import strategies as st
 
 from urbansim import citygen
 from urbansim.city import City, CityParams
-from urbansim.citygen import (PRESETS, city_params, custom_city, generate_city, max_buildings, preset_city,
+from urbansim.citygen import (PRESETS, check_params, city_params, custom_city, generate_city, max_buildings, preset_city,
                               preset_names)
 from urbansim.defaults import MIN_STREET_WIDTH, ROOF_CLEARANCE, SENSING_ALTITUDE
 from urbansim.errors import ConfigError
 from urbansim.world import WorldConfig, build_world
+from urbansim.spec import MissionSpec
 
 SEEDS = range(50)
 
@@ -157,7 +158,7 @@ def test_mixed_has_all_four_districts() -> None:
 @pytest.mark.parametrize("name", preset_names())
 def test_25_drones_fit_every_preset_and_seed(name: str) -> None:
     for seed, city in enumerate(cities(name)):
-        world = build_world(city, WorldConfig(n_agents=25, seed=seed))
+        world = build_world(MissionSpec(city=city), WorldConfig(n_agents=25, seed=seed))
         starts = world.start_positions
         assert starts.shape == (25, 3)
         clearance = shapely.distance(city.footprints, shapely.points(starts[:, :2]))
@@ -167,11 +168,20 @@ def test_25_drones_fit_every_preset_and_seed(name: str) -> None:
 @pytest.mark.parametrize("n_agents, seeds", [(100, range(6)), (250, range(3))])
 def test_mixed_takes_large_swarms(n_agents: int, seeds: range) -> None:
     for seed in seeds:
-        world = build_world(cities("mixed")[seed], WorldConfig(n_agents=n_agents, seed=seed))
+        world = build_world(MissionSpec(city=cities("mixed")[seed]), WorldConfig(n_agents=n_agents, seed=seed))
         assert world.n_agents == n_agents
 
 
 # -- any other city ----------------------------------------------------------------------
+def _fits(extent, n, w, layout, courtyards) -> bool:
+    try:
+        check_params(CityParams(extent=extent, n_buildings=n, height_range=(1.0, 10.0), street_width=w,
+                                layout=layout, courtyards=courtyards))
+    except ConfigError:
+        return False
+    return True
+
+
 @st.composite
 def random_params(draw: st.DrawFn) -> CityParams:
     w = draw(st.floats(MIN_STREET_WIDTH, 9.0))
@@ -183,8 +193,10 @@ def random_params(draw: st.DrawFn) -> CityParams:
     most = max_buildings(extent, w, layout)
     assert most >= (4 if layout == "mixed" else 1)
     n = draw(st.integers(4 if layout == "mixed" else 1, most))
+    # courtyards that fit: the generator's own check decides (capacity is not monotone in n
+    # for "mixed", whose courtyards must all fall in its dense district)
     k_max = 0
-    while k_max < 3 and 4 * (k_max + 1) <= n and n <= max_buildings(extent, w, layout, k_max + 1):
+    while k_max < 3 and 4 * (k_max + 1) <= n and _fits(extent, n, w, layout, k_max + 1):
         k_max += 1
     k = draw(st.integers(0, k_max))
     short = None
@@ -207,7 +219,7 @@ def test_random_parameters_give_valid_cities(params: CityParams, seed: int, n_ag
     city.validate(min_street_width=params.street_width)
     assert courtyard_count(city) == params.courtyards
     assert City.from_json(city.to_json()) == city
-    world = build_world(city, WorldConfig(n_agents=n_agents, seed=seed % 1000))
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=n_agents, seed=seed % 1000))
     assert len(world.building_geom_ids) == params.n_buildings
 
 

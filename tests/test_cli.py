@@ -12,6 +12,8 @@ import mujoco
 import pytest
 
 from eval.cli import main
+from eval.mission import MissionConfig
+from helpers import help_entries
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -21,18 +23,50 @@ def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout)
 
 
-@pytest.mark.parametrize("command", [[], ["city"], ["run"], ["tune"], ["bench"]])
-def test_help_explains_every_flag(command, capsys):
+def help_of(capsys, *command: str) -> str:
     with pytest.raises(SystemExit) as exit_:
         main([*command, "--help"])
     assert exit_.value.code == 0
-    text = capsys.readouterr().out
-    assert "usage: urbansim" in text
-    if command:
-        flags = [w for w in text.split() if w.startswith("--") and w != "--help"]
-        assert flags, text
-        # every flag line carries its default (ArgumentDefaultsHelpFormatter) or is a switch
-        assert "default" in text
+    return capsys.readouterr().out
+
+
+@pytest.mark.parametrize("command", [["city"], ["run"], ["tune"], ["bench"]])
+def test_help_explains_every_flag(command, capsys):
+    text = help_of(capsys, *command)
+    assert text.startswith(f"usage: urbansim {command[0]}")
+    entries = help_entries(text)
+    flags = [f for f in entries if f.startswith("--") and f != "--help"]
+    assert flags, text
+    for flag in flags:
+        # a sentence of meaning, and the default (or the switch's state) beside it
+        assert len(entries[flag].split()) >= 3, (flag, entries[flag])
+        assert "default" in entries[flag], (flag, entries[flag])
+
+
+def test_run_flags_are_generated_from_the_mission_config(capsys):
+    entries = help_entries(help_of(capsys, "run"))
+    for info in MissionConfig.describe():
+        if info.name == "planner_options":
+            continue
+        dashed = info.name.replace("_", "-")
+        flag = f"--no-{dashed}" if info.kind == "bool" and info.default else f"--{dashed}"
+        assert flag in entries, flag
+        assert info.doc in entries[flag].replace("\n", " ")
+        if info.kind in ("int", "float"):
+            assert info.allowed in entries[flag], (flag, info.allowed, entries[flag])
+
+
+def test_run_flags_reach_the_mission(tmp_path):
+    out = tmp_path / "run"
+    result = run_cli("run", "--steps", "20", "--agents", "2", "--planner", "rectangular", "--out", str(out),
+                     "--points", "500", "--altitude", "6", "--band", "0.8", "--tick", "0.2", "--fov-deg", "80",
+                     "--clearance", "3", "--no-separation", "--quiet")
+    assert result.returncode == 0, result.stderr
+    config = json.loads((out / "metrics.json").read_text())["config"]
+    assert (config["altitude"], config["band"], config["tick"], config["fov_deg"], config["clearance"],
+            config["separation"]) == (6.0, 0.8, 0.2, 80.0, 3.0, False)
+    rows = (out / "timeseries.csv").read_text().strip().splitlines()
+    assert rows[-1].split(",")[1] == "4.0"  # 20 ticks of 0.2 s
 
 
 def test_city_command_writes_four_files(tmp_path, capsys):
@@ -67,6 +101,13 @@ BAD_INPUT = [
     (["run", "--planner", "lawnmower", "--planner-option", "overlap=1.0"], "overlap"),
     (["run", "--planner", "ergodic", "--planner-option", "K=0"], "K"),
     (["run", "--planner", "ergodic", "--planner-option", "u_max=-3"], "u_max"),
+    (["run", "--planner", "rectangular", "--planner-option", "altitude=6"], "--altitude"),
+    (["run", "--planner-option", "separation=true"], "--no-separation"),
+    (["run", "--altitude", "0.5"], "altitude"),
+    (["run", "--altitude", "4", "--band", "3.8"], "band"),
+    (["run", "--fov-deg", "180"], "fov_deg"),
+    (["run", "--agents", "two"], "--agents"),
+    (["run", "--planner", "avoiding-ergodic", "--planner-option", "influence=0.9"], "influence"),
     (["run", "--planner", "voronoi", "--planner-option", "no_such_field=1"], "no_such_field"),
     (["run", "--planner-option", "novalue"], "planner-option"),
 ]
@@ -116,7 +157,7 @@ def test_run_writes_metrics_and_timeseries(tmp_path):
         assert key in doc["metrics"], key
     assert doc["config"]["agents"] == 3 and "mujoco" in doc["versions"] and "wall_time_s" in doc["timing"]
     rows = (out / "timeseries.csv").read_text().strip().splitlines()
-    assert len(rows) == 1 + 4 and rows[0].startswith("tick,")
+    assert len(rows) == 1 + 4 and rows[0].startswith("ticks,")
     assert "coverage" in result.stdout and "sim/wall" in result.stderr
 
 

@@ -20,12 +20,13 @@ from urbansim.errors import ConfigError
 from urbansim.protocols import FlightController, Targets
 from urbansim.sim import Simulation
 from urbansim.world import WorldConfig, build_world
+from urbansim.spec import MissionSpec, SensingSpec
 
 OPEN = City("open", (100.0, 100.0), ())
 
 
 def _world(n, altitude=10.0, city=OPEN, seed=0):
-    return build_world(city, WorldConfig(n_agents=n, seed=seed, start_altitude=altitude))
+    return build_world(MissionSpec(city=city, sensing=SensingSpec(altitude=altitude)), WorldConfig(n_agents=n, seed=seed))
 
 
 def _fly(world, ctrl, steps, k0=0):
@@ -71,7 +72,7 @@ def test_batched_matches_reference(near_hover):
     n = 40
     world = _world(n)
     ctrl = CascadeController(load_gains())
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     rng = np.random.default_rng(7 if near_hover else 8)
     base = _random_state(ctrl, rng, near_hover)
     ref = ReferenceController.from_controller(ctrl, world.vehicle, world.timestep)
@@ -100,7 +101,7 @@ def test_protocol_and_schedule():
     ctrl = CascadeController()
     assert isinstance(ctrl, FlightController)
     world = _world(2)
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     sched = {s.loop: s for s in ctrl.schedule()}
     outer = [s for s in sched.values() if s.stage == "outer"]
     inner = [s for s in sched.values() if s.stage == "inner"]
@@ -115,10 +116,10 @@ def test_protocol_and_schedule():
 def test_rates_must_divide_physics():
     world = _world(1)
     with pytest.raises(ConfigError) as err:
-        CascadeController(ControllerGains(inner_hz=240.0)).reset(world)
+        CascadeController(ControllerGains(inner_hz=240.0)).reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     assert err.value.field == "rates.inner_hz" and "250" in err.value.detail
     with pytest.raises(ConfigError) as err:
-        CascadeController(ControllerGains(outer_hz=50.0, inner_hz=125.0)).reset(world)  # inner >= 200
+        CascadeController(ControllerGains(outer_hz=50.0, inner_hz=125.0)).reset(world.vehicle, world.timestep, world.qpos, world.qvel)  # inner >= 200
     with pytest.raises(ConfigError):
         ControllerGains(outer_hz=300.0).validate()
 
@@ -226,7 +227,7 @@ def test_shipped_gains_file_says_how_it_was_made():
 def test_guard_clips_counts_and_warns_once():
     city = City("block", (60.0, 60.0), (Building(((20.0, 20.0), (30.0, 20.0), (30.0, 30.0), (20.0, 30.0)), 12.0),
                                          Building(((40.0, 40.0), (50.0, 42.0), (44.0, 50.0)), 8.0)))
-    guard = TargetGuard(city, margin=1.0, clearance=2.0)
+    guard = TargetGuard(MissionSpec(city=city, edge_margin=1.0, clearance=2.0))
     targets = np.array([[30.0, 10.0, 4.0],    # fine
                         [-5.0, 70.0, 4.0],    # outside the map
                         [25.0, 25.0, 4.0],    # inside the box below its roof
@@ -252,9 +253,9 @@ def test_guard_clips_counts_and_warns_once():
 
 def test_controller_applies_guard_and_holds_non_finite_targets():
     city = City("block", (60.0, 60.0), (Building(((20.0, 20.0), (30.0, 20.0), (30.0, 30.0), (20.0, 30.0)), 12.0),))
-    world = build_world(city, WorldConfig(n_agents=3, start_altitude=4.0))
-    ctrl = CascadeController(guard=TargetGuard(city))
-    ctrl.reset(world)
+    world = build_world(MissionSpec(city=city, sensing=SensingSpec(altitude=4.0)), WorldConfig(n_agents=3))
+    ctrl = CascadeController(guard=TargetGuard(world.spec))
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     pos = world.positions.copy()
     targets = pos.copy()
     targets[0] = (25.0, 25.0, 4.0)
@@ -277,13 +278,13 @@ def test_controller_applies_guard_and_holds_non_finite_targets():
 def test_nan_state_of_one_drone_leaves_the_others_untouched():
     world = _world(4)
     ctrl = CascadeController()
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     rng = np.random.default_rng(3)
     qpos = world.qpos.copy()
     qpos[:, :3] += rng.normal(0, 0.5, (4, 3))
     qvel = rng.normal(0, 0.5, (4, 6))
     clean = CascadeController()
-    clean.reset(world)
+    clean.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     expected = clean.step(0, qpos, qvel).copy()
     bad_pos, bad_vel = qpos.copy(), qvel.copy()
     bad_vel[2, 4] = np.nan
@@ -298,7 +299,7 @@ def test_nan_state_of_one_drone_leaves_the_others_untouched():
 def test_failed_drone_falls_others_fly_on():
     world = _world(3)
     ctrl = CascadeController()
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     start = world.positions.copy()
     k = _fly(world, ctrl, 50)
     ctrl.state[1, c.VEL_INT + 2] = np.nan  # its loop state is poisoned: commands NaN from here on
@@ -316,7 +317,7 @@ def test_ten_drones_track_their_own_steps_independently():
     n = 10
     world = _world(n, altitude=15.0)
     ctrl = CascadeController()
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     start = world.positions.copy()
     rng = np.random.default_rng(11)
     steps = rng.uniform(-3.0, 3.0, (n, 3))
@@ -334,7 +335,7 @@ def test_ten_drones_track_their_own_steps_independently():
     solo.qpos[0, :3] = start[4]
     mujoco.mj_forward(solo.model, solo.data)
     one = CascadeController()
-    one.reset(solo)
+    one.reset(solo.vehicle, solo.timestep, solo.qpos, solo.qvel)
     one.set_targets(Targets(position=(start[4] + steps[4])[None]))
     for k in range(traj.shape[0]):
         solo.rotors.apply(one.step(k, solo.qpos, solo.qvel))
@@ -345,7 +346,7 @@ def test_ten_drones_track_their_own_steps_independently():
 def test_hover_and_land_commands():
     world = _world(2, altitude=4.0)
     ctrl = CascadeController()
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     start = world.positions.copy()
     ctrl.set_targets(Targets(position=start + (3.0, 0.0, 0.0)))
     k = _fly(world, ctrl, 150)  # 0.6 s under way
@@ -376,7 +377,7 @@ def test_hover_and_land_commands():
 class _StepPlanner:
     """Asks every drone to go 2 m east, at 10 Hz, as a planner would."""
 
-    def reset(self, city, n_agents, start_positions, rng):
+    def reset(self, spec, start_positions, rng):
         self.goal = start_positions + (2.0, 0.0, 0.0)
 
     def plan(self, t, positions, velocities):
@@ -385,7 +386,7 @@ class _StepPlanner:
 
 def test_flies_in_the_simulation_loop():
     world = _world(3)
-    sim = Simulation(world, _StepPlanner(), CascadeController(guard=TargetGuard(OPEN)),
+    sim = Simulation(world, _StepPlanner(), CascadeController(guard=TargetGuard(world.spec)),
                      rng=np.random.default_rng(0))
     sim.reset()
     goal = world.positions + (2.0, 0.0, 0.0)

@@ -10,10 +10,12 @@ import pytest
 
 from eval.metrics import CoverageMetrics
 from urbansim.errors import ConfigError
-from urbansim.protocols import Targets
-from urbansim.sim import ContactEvent, FailureEvent, TickState
+from urbansim.city import City
+from urbansim.protocols import ContactEvent, FailureEvent, Targets, TickState
+from urbansim.spec import MissionSpec
 
 DT = 0.1
+SPEC = MissionSpec(city=City("open", (20.0, 20.0), ()), tick=DT)
 
 
 def tick_state(tick, seen, n=1, positions=None, observing=None, failed=None, impulse=None,
@@ -21,7 +23,7 @@ def tick_state(tick, seen, n=1, positions=None, observing=None, failed=None, imp
     """A real `TickState` with only what the metrics read filled in meaningfully."""
     positions = np.zeros((n, 3)) if positions is None else np.asarray(positions, dtype=float)
     return TickState(
-        tick=tick, time=tick * DT, positions=positions, quaternions=np.tile([1.0, 0, 0, 0], (n, 1)),
+        ticks=tick, time=tick * DT, positions=positions, quaternions=np.tile([1.0, 0, 0, 0], (n, 1)),
         velocities=np.zeros((n, 3)), targets=Targets(positions.copy()),
         observing=np.ones(n, dtype=bool) if observing is None else np.asarray(observing, dtype=bool),
         seen=seen, rotor_thrust=np.zeros((n, 4)),
@@ -34,7 +36,7 @@ def feed(masks, points=None, log_every=10, n=1):
     """Run the metrics over a (T, m) sequence of seen masks, ticks 1..T."""
     masks = np.asarray(masks, dtype=bool)
     m = masks.shape[1]
-    metrics = CoverageMetrics(np.zeros((m, 2)) if points is None else points, tick=DT, n_agents=n,
+    metrics = CoverageMetrics(np.zeros((m, 2)) if points is None else points, SPEC, n_agents=n,
                               log_every=log_every)
     for k, mask in enumerate(masks, start=1):
         metrics.on_tick(tick_state(k, mask.copy(), n=n))
@@ -125,7 +127,7 @@ def test_nothing_seen_yet():
     assert out["coverage_percent"] == 0.0 and out["visits_mean"] == 0.0
     assert out["revisit_time_mean_paper"] == 0.0
     assert out["revisit_time_mean"] is None and out["revisit_time_std"] is None
-    metrics = CoverageMetrics(np.zeros((3, 2)), tick=DT, n_agents=2)
+    metrics = CoverageMetrics(np.zeros((3, 2)), SPEC, n_agents=2)
     metrics.on_tick(tick_state(1, None, n=2))  # no sensor: nothing seen
     assert metrics.final()["coverage_percent"] == 0.0
 
@@ -184,10 +186,10 @@ def test_random_masks_against_brute_force_and_the_time_series():
     assert np.allclose(pp["time_spent"], spent * DT)
     # the time series: one row every 25 ticks, each equal to the brute force on the prefix
     rows = metrics.timeseries
-    assert [r["tick"] for r in rows] == list(range(25, T + 1, 25))
+    assert [r["ticks"] for r in rows] == list(range(25, T + 1, 25))
     for r in rows[::4]:
-        v, s, pp_gap, g = brute_force(masks[:r["tick"]])
-        assert r["time"] == pytest.approx(r["tick"] * DT)
+        v, s, pp_gap, g = brute_force(masks[:r["ticks"]])
+        assert r["time"] == pytest.approx(r["ticks"] * DT)
         assert r["coverage_percent"] == pytest.approx(100 * (v > 0).mean())
         assert r["visits_mean"] == pytest.approx(v.mean())
         assert r["revisit_time_mean_paper"] == pytest.approx(pp_gap.mean() * DT)
@@ -200,7 +202,7 @@ def test_random_masks_against_brute_force_and_the_time_series():
 
 def test_contacts_failures_distance_time_above_band_and_energy():
     n = 3
-    metrics = CoverageMetrics(np.zeros((4, 2)), tick=DT, n_agents=n, log_every=5)
+    metrics = CoverageMetrics(np.zeros((4, 2)), SPEC, n_agents=n, log_every=5)
     seen = np.zeros(4, dtype=bool)
     events = {
         2: dict(contacts=[ContactEvent(0.18, 1, "building", 4)]),
@@ -236,7 +238,7 @@ def test_contacts_failures_distance_time_above_band_and_energy():
     assert out["energy_proxy"] == pytest.approx([15.0, 20.0, 4.0])
     assert out["energy_proxy_total"] == pytest.approx(39.0)
     rows = metrics.timeseries
-    assert [r["tick"] for r in rows] == [5, 10]
+    assert [r["ticks"] for r in rows] == [5, 10]
     assert rows[0]["building_contacts"] == 2 and rows[0]["failed_count"] == 1
     assert rows[0]["distance_flown_mean"] == pytest.approx((20 + 4 + 6) / 3)
     json.dumps(out)
@@ -244,7 +246,7 @@ def test_contacts_failures_distance_time_above_band_and_energy():
 
 
 def test_start_positions_count_the_first_tick():
-    metrics = CoverageMetrics(np.zeros((1, 2)), tick=DT, n_agents=1, start_positions=np.zeros((1, 3)))
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=1, start_positions=np.zeros((1, 3)))
     metrics.on_tick(tick_state(1, np.zeros(1, dtype=bool), positions=[[0.0, 0.0, 2.0]]))
     assert metrics.final()["distance_flown"] == [2.0]
 
@@ -256,12 +258,12 @@ def test_reset_forgets_everything():
     assert metrics.timeseries == [] and metrics.final()["visits_mean"] == 0.0
 
 
-@pytest.mark.parametrize("kwargs, field", [(dict(tick=0.0), "tick"), (dict(n_agents=0), "agents"),
+@pytest.mark.parametrize("kwargs, field", [(dict(n_agents=0), "agents"), (dict(n_agents=2.5), "agents"),
                                            (dict(log_every=0), "log_every"),
                                            (dict(points=np.zeros((0, 2))), "points"),
                                            (dict(points=np.zeros(5)), "points")])
 def test_bad_config_is_a_config_error(kwargs, field):
-    args = dict(points=np.zeros((3, 2)), tick=DT, n_agents=2)
+    args = dict(points=np.zeros((3, 2)), spec=SPEC, n_agents=2)
     args.update(kwargs)
     with pytest.raises(ConfigError) as err:
         CoverageMetrics(**args)
@@ -269,14 +271,14 @@ def test_bad_config_is_a_config_error(kwargs, field):
 
 
 def test_seen_of_the_wrong_size_is_refused():
-    metrics = CoverageMetrics(np.zeros((3, 2)), tick=DT, n_agents=1)
+    metrics = CoverageMetrics(np.zeros((3, 2)), SPEC, n_agents=1)
     with pytest.raises(ValueError):
         metrics.on_tick(tick_state(1, np.zeros(4, dtype=bool)))
 
 
 def test_memory_stays_flat_with_mission_length():
     m, n = 10000, 25
-    metrics = CoverageMetrics(np.zeros((m, 2)), tick=DT, n_agents=n, log_every=10 ** 9)
+    metrics = CoverageMetrics(np.zeros((m, 2)), SPEC, n_agents=n, log_every=10 ** 9)
     rng = np.random.default_rng(0)
     masks = rng.random((8, m)) < 0.05
     pos = np.zeros((n, 3))
@@ -285,7 +287,7 @@ def test_memory_stays_flat_with_mission_length():
     def run(k0, k1):
         for k in range(k0, k1):
             s = states[k % 8]
-            s.tick = k
+            s.ticks = k
             metrics.on_tick(s)
 
     run(1, 200)
@@ -303,7 +305,7 @@ def test_memory_stays_flat_with_mission_length():
 class _Hold:
     """Planner: every drone holds its start position."""
 
-    def reset(self, city, n_agents, start_positions, rng):
+    def reset(self, spec, start_positions, rng):
         self.start = start_positions.copy()
 
     def plan(self, t, positions, velocities):
@@ -313,8 +315,8 @@ class _Hold:
 class _Hover:
     """Controller: hover thrust on every rotor, no feedback."""
 
-    def reset(self, world):
-        self.command = np.full((world.n_agents, 4), world.vehicle.hover_rotor_thrust)
+    def reset(self, vehicle, timestep, qpos, qvel):
+        self.command = np.full((len(qpos), 4), vehicle.hover_rotor_thrust)
 
     def set_targets(self, targets):
         pass
@@ -340,12 +342,12 @@ def test_metrics_follow_a_simulated_mission():
     from urbansim.world import WorldConfig, build_world
 
     city = preset_city("tall-sparse", 0)
-    world = build_world(city, WorldConfig(n_agents=4, seed=3))
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=4, seed=3))
     points = sample_ground_points(city, 3000, np.random.default_rng(0))
-    metrics = CoverageMetrics(points, tick=DT, n_agents=4, log_every=5)
+    metrics = CoverageMetrics(points, world.spec, n_agents=4, log_every=5)
     union = _Union(len(points))
     sim = Simulation(world, _Hold(), _Hover(), np.random.default_rng(0),
-                     sensor=DownwardCamera(world, points), tick=DT, observers=[metrics, union])
+                     sensor=DownwardCamera(world.spec, points), observers=[metrics, union])
     sim.run(20)
     out = metrics.final()
     assert out["ticks"] == union.ticks == 20

@@ -12,21 +12,22 @@ from eval.metrics import CoverageMetrics
 from eval.mission import MissionConfig, run_mission
 from planners import make_planner
 from urbansim.city import City
-from urbansim.sensing import CameraParams, DownwardCamera, sample_ground_points
+from urbansim.sensing import DownwardCamera, sample_ground_points
 from urbansim.sim import Simulation
+from urbansim.spec import MissionSpec
 from urbansim.world import WorldConfig, build_world
 
 
 def fly_rectangular_open_map(n_ticks: int):
     """Four drones holding the centres of a 2 x 2 split of an empty 40 x 40 m map."""
     city = City("open", (40.0, 40.0), ())
-    world = build_world(city, WorldConfig(n_agents=4, seed=0))
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=4, seed=0))
     centres = np.array([[10.0, 10.0, 4.0], [30.0, 10.0, 4.0], [10.0, 30.0, 4.0], [30.0, 30.0, 4.0]])
     world.start_positions[:] = centres  # start on station: every tick then sees the same discs
     points = sample_ground_points(city, 10000, np.random.default_rng(1))
-    metrics = CoverageMetrics(points, tick=0.1, n_agents=4, log_every=10)
+    metrics = CoverageMetrics(points, world.spec, n_agents=4, log_every=10)
     sim = Simulation(world, make_planner("rectangular"), CascadeController(), rng=np.random.default_rng(2),
-                     sensor=DownwardCamera(world, points, CameraParams()), observers=[metrics])
+                     sensor=DownwardCamera(world.spec, points), observers=[metrics])
     sim.reset()
     sim.run(n_ticks)
     return world, points, metrics.final()
@@ -70,17 +71,15 @@ def test_mission_config_round_trips():
 
 def test_planners_plan_with_the_controllers_limits(tmp_path):
     from controllers import load_gains, save_gains
-    from eval.mission import BRAKE_MARGIN, build_mission
+    from eval.mission import build_mission
+    from urbansim.defaults import BRAKE_MARGIN
 
-    gentle = load_gains().with_values(xy_acc=2.0, climb_rate=1.2, u_max=2.5, xy_vel_max=5.0)
+    gentle = load_gains().replace(xy_acc=2.0, climb_rate=1.2, u_max=2.5, xy_vel_max=5.0)
     path = tmp_path / "gentle.toml"
     save_gains(gentle, path)
     mission = build_mission(MissionConfig(agents=2, steps=1, points=100, gains=str(path)))
-    planner_config = mission.simulation.planner.config
-    assert planner_config.brake_accel == pytest.approx(BRAKE_MARGIN * 2.0)
-    assert planner_config.climb_rate == 1.2 and planner_config.u_max == 2.5
+    mission.simulation.reset()
+    limits = mission.simulation.planner.spec.limits
+    assert limits.brake_accel == pytest.approx(BRAKE_MARGIN * 2.0)
+    assert limits.climb_rate == 1.2 and limits.u_max == 2.5
     assert mission.simulation.controller.gains == gentle
-    # an explicit planner option still wins
-    mission = build_mission(MissionConfig(agents=2, steps=1, points=100, gains=str(path),
-                                          planner_options=(("u_max", 2.0),)))
-    assert mission.simulation.planner.config.u_max == 2.0

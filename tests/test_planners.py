@@ -8,6 +8,7 @@ ergodic metric, exactly along the commanded velocity (`positions += velocity * d
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -17,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planners import PLANNERS, make_planner, planner_config, planner_names
-from planners.base import HALF_WIDTH, pack_buildings, signed_distance
+from planners.base import MISSION_QUANTITIES, pack_buildings, signed_distance
 from planners.flyover import FlyOver, repair_path, required_altitude_raster
 from planners.lawnmower import boustrophedon
 from planners.rectangular import rectangles, rows_for
@@ -26,23 +27,25 @@ from urbansim.city import Building, City
 from urbansim.citygen import preset_city
 from urbansim.errors import ConfigError
 from urbansim.protocols import Planner
+from urbansim.spec import FlightLimits, MissionSpec
 from urbansim.world import WorldConfig, sample_start_positions
 
 DT = 0.1
+HALF_WIDTH = 0.5  # m, half the 1 m body
 NAMES = ["lawnmower", "ergodic", "biased-ergodic", "avoiding-ergodic", "voronoi", "rectangular"]
 FLYOVER_NAMES = [n for n in NAMES if n != "avoiding-ergodic"]
 
 
 def starts(city: City, n: int, seed: int = 0, separation: float = 3.0) -> np.ndarray:
     config = WorldConfig(n_agents=n, seed=seed, start_separation=separation)
-    return sample_start_positions(city, config, np.random.default_rng(seed), math.hypot(0.5, 0.5))
+    return sample_start_positions(MissionSpec(city=city), config, np.random.default_rng(seed))
 
 
 def fly(planner, city: City, start: np.ndarray, ticks: int, seed: int = 0, on_tick=None,
         u: float = 3.0, climb: float = 2.5, descent: float = 1.5):
     """Kinematic flight: each tick every drone moves toward target + velocity x dt."""
-    n = len(start)
-    planner.reset(city, n, start.copy(), np.random.default_rng(seed))
+    spec = MissionSpec(city=city, limits=FlightLimits(u_max=u, climb_rate=climb, descent_rate=descent))
+    planner.reset(spec, start.copy(), np.random.default_rng(seed))
     pos = start.copy()
     vel = np.zeros_like(pos)
     for k in range(ticks):
@@ -79,10 +82,11 @@ def test_registry_has_exactly_the_papers_six():
 def test_configs_are_frozen_documented_and_valid(name):
     config = planner_config(name)
     config.validate()
-    with pytest.raises(Exception):
-        config.u_max = 1.0  # frozen
-    for field, default, unit, doc in type(config).describe():
-        assert doc, f"{name}.{field} has no documentation"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        config.yaw = 1.0
+    for info in type(config).describe():
+        assert info.doc, f"{name}.{info.name} has no documentation"
+        assert not hasattr(config, "altitude") and info.name not in MISSION_QUANTITIES
     assert config.separation is True
 
 
@@ -99,14 +103,13 @@ def test_unknown_planner_names_the_field():
     ("lawnmower", {"schedule_speed": 1.2}, "schedule_speed"),
     ("ergodic", {"K": 0}, "K"),
     ("ergodic", {"K": 2.5}, "K"),
-    ("biased-ergodic", {"u_max": -3.0}, "u_max"),
-    ("avoiding-ergodic", {"u_max": float("nan")}, "u_max"),
-    ("avoiding-ergodic", {"influence": 0.9}, "influence"),
+    ("biased-ergodic", {"lookahead": -3.0}, "lookahead"),
+    ("avoiding-ergodic", {"accel": float("nan")}, "accel"),
+    ("avoiding-ergodic", {"influence": 0.4}, "influence"),
     ("voronoi", {"refresh_ticks": 0}, "refresh_ticks"),
     ("voronoi", {"free_space_targets": "yes"}, "free_space_targets"),
     ("rectangular", {"separation": 1}, "separation"),
-    ("rectangular", {"altitude": 0.0}, "altitude"),
-    ("rectangular", {"flyover_margin": 0.3}, "flyover_margin"),
+    ("rectangular", {"flyover_margin": 0.0}, "flyover_margin"),
     ("ergodic", {"colour": "red"}, "colour"),
 ])
 def test_out_of_range_options_name_the_field(name, override, field):
@@ -116,16 +119,39 @@ def test_out_of_range_options_name_the_field(name, override, field):
 
 
 @pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("key", sorted(MISSION_QUANTITIES))
+def test_mission_quantities_are_no_planner_options(name, key):
+    with pytest.raises(ConfigError) as err:
+        make_planner(name, **{key: 6.0})
+    assert err.value.field == f"planner option {key}"
+    assert "MissionConfig" in err.value.detail or "gains" in err.value.detail
+
+
+@pytest.mark.parametrize("name, override, field", [
+    ("rectangular", {"flyover_margin": 0.6}, "flyover_margin"),   # below the 0.71 m half-diagonal
+    ("avoiding-ergodic", {"influence": 0.9, "wall_margin": 0.5}, "influence"),  # inside the 1.0 m wall distance
+    ("voronoi", {"separation_radius": 1.4}, "separation_radius"),
+])
+def test_options_that_contradict_the_vehicle_are_refused(name, override, field):
+    planner = make_planner(name, **override)  # valid on its own ...
+    city = empty_city()
+    with pytest.raises(ConfigError) as err:    # ... but not for this vehicle
+        planner.reset(MissionSpec(city=city), starts(city, 2), np.random.default_rng(0))
+    assert err.value.field == field
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_bad_team_size_and_starts(name):
     city = preset_city("tall-sparse", 0)
     planner = make_planner(name)
-    for n in (0, -2, 2.0, True):
+    spec = MissionSpec(city=city)
+    for bad in (np.zeros((0, 3)), np.zeros((2, 2)), np.full((2, 3), np.nan), np.zeros(3)):
         with pytest.raises(ConfigError) as err:
-            planner.reset(city, n, np.zeros((2, 3)), np.random.default_rng(0))
-        assert err.value.field == "agents"
+            planner.reset(spec, bad, np.random.default_rng(0))
+        assert err.value.field == "start_positions"
     with pytest.raises(ConfigError) as err:
-        planner.reset(city, 3, np.zeros((2, 3)), np.random.default_rng(0))
-    assert err.value.field == "start_positions"
+        planner.reset(spec, np.zeros((2, 3)), 0)
+    assert err.value.field == "rng"
 
 
 # -- the contract, over the whole registry ---------------------------------------------------
@@ -181,7 +207,7 @@ def test_lawnmower_offsets_are_i_over_n_of_the_cycle():
     city = preset_city("tall-dense", 0)
     for n in (1, 3, 10, 25):
         planner = make_planner("lawnmower")
-        planner.reset(city, n, starts(city, n, separation=1.5), np.random.default_rng(n))
+        planner.reset(MissionSpec(city=city), starts(city, n, separation=1.5), np.random.default_rng(n))
         core = planner.core
         length = core.cycle_length
         rel = np.mod(core.phases - core.phases[0], length)
@@ -205,7 +231,7 @@ def test_lawnmower_drones_join_their_schedule():
 def kinematic_ergodic(name: str, city: City, n: int, ticks: int, seed: int = 0):
     planner = make_planner(name, flyover=False, separation=False, accel=100.0)
     start = starts(city, n, seed)
-    planner.reset(city, n, start.copy(), np.random.default_rng(seed))
+    planner.reset(MissionSpec(city=city), start.copy(), np.random.default_rng(seed))
     pos = start.copy()
     vel = np.zeros_like(pos)
     polys = pack_buildings(city)
@@ -216,7 +242,7 @@ def kinematic_ergodic(name: str, city: City, n: int, ticks: int, seed: int = 0):
         if first is None:
             first = planner.core.metric()
         speed = np.linalg.norm(planner.core.velocity, axis=1)
-        assert np.allclose(speed, planner.config.u_max)  # the law's constant speed u_max
+        assert np.allclose(speed, planner.spec.u_max)  # the law's constant speed u_max
         vel = tg.velocity
         pos = pos + vel * DT
         d, _ = signed_distance(pos[:, :2], polys)
@@ -265,7 +291,7 @@ def test_avoiding_ergodic_never_enters_a_footprint(preset):
         planner = make_planner("avoiding-ergodic")
         n = 10
         start = starts(city, n, seed)
-        planner.reset(city, n, start.copy(), np.random.default_rng(seed))
+        planner.reset(MissionSpec(city=city), start.copy(), np.random.default_rng(seed))
         pos = start.copy()
         vel = np.zeros_like(pos)
         for k in range(800):
@@ -400,7 +426,7 @@ def test_targets_over_tall_footprints_are_above_the_roof(name, preset):
 
 def test_low_buildings_are_not_detoured():
     city = City("low", (40.0, 30.0), (box(10.0, 10.0, 30.0, 20.0, 1.5),))   # <= h~ - clearance
-    raster = required_altitude_raster(city, planner_config("ergodic"))
+    raster = required_altitude_raster(MissionSpec(city=city), planner_config("ergodic"))
     assert (raster.z == 4.0).all()
     planner = make_planner("rectangular")
     heights = []
@@ -412,7 +438,7 @@ def test_low_buildings_are_not_detoured():
 def test_repaired_lawnmower_cycle_is_high_wherever_it_is_near_a_tall_building():
     city = preset_city("tall-sparse", 0)
     config = planner_config("lawnmower")
-    raster = required_altitude_raster(city, config)
+    raster = required_altitude_raster(MissionSpec(city=city), config)
     planar = boustrophedon(city.extent, 4.0, 0.1)
     path = repair_path(planar, raster, 4.0, ahead=3.0)
     assert np.allclose(path[0], path[-1])
@@ -433,7 +459,7 @@ def test_rectangular_drone_crosses_any_building_without_entering_it(x0, y0, w, d
     start = np.array([[sx, 2.0, 4.0]])
     tall = pack_buildings(city)
     planner = make_planner("rectangular", free_space_targets=False)
-    planner.reset(city, 1, start, np.random.default_rng(0))
+    planner.reset(MissionSpec(city=city), start, np.random.default_rng(0))
     planner.core.goals = np.array([[gx, 28.0]])
     pos = start.copy()
     vel = np.zeros((1, 3))
@@ -458,7 +484,7 @@ def test_separation_keeps_head_on_drones_apart(separation):
     city = empty_city((40.0, 30.0))
     start = np.array([[5.0, 15.0, 4.0], [35.0, 15.0, 4.0]])
     planner = make_planner("rectangular", separation=separation)
-    planner.reset(city, 2, start, np.random.default_rng(0))
+    planner.reset(MissionSpec(city=city), start, np.random.default_rng(0))
     planner.core.goals = np.array([[35.0, 15.0], [5.0, 15.0]])   # swap places, head on
     closest = [np.inf]
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from controllers import CascadeController, load_gains
-from eval.mission import planner_capabilities
 from planners import make_planner, planner_names
 from urbansim.citygen import preset_city
 from urbansim.sim import Simulation
+from urbansim.spec import MissionSpec
 from urbansim.world import WorldConfig, build_world
 
 TICKS = 1200      # 120 s at the 0.1 s tick
@@ -22,7 +22,7 @@ AGENTS = 10
 SEEDS = (0, 1, 2)
 GAINS = load_gains()
 # the planners plan stops and climbs with what this controller can do, as missions do
-CAPABILITIES = planner_capabilities(GAINS)
+LIMITS = GAINS.flight_limits()
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +31,8 @@ def city():
 
 
 def fly(city, name: str, seed: int, **overrides):
-    world = build_world(city, WorldConfig(n_agents=AGENTS, seed=seed))
-    planner = make_planner(name, **{**CAPABILITIES, **overrides})
+    world = build_world(MissionSpec(city=city, limits=LIMITS), WorldConfig(n_agents=AGENTS, seed=seed))
+    planner = make_planner(name, **overrides)
     sim = Simulation(world, planner, CascadeController(GAINS), rng=np.random.default_rng(seed))
     contacts, failures = [], []
     climbed = 0
@@ -66,8 +66,8 @@ def test_avoiding_ergodic_flown_positions_stay_out_of_every_footprint(preset):
     import shapely
 
     city = preset_city(preset, 1)
-    world = build_world(city, WorldConfig(n_agents=AGENTS, seed=3))
-    sim = Simulation(world, make_planner("avoiding-ergodic", **CAPABILITIES), CascadeController(GAINS),
+    world = build_world(MissionSpec(city=city, limits=LIMITS), WorldConfig(n_agents=AGENTS, seed=3))
+    sim = Simulation(world, make_planner("avoiding-ergodic"), CascadeController(GAINS),
                      rng=np.random.default_rng(3))
     footprints = city.footprints
     shapely.prepare(footprints)

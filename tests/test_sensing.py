@@ -17,9 +17,9 @@ from shapely.geometry import LineString, Polygon
 from urbansim.city import Building, City
 from urbansim.citygen import preset_city, preset_names
 from urbansim.errors import ConfigError
-from urbansim.sensing import (CameraParams, DownwardCamera, reference_visibility,
-                              sample_ground_points)
+from urbansim.sensing import DownwardCamera, reference_visibility, sample_ground_points
 from urbansim.world import WorldConfig, build_world
+from urbansim.spec import MissionSpec, SensingSpec
 
 CAMERA_OFFSET = -0.16
 TAN45 = 1.0
@@ -130,9 +130,9 @@ def quat_about(axis, angle_deg):
 @pytest.fixture(scope="module", params=[*preset_names(), "meshes"])
 def scene(request):
     city = mesh_city() if request.param == "meshes" else preset_city(request.param, 0)
-    world = build_world(city, WorldConfig(n_agents=1, seed=0))
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=1, seed=0))
     points = sample_ground_points(city, 10000, np.random.default_rng(7))
-    return city, world, points, DownwardCamera(world, points)
+    return city, world, points, DownwardCamera(world.spec, points)
 
 
 def random_camera_positions(city: City, rng: np.random.Generator, count: int) -> np.ndarray:
@@ -176,7 +176,7 @@ def test_fast_visibility_matches_mujoco_rays(scene):
     radii = cams[:, 2] * TAN45
     edge = boundary_points(city, rng)
     all_points = np.vstack([points, edge])
-    fast = DownwardCamera(world, all_points).visibility(cams, radii)
+    fast = DownwardCamera(world.spec, all_points).visibility(cams, radii)
     assert np.array_equal(fast[:, :len(points)], camera.visibility(cams, radii))
     ref = reference_visibility(world, cams, all_points, radii)
     d2 = ((all_points[None, :, :] - cams[:, None, :2]) ** 2).sum(axis=2)
@@ -235,7 +235,7 @@ def test_building_hides_its_shadow_and_nothing_else(drone_xy, which):
     radius = cam[2] * TAN45
     pts = disc_grid(cam[:2], radius)
     pts = pts[shapely.contains_xy(free, pts[:, 0], pts[:, 1])]
-    camera = DownwardCamera(city, pts)
+    camera = DownwardCamera(MissionSpec(city=city), pts)
     observing, seen = camera.observe(np.array([[drone_xy[0], drone_xy[1], 4.0]]),
                                      np.array([[1.0, 0.0, 0.0, 0.0]]), np.array([True]))
     assert observing.tolist() == [True]
@@ -262,7 +262,7 @@ def test_short_building_casts_a_partial_shadow():
     far = np.array([23.5, 15.0])   # leaves at x = 26: z = 3.84 (1 - 1 / 3.5) = 2.74 > 2
     assert shadow_blocked(cam, near, city.buildings[1]) is True
     assert shadow_blocked(cam, far, city.buildings[1]) is False
-    camera = DownwardCamera(city, np.vstack([near, far]))
+    camera = DownwardCamera(MissionSpec(city=city), np.vstack([near, far]))
     _, seen = camera.observe(np.array([[27.0, 15.0, 4.0]]), np.array([[1.0, 0, 0, 0]]), np.array([True]))
     assert seen.tolist() == [False, True]
 
@@ -271,7 +271,7 @@ def test_ground_next_to_a_wall_is_seen():
     city = shadow_city()
     # on the wall's base line and 1 um outside it, camera on the same side
     pts = np.array([[12.0, 15.0], [12.000001, 15.0], [12.0, 12.0], [12.0, 17.5]])
-    camera = DownwardCamera(city, pts)
+    camera = DownwardCamera(MissionSpec(city=city), pts)
     _, seen = camera.observe(np.array([[14.0, 15.0, 4.0]]), np.array([[1.0, 0, 0, 0]]), np.array([True]))
     assert seen.tolist() == [True, True, True, True]
 
@@ -281,7 +281,7 @@ def test_ground_next_to_a_wall_is_seen():
 def open_camera():
     city = City("open", (30.0, 30.0), (Building(((1.0, 1.0), (2.0, 1.0), (2.0, 2.0), (1.0, 2.0)), 1.0),))
     pts = sample_ground_points(city, 4000, np.random.default_rng(0))
-    return pts, DownwardCamera(city, pts)
+    return pts, DownwardCamera(MissionSpec(city=city), pts)
 
 
 def test_above_the_band_sees_nothing():
@@ -322,14 +322,14 @@ def test_inactive_drone_sees_nothing():
 
 def test_camera_state_matches_mujoco_sites():
     city = mesh_city()
-    world = build_world(city, WorldConfig(n_agents=6, seed=2))
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=6, seed=2))
     rng = np.random.default_rng(3)
     q = rng.normal(size=(6, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     world.qpos[:, 3:7] = q
     world.qpos[:, 2] = rng.uniform(3.4, 4.6, size=6)
     mujoco.mj_kinematics(world.model, world.data)
-    camera = DownwardCamera(world, np.zeros((1, 2)))
+    camera = DownwardCamera(world.spec, np.zeros((1, 2)))
     cams, radii, observing = camera.camera_state(world.positions, world.quaternions, np.ones(6, dtype=bool))
     site = world.data.site_xpos[world.camera_site_ids]
     assert np.allclose(cams, site, atol=1e-12)
@@ -360,20 +360,20 @@ def test_ground_points_are_uniform_over_free_space():
 
 
 @pytest.mark.parametrize("field, value", [("fov_deg", 0.0), ("fov_deg", 180.0), ("band", -0.1),
-                                          ("max_tilt_deg", 91.0), ("sensing_altitude", 0.0),
-                                          ("sensing_altitude", float("nan"))])
-def test_camera_params_are_validated(field, value):
+                                          ("max_tilt_deg", 91.0), ("altitude", 0.0),
+                                          ("altitude", float("nan")), ("band", 3.9)])
+def test_sensing_rules_are_validated(field, value):
     with pytest.raises(ConfigError) as err:
-        CameraParams(**{field: value}).validate()
+        SensingSpec(**{field: value}).validate()
     assert err.value.field == field
     with pytest.raises(ConfigError):
-        DownwardCamera(shadow_city(), np.zeros((1, 2)), CameraParams(**{field: value}))
+        MissionSpec(city=shadow_city(), sensing=SensingSpec(**{field: value}))
 
 
 def test_wider_fov_widens_the_footprint():
     pts, _ = open_camera()
     city = City("open", (30.0, 30.0), (Building(((1.0, 1.0), (2.0, 1.0), (2.0, 2.0), (1.0, 2.0)), 1.0),))
-    camera = DownwardCamera(city, pts, CameraParams(fov_deg=120.0))
+    camera = DownwardCamera(MissionSpec(city=city, sensing=SensingSpec(fov_deg=120.0)), pts)
     _, seen = camera.observe(np.array([[15.0, 15.0, 4.0]]), np.array([[1.0, 0, 0, 0]]), np.ones(1, dtype=bool))
     r = 3.84 * math.tan(math.radians(60.0))
     assert np.array_equal(seen, ((pts - 15.0) ** 2).sum(axis=1) <= r * r)

@@ -7,8 +7,10 @@ from controllers import CascadeController
 from urbansim.city import Building, City
 from urbansim.errors import ConfigError
 from urbansim.protocols import Targets
-from urbansim.sim import Simulation, SimulationDiverged, steps_per_tick
+from urbansim.sim import Simulation, SimulationDiverged
+from urbansim.spec import steps_per_tick
 from urbansim.world import WorldConfig, build_world
+from urbansim.spec import MissionSpec
 
 
 class HoldStart:
@@ -17,7 +19,7 @@ class HoldStart:
     def __init__(self, override=None):
         self.override = override or {}
 
-    def reset(self, city, n_agents, start_positions, rng):
+    def reset(self, spec, start_positions, rng):
         self.start = start_positions.copy()
 
     def plan(self, t, positions, velocities):
@@ -32,7 +34,7 @@ class Recorder:
         self.ticks, self.times, self.contacts, self.failures = [], [], [], []
 
     def on_tick(self, state):
-        self.ticks.append(state.tick)
+        self.ticks.append(state.ticks)
         self.times.append(state.time)
         self.contacts.extend(state.new_contacts)
         self.failures.extend(state.new_failures)
@@ -44,7 +46,7 @@ def tower_city():
 
 
 def make_sim(n=4, planner=None, observers=()):
-    world = build_world(tower_city(), WorldConfig(n_agents=n, seed=3))
+    world = build_world(MissionSpec(city=tower_city()), WorldConfig(n_agents=n, seed=3))
     sim = Simulation(world, planner or HoldStart(), CascadeController(), rng=np.random.default_rng(0),
                      observers=observers)
     sim.reset()
@@ -55,7 +57,7 @@ def test_step_advances_exactly_one_tick_and_streams_state():
     recorder = Recorder()
     world, sim = make_sim(observers=[recorder])
     state = sim.step()
-    assert state.tick == 1 and state.time == pytest.approx(0.1)
+    assert state.ticks == 1 and state.time == pytest.approx(0.1)
     assert world.data.time == pytest.approx(0.1)
     sim.run(9)
     assert recorder.ticks == list(range(1, 11))

@@ -12,6 +12,7 @@ from controllers import ControllerGains, load_gains
 from controllers.tuning import (Evaluation, ManoeuvreMetrics, Requirement, _step_numbers, cost, evaluate, fly,
                                 measure, optimize, plot, requirements)
 from eval import tune
+from helpers import help_entries
 
 
 def test_step_numbers_first_order():
@@ -92,13 +93,17 @@ def _args(*argv):
     return parser.parse_args(["tune", *argv])
 
 
-def test_every_flag_states_its_default():
-    _, p = _parser()
-    for action in p._actions:
-        if action.option_strings and action.dest != "help":
-            assert "default" in action.help, action.option_strings
-    helps = {a.dest: a.help for a in p._actions}
-    assert "count" in helps["iterations"] and "PNG" in helps["out"]
+def test_every_flag_states_its_default(capsys):
+    from eval.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["tune", "--help"])
+    entries = help_entries(capsys.readouterr().out)
+    flags = [f for f in entries if f.startswith("--") and f != "--help"]
+    assert {"--manoeuvres", "--optimize", "--gains", "--out", "--iterations", "--save", "--no-plots"} <= set(flags)
+    for flag in flags:
+        assert "default" in entries[flag], flag
+    assert "count" in entries["--iterations"] and "PNG" in entries["--out"]
 
 
 def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, capsys):

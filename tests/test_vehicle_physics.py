@@ -12,12 +12,13 @@ import pytest
 from urbansim.city import City
 from urbansim.vehicle import GRAVITY
 from urbansim.world import WorldConfig, build_world
+from urbansim.spec import MissionSpec, SensingSpec
 
 OPEN = City("open", (100.0, 100.0), ())
 
 
 def _world(**kw):
-    return build_world(OPEN, WorldConfig(n_agents=1, start_altitude=10.0, **kw))
+    return build_world(MissionSpec(city=OPEN, sensing=SensingSpec(altitude=10.0)), WorldConfig(n_agents=1, **kw))
 
 
 def _fly(world, command, steps):

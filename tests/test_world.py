@@ -11,6 +11,7 @@ from urbansim.city import Building, City
 from urbansim.citygen import preset_city, preset_names
 from urbansim.errors import ConfigError
 from urbansim.world import GROUP_BUILDING, WorldConfig, build_world
+from urbansim.spec import MissionSpec
 
 
 def box_city() -> City:
@@ -20,7 +21,7 @@ def box_city() -> City:
 
 def test_model_has_ground_buildings_drones_cameras():
     city = preset_city("tall-dense", 0)
-    world = build_world(city, WorldConfig(n_agents=7, seed=1))
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=7, seed=1))
     m = world.model
     assert m.nbody == 1 + len({body for body in m.geom_bodyid[world.building_geom_ids]}) + 7
     assert len(world.building_geom_ids) == len(city.buildings)
@@ -39,7 +40,7 @@ def test_model_has_ground_buildings_drones_cameras():
 
 def test_top_camera_frames_the_whole_map():
     city = preset_city("mixed", 0)
-    world = build_world(city, WorldConfig(n_agents=2))
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=2))
     cam = world.model.camera("top")
     half_v = math.radians(cam.fovy[0]) / 2
     height = cam.pos[2]
@@ -48,7 +49,7 @@ def test_top_camera_frames_the_whole_map():
 
 
 def test_views_alias_mjdata():
-    world = build_world(box_city(), WorldConfig(n_agents=3))
+    world = build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=3))
     world.positions[1] = (5.0, 6.0, 7.0)
     assert np.allclose(world.data.qpos[7:10], (5.0, 6.0, 7.0))
     mujoco.mj_forward(world.model, world.data)
@@ -59,7 +60,7 @@ def test_views_alias_mjdata():
 
 def test_saved_xml_loads_alone_and_equals_built_model(tmp_path):
     city = preset_city("short-dense", 3)
-    world = build_world(city, WorldConfig(n_agents=5, seed=2))
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=5, seed=2))
     path = tmp_path / "world.xml"
     world.save_xml(path)
     loaded = mujoco.MjModel.from_xml_path(str(path))
@@ -77,7 +78,7 @@ def test_saved_xml_loads_alone_and_equals_built_model(tmp_path):
 def test_start_poses_clear_of_buildings_and_each_other(preset):
     for seed in range(12):
         city = preset_city(preset, seed)
-        world = build_world(city, WorldConfig(n_agents=25, seed=seed))
+        world = build_world(MissionSpec(city=city), WorldConfig(n_agents=25, seed=seed))
         p = world.start_positions
         half_diag = math.hypot(*world.vehicle.half_size[:2])
         bodies = shapely.points(p[:, 0], p[:, 1])
@@ -92,20 +93,20 @@ def test_start_poses_clear_of_buildings_and_each_other(preset):
 
 def test_start_poses_depend_on_seed_only():
     city = preset_city("tall-dense", 0)
-    a = build_world(city, WorldConfig(n_agents=10, seed=5)).start_positions
-    b = build_world(city, WorldConfig(n_agents=10, seed=5)).start_positions
-    c = build_world(city, WorldConfig(n_agents=10, seed=6)).start_positions
+    a = build_world(MissionSpec(city=city), WorldConfig(n_agents=10, seed=5)).start_positions
+    b = build_world(MissionSpec(city=city), WorldConfig(n_agents=10, seed=5)).start_positions
+    c = build_world(MissionSpec(city=city), WorldConfig(n_agents=10, seed=6)).start_positions
     assert np.array_equal(a, b) and not np.allclose(a, c)
 
 
 @pytest.mark.parametrize("n", [0, -3])
 def test_bad_drone_count(n):
     with pytest.raises(ConfigError) as err:
-        build_world(box_city(), WorldConfig(n_agents=n))
-    assert err.value.field == "agents"
+        build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=n))
+    assert err.value.field == "n_agents"
 
 
 def test_more_drones_than_free_space_places():
     with pytest.raises(ConfigError) as err:
-        build_world(box_city(), WorldConfig(n_agents=400))
+        build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=400))
     assert err.value.field == "agents" and "fit" in str(err.value)

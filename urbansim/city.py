@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -22,7 +22,8 @@ import shapely
 from shapely.geometry import Polygon, box
 from shapely.geometry.base import BaseGeometry
 
-from urbansim.errors import ConfigError, reject_unknown_keys
+from urbansim.config import reject_unknown
+from urbansim.errors import ConfigError
 
 JSON_FORMAT = "urbansim.city/1"
 
@@ -94,7 +95,7 @@ class CityParams:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "CityParams":
-        reject_unknown_keys(data, cls, "params")
+        reject_unknown(data, [f.name for f in fields(cls)], "params")
         try:
             kwargs = dict(data)
             kwargs["extent"] = tuple(float(v) for v in data["extent"])

@@ -12,9 +12,8 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 if TYPE_CHECKING:
-    from urbansim.city import City
-    from urbansim.sim import TickState
-    from urbansim.world import World
+    from urbansim.spec import MissionSpec
+    from urbansim.vehicle import VehicleParams
 
 
 @dataclass
@@ -38,13 +37,51 @@ class Targets:
                        c(self.observing))
 
 
+@dataclass(frozen=True)
+class FailureEvent:
+    agent: int
+    time: float   # s
+    reason: str
+
+
+@dataclass(frozen=True)
+class ContactEvent:
+    """The start of a contact between a drone and something else."""
+
+    time: float   # s
+    agent: int
+    other: str    # "building", "ground" or "agent"
+    other_index: int  # building index, -1 for ground, or the other drone's index
+
+
+@dataclass
+class TickState:
+    """Everything observers may want after one tick. Arrays are live: copy to keep."""
+
+    ticks: int                     # ticks completed, 1 after the first step
+    time: float                    # s, simulated time at the end of the tick
+    positions: np.ndarray          # (n, 3) m
+    quaternions: np.ndarray        # (n, 4) (w, x, y, z)
+    velocities: np.ndarray         # (n, 3) m/s
+    targets: Targets               # what the planner asked for this tick
+    observing: np.ndarray          # (n,) bool, camera in its band and level enough
+    seen: np.ndarray | None        # (m,) bool per sampled ground point, None without a sensor
+    rotor_thrust: np.ndarray       # (n, 4) N
+    impulse: np.ndarray            # (n,) N s, integral of total thrust since reset
+    failed: np.ndarray             # (n,) bool
+    new_contacts: list[ContactEvent]
+    new_failures: list[FailureEvent]
+
+
 @runtime_checkable
 class Planner(Protocol):
     """A multi-agent coverage planner, closed loop on the drones' actual positions."""
 
-    def reset(self, city: "City", n_agents: int, start_positions: np.ndarray,
-              rng: np.random.Generator) -> None:
-        """Prepare for a new mission; all randomness comes from `rng`."""
+    def reset(self, spec: "MissionSpec", start_positions: np.ndarray, rng: np.random.Generator) -> None:
+        """Prepare for a new mission of n = len(start_positions) drones starting at the
+        (n, 3) `start_positions` (m). Everything the mission shares (the city, tick,
+        sensing altitude and footprint, the controller's limits) comes from `spec`; all
+        randomness from `rng`."""
 
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
         """Called once per planner tick with (n, 3) positions (m) and velocities (m/s)."""
@@ -54,8 +91,9 @@ class Planner(Protocol):
 class FlightController(Protocol):
     """Turns targets into rotor thrust commands for the whole swarm at once."""
 
-    def reset(self, world: "World") -> None:
-        """Bind to a world (vehicle parameters, timestep, n) and clear all loop state."""
+    def reset(self, vehicle: "VehicleParams", timestep: float, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Clear all loop state for n = len(qpos) drones of `vehicle`, physics steps of
+        `timestep` s; `qpos` (n, 7) and `qvel` (n, 6) are the live state views."""
 
     def set_targets(self, targets: Targets) -> None:
         """Take new targets; they hold until the next call."""
@@ -80,4 +118,4 @@ class GroundSensor(Protocol):
 class TickObserver(Protocol):
     """Receives the state after every tick, streamed: it must copy what it keeps."""
 
-    def on_tick(self, state: "TickState") -> None: ...
+    def on_tick(self, state: TickState) -> None: ...

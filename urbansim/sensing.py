@@ -5,7 +5,7 @@ A drone *observes* while it is active, inside the sensing band around the optima
 and world z, at most `max_tilt_deg`). An observing drone's footprint is the disc of radius
 h tan(fov / 2) on the ground, centred right under its camera, h the camera's height above
 the ground; the camera sits at the body position plus R @ (0, 0, offset), offset -0.16 m
-for the bundled quadrotor (read from the vehicle MJCF when a `World` is given).
+for the bundled quadrotor (read from the vehicle MJCF by the mission spec).
 
 A ground point in the footprint is seen iff the straight segment from the camera to it is
 clear of every building. Buildings are convex prisms (footprint extruded from 0 to H), the
@@ -38,37 +38,14 @@ import numba
 import numpy as np
 import shapely
 
-from urbansim import defaults
 from urbansim.city import City
-from urbansim.errors import ConfigError, require_range
+from urbansim.config import check_count
+from urbansim.errors import ConfigError
+from urbansim.spec import MissionSpec
 from urbansim.world import BUILDING_GEOMGROUP
 
 EPS = 1e-6  # m, faces are shrunk by this much: touching is not entering
-CAMERA_OFFSET = -0.16  # m, camera site on body z, used when only a City is given
-
-
-@dataclass(frozen=True)
-class CameraParams:
-    """The downward camera and when it works. Angles in degrees, lengths in metres."""
-
-    fov_deg: float = defaults.CAMERA_FOV_DEG            # full field of view
-    sensing_altitude: float = defaults.SENSING_ALTITUDE  # h~, m
-    band: float = defaults.SENSING_BAND                  # observing while |z - h~| <= band, m
-    max_tilt_deg: float = defaults.SENSING_MAX_TILT_DEG  # observing while tilt <= this
-
-    def validate(self) -> None:
-        require_range(self.fov_deg, "fov_deg", 0.0, 180.0, "deg", low_open=True, high_open=True)
-        require_range(self.sensing_altitude, "sensing_altitude", 0.0, 1e4, "m", low_open=True)
-        require_range(self.band, "band", 0.0, 1e4, "m")
-        require_range(self.max_tilt_deg, "max_tilt_deg", 0.0, 90.0, "deg")
-
-    @property
-    def half_angle_tan(self) -> float:
-        return math.tan(math.radians(self.fov_deg) / 2)
-
-    def footprint_radius(self, camera_height: float | np.ndarray) -> float | np.ndarray:
-        """Ground disc radius, m, for a camera `camera_height` m above the ground."""
-        return np.maximum(camera_height, 0.0) * self.half_angle_tan
+MAX_POINTS = 1_000_000  # ground points one camera keeps; each costs a few bytes per tick
 
 
 def sample_ground_points(city: City, count: int = 10000,
@@ -78,9 +55,7 @@ def sample_ground_points(city: City, count: int = 10000,
     Rejection sampling in the map rectangle, vectorised with `shapely.contains_xy`. All
     randomness comes from `rng` (a Generator, or a seed; None means seed 0).
     """
-    if not isinstance(count, (int, np.integer)) or isinstance(count, bool) or count < 1:
-        raise ConfigError("points", f"must be a whole number >= 1, got {count!r}")
-    count = int(count)
+    count = check_count("points", count, 1, MAX_POINTS)
     if not isinstance(rng, np.random.Generator):
         rng = np.random.default_rng(0 if rng is None else rng)
     free = city.free_space
@@ -351,33 +326,29 @@ def _camera_state(positions, quaternions, active, offset, altitude, band, cos_ma
 class DownwardCamera:
     """A `GroundSensor`: every drone's downward camera over a fixed set of ground points.
 
-    `world_or_city` is a `World` (the camera offset is read from its vehicle) or a `City`
-    (offset `CAMERA_OFFSET`). `points` (m, 2) are the ground points, metres.
+    Everything it needs but the points comes from the mission's `spec`: the city, the
+    sensing altitude, band, tilt limit and field of view, and the camera's offset on the
+    vehicle. `points` (m, 2) are the ground points, metres.
     """
 
-    def __init__(self, world_or_city, points: np.ndarray, params: CameraParams = CameraParams(),
-                 camera_offset: float | None = None) -> None:
-        params.validate()
-        city = world_or_city if isinstance(world_or_city, City) else getattr(world_or_city, "city", None)
-        if not isinstance(city, City):
-            raise ConfigError("world", f"DownwardCamera needs a World or a City, got {type(world_or_city).__name__}")
-        if camera_offset is None:
-            vehicle = getattr(world_or_city, "vehicle", None)
-            camera_offset = CAMERA_OFFSET if vehicle is None else float(vehicle.camera_offset)
+    def __init__(self, spec: MissionSpec, points: np.ndarray) -> None:
         points = np.asarray(points, dtype=float)
         if points.ndim != 2 or points.shape[1] != 2 or not np.isfinite(points).all():
             raise ConfigError("points", f"must be a finite (m, 2) array of ground xy in metres, got shape {points.shape}")
-        self.city = city
-        self.params = params
+        self.spec = spec
+        self.city = spec.city
         self.points = points.copy()
-        self.camera_offset = float(camera_offset)
-        self._tan_half = params.half_angle_tan
-        self._cos_max_tilt = math.cos(math.radians(params.max_tilt_deg))
-        nominal = float(self.params.footprint_radius(params.sensing_altitude + self.camera_offset))
-        self.cell = max(nominal / 2, 0.1)
+        self.camera_offset = float(spec.camera_offset)
+        self._tan_half = spec.tan_half_fov
+        self._cos_max_tilt = math.cos(math.radians(spec.sensing.max_tilt_deg))
+        self.cell = max(spec.footprint_radius / 2, 0.1)
         self._grid, self._cell_start, self._pts, self._order = _point_grid(self.points, self.cell)
-        self._bounds, self._heights, self._plane_start, self._planes = _building_tables(city)
+        self._bounds, self._heights, self._plane_start, self._planes = _building_tables(self.city)
         self._empty_matrix = np.zeros((1, 1), dtype=np.uint8)
+
+    def footprint_radius(self, camera_height: float | np.ndarray) -> float | np.ndarray:
+        """Ground disc radius, m, for a camera `camera_height` m above the ground."""
+        return np.maximum(camera_height, 0.0) * self._tan_half
 
     @property
     def n_points(self) -> int:
@@ -393,8 +364,7 @@ class DownwardCamera:
         cams = np.empty((n, 3))
         radii = np.empty(n)
         observing = np.empty(n, dtype=bool)
-        p = self.params
-        _camera_state(positions, quaternions, active, self.camera_offset, p.sensing_altitude, p.band,
+        _camera_state(positions, quaternions, active, self.camera_offset, self.spec.altitude, self.spec.band,
                       self._cos_max_tilt, self._tan_half, cams, radii, observing)
         return cams, radii, observing
 
@@ -414,7 +384,7 @@ class DownwardCamera:
         cams = np.ascontiguousarray(camera_positions, dtype=float).reshape(-1, 3)
         n = len(cams)
         if radii is None:
-            radii = self.params.footprint_radius(cams[:, 2])
+            radii = self.footprint_radius(cams[:, 2])
         radii = np.ascontiguousarray(np.broadcast_to(np.asarray(radii, dtype=float), (n,)))
         matrix = np.zeros((n, self.n_points), dtype=bool)
         self._run(cams, radii, np.ones(n, dtype=bool), np.zeros(0, dtype=np.uint8), matrix.view(np.uint8), True)

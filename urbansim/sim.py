@@ -7,7 +7,6 @@ loop knows the planner, controller and sensor only through `urbansim.protocols`.
 
 from __future__ import annotations
 
-import math
 import time as _time
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -15,11 +14,10 @@ from typing import Callable, Sequence
 import mujoco
 import numpy as np
 
-from urbansim import defaults
 from urbansim.actuation import (FAULT_COMMAND, FAULT_CUT, FAULT_OUTSIDE, FAULT_SPEED, FAULT_STATE,
                                 MAX_SPEED)
-from urbansim.errors import ConfigError
-from urbansim.protocols import FlightController, GroundSensor, Planner, Targets, TickObserver
+from urbansim.protocols import (ContactEvent, FailureEvent, FlightController, GroundSensor, Planner, TickObserver,
+                                TickState)
 from urbansim.world import World
 
 FAULT_REASONS = {
@@ -29,42 +27,6 @@ FAULT_REASONS = {
     FAULT_SPEED: f"diverged: speed above {MAX_SPEED} m/s",
     FAULT_CUT: "rotors cut",
 }
-
-
-@dataclass(frozen=True)
-class FailureEvent:
-    agent: int
-    time: float   # s
-    reason: str
-
-
-@dataclass(frozen=True)
-class ContactEvent:
-    """The start of a contact between a drone and something else."""
-
-    time: float   # s
-    agent: int
-    other: str    # "building", "ground" or "agent"
-    other_index: int  # building index, -1 for ground, or the other drone's index
-
-
-@dataclass
-class TickState:
-    """Everything observers may want after one tick. Arrays are live: copy to keep."""
-
-    tick: int                      # ticks completed, 1 after the first step
-    time: float                    # s, simulated time at the end of the tick
-    positions: np.ndarray          # (n, 3) m
-    quaternions: np.ndarray        # (n, 4) (w, x, y, z)
-    velocities: np.ndarray         # (n, 3) m/s
-    targets: Targets               # what the planner asked for this tick
-    observing: np.ndarray          # (n,) bool, camera in its band and level enough
-    seen: np.ndarray | None        # (m,) bool per sampled ground point, None without a sensor
-    rotor_thrust: np.ndarray       # (n, 4) N
-    impulse: np.ndarray            # (n,) N s, integral of total thrust since reset
-    failed: np.ndarray             # (n,) bool
-    new_contacts: list[ContactEvent]
-    new_failures: list[FailureEvent]
 
 
 @dataclass
@@ -134,38 +96,26 @@ _RESET_WARNINGS = (int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.
                    int(mujoco.mjtWarning.mjWARN_BADQPOS))
 
 
-def steps_per_tick(tick: float, timestep: float) -> int:
-    """Physics steps in one tick; the tick must be a whole number of steps."""
-    if not (math.isfinite(tick) and tick > 0):
-        raise ConfigError("tick", f"must be a duration > 0 s, got {tick!r}")
-    ratio = tick / timestep
-    k = round(ratio)
-    if k < 1 or abs(ratio - k) > 1e-9 * max(1.0, ratio):
-        raise ConfigError("tick", f"must be a whole number of physics steps of {timestep} s, got {tick} s "
-                                  f"({ratio:.6g} steps)")
-    return int(k)
-
-
 class Simulation:
     """One mission in one world, steppable a tick at a time."""
 
     def __init__(self, world: World, planner: Planner, controller: FlightController,
                  rng: np.random.Generator, sensor: GroundSensor | None = None,
-                 tick: float = defaults.TICK, observers: Sequence[TickObserver] = (),
-                 profile: bool = False) -> None:
+                 observers: Sequence[TickObserver] = (), profile: bool = False) -> None:
         self.world = world
         self.planner = planner
         self.controller = controller
         self.sensor = sensor
-        self.tick_length = tick
-        self.substeps = steps_per_tick(tick, world.timestep)
+        # the tick and the physics step are the mission spec's, like every shared quantity
+        self.tick = world.spec.tick  # s
+        self.substeps = world.spec.steps_per_tick
         self.observers = list(observers)
         self._resets = 0
         self._reported = np.zeros(world.n_agents, dtype=bool)
         self.rng = rng
         self.contacts = ContactMonitor(world)
         self.failures: list[FailureEvent] = []
-        self.tick = 0
+        self.ticks = 0  # completed
         self.step_index = 0
         self._started = False
         # per-stage wall times, for benchmarks; costs two clock reads per physics step
@@ -173,19 +123,19 @@ class Simulation:
 
     @property
     def time(self) -> float:
-        return self.tick * self.tick_length
+        return self.ticks * self.tick
 
     def reset(self) -> None:
         w = self.world
         w.reset()
         self.contacts.reset()
         self.failures = []
-        self.tick = 0
+        self.ticks = 0  # completed
         self.step_index = 0
         self._resets = data_reset_count(w.data)
         self._reported = np.zeros(w.n_agents, dtype=bool)
-        self.controller.reset(w)
-        self.planner.reset(w.city, w.n_agents, w.positions.copy(), self.rng)
+        self.controller.reset(w.vehicle, w.timestep, w.qpos, w.qvel)
+        self.planner.reset(w.spec, w.positions.copy(), self.rng)
         self._started = True
 
     def step(self) -> TickState:
@@ -206,7 +156,7 @@ class Simulation:
             times.planner += t1 - t0
             self._fly_tick_timed(contacts, times)
             t0 = clock()
-        self.tick += 1
+        self.ticks += 1
         if data_reset_count(w.data) != self._resets:
             raise SimulationDiverged(
                 f"MuJoCo found non-finite accelerations and reset the world at t = {self.time:.3f} s; "
@@ -226,7 +176,7 @@ class Simulation:
             times.sensing += t1 - t0
             t0 = t1
         state = TickState(
-            tick=self.tick, time=self.time, positions=w.positions, quaternions=w.quaternions,
+            ticks=self.ticks, time=self.time, positions=w.positions, quaternions=w.quaternions,
             velocities=w.velocities, targets=targets, observing=observing, seen=seen,
             rotor_thrust=w.rotors.thrust, impulse=w.rotors.impulse, failed=w.rotors.failed,
             new_contacts=contacts, new_failures=new_failures)
@@ -287,7 +237,7 @@ class Simulation:
         for _ in range(n_ticks):
             state = self.step()
             if progress is not None:
-                progress(self.tick)
+                progress(self.ticks)
         return state
 
     def _check_faults(self) -> list[FailureEvent]:

@@ -16,51 +16,46 @@ import mujoco
 import numpy as np
 import shapely
 
-from urbansim import defaults
 from urbansim.actuation import AIR_DENSITY, RotorBank
 from urbansim.atomic import write_atomic
 from urbansim.city import City
-from urbansim.errors import ConfigError, require_positive
-from urbansim.vehicle import GRAVITY, QUADROTOR_XML, VEHICLE_BODY, VehicleParams
+from urbansim.config import Config, param
+from urbansim.errors import ConfigError
+from urbansim.spec import MissionSpec
+from urbansim.vehicle import GRAVITY, VEHICLE_BODY, VehicleParams
 
 GROUP_GROUND = 0
 GROUP_VISUAL = 1
 GROUP_DRONE = 2
 GROUP_BUILDING = 3
 BUILDING_GEOMGROUP = np.array([0, 0, 0, 1, 0, 0], dtype=np.uint8)  # for mj_ray / mj_multiRay
+MAX_AGENTS = 1000  # drones in one world; more would take minutes to compile
 
 
 
 @dataclass(frozen=True)
-class WorldConfig:
-    """How to assemble a world around a city."""
+class WorldConfig(Config):
+    """How to assemble a world around a mission spec: the team, its start and the physics."""
 
-    n_agents: int = 10
-    seed: int = 0
-    start_altitude: float = defaults.SENSING_ALTITUDE  # m, drones start hovering here
-    start_clearance: float = 1.0   # m, free gap between a start pose and any building
-    start_separation: float = 3.0  # m, minimum distance between two start positions
-    timestep: float = defaults.PHYSICS_TIMESTEP  # s
-    drag: bool = True              # quadratic air drag on the drones' hulls
-    contacts: bool = True          # collisions between drones, buildings and ground
-    vehicle_xml: str = str(QUADROTOR_XML)
-    ceiling_margin: float = 50.0   # m above the tallest roof (or the start) that still counts as inside
-    building_tile: float = 12.0    # m, buildings in one tile of this size share a static body
-
-    def validate(self) -> None:
-        if not isinstance(self.n_agents, int) or isinstance(self.n_agents, bool) or self.n_agents < 1:
-            raise ConfigError("agents", f"must be a whole number >= 1, got {self.n_agents!r}")
-        require_positive(self.timestep, "timestep", "s")
-        require_positive(self.start_altitude, "start_altitude", "m")
-        if self.start_separation < 1.5:
-            raise ConfigError("start_separation", f"must be >= 1.5 m (the drone is 1 m wide), got {self.start_separation}")
+    n_agents: int = param(10, low=1, high=MAX_AGENTS, doc="drones in the world")
+    seed: int = param(0, low=0, doc="trial seed of the start poses")
+    start_clearance: float = param(1.0, "m", low=0.0, high=50.0,
+                                   doc="free gap between a start pose and any building")
+    start_separation: float = param(3.0, "m", low=1.5, high=100.0,
+                                    doc="minimum distance between two start positions (the drone is 1 m wide)")
+    drag: bool = param(True, doc="quadratic air drag on the drones' hulls")
+    contacts: bool = param(True, doc="collisions between drones, buildings and ground")
+    ceiling_margin: float = param(50.0, "m", low=1.0, high=1000.0,
+                                  doc="height above the tallest roof (or the start) that still counts as inside")
+    building_tile: float = param(12.0, "m", low=1.0, high=1000.0,
+                                 doc="buildings in one map tile of this size share a static body")
 
 
 @dataclass
 class World:
     """A compiled model with cached ids and per-drone views into its state."""
 
-    city: City
+    spec: MissionSpec
     config: WorldConfig
     vehicle: VehicleParams
     model: mujoco.MjModel
@@ -75,7 +70,11 @@ class World:
     qvel: np.ndarray = field(repr=False)  # (n, 6) view: linear velocity world (m/s), body rates (rad/s)
     xfrc: np.ndarray = field(repr=False)  # (n, 6) view: applied world force (N), torque (N m)
     rotors: RotorBank = field(repr=False)
-    spec: mujoco.MjSpec | None = field(default=None, repr=False)
+    mjspec: mujoco.MjSpec | None = field(default=None, repr=False)
+
+    @property
+    def city(self) -> City:
+        return self.spec.city
 
     @property
     def n_agents(self) -> int:
@@ -108,7 +107,7 @@ class World:
     @property
     def ceiling(self) -> float:
         """m, the top of the world box."""
-        return world_box(self.city, self.config)[5]
+        return world_box(self.spec, self.config)[5]
 
     def reset(self) -> None:
         """Back to the start poses, level, at rest, rotors at hover thrust."""
@@ -126,19 +125,20 @@ class World:
 
     def save_xml(self, path: str | Path) -> None:
         """Write the model as plain MJCF that `mujoco.MjModel.from_xml_path` loads alone."""
-        assert self.spec is not None, "world was built without keeping its spec"
-        write_atomic(path, self.spec.to_xml())
+        assert self.mjspec is not None, "world was built without keeping its MjSpec"
+        write_atomic(path, self.mjspec.to_xml())
 
 
-def sample_start_positions(city: City, config: WorldConfig, rng: np.random.Generator,
-                           half_diagonal: float) -> np.ndarray:
-    """Uniform start positions in free space, clear of buildings and of each other.
+def sample_start_positions(spec: MissionSpec, config: WorldConfig, rng: np.random.Generator) -> np.ndarray:
+    """Uniform start positions in free space at the sensing altitude, clear of buildings and
+    of each other.
 
     Clear means: the drone's whole body plus `start_clearance` stays off every footprint
     and the map edge, and no two starts are closer than `start_separation`.
     """
+    city = spec.city
     n = config.n_agents
-    margin = half_diagonal + config.start_clearance
+    margin = spec.half_diagonal + config.start_clearance
     region = city.free_space.buffer(-margin)
     if city.courtyards:
         # an enclosed courtyard is no place to start: a drone there must climb out first
@@ -170,22 +170,23 @@ def sample_start_positions(city: City, config: WorldConfig, rng: np.random.Gener
             if len(chosen) == n:
                 break
     xy = np.asarray(chosen)
-    return np.column_stack([xy, np.full(n, config.start_altitude)])
+    return np.column_stack([xy, np.full(n, spec.altitude)])
 
 
 WORLD_MARGIN = 5.0  # m past the map edge that still counts as inside the world
 
 
-def world_box(city: City, config: WorldConfig) -> tuple[float, float, float, float, float, float]:
+def world_box(spec: MissionSpec, config: WorldConfig) -> tuple[float, float, float, float, float, float]:
     """(x0, x1, y0, y1, z0, z1) m: a drone beyond it has left the world."""
+    city = spec.city
     l1, l2 = city.extent
-    ceiling = max(city.tallest + defaults.ROOF_CLEARANCE, config.start_altitude) + config.ceiling_margin
+    ceiling = max(city.tallest + spec.clearance, spec.altitude) + config.ceiling_margin
     return (-WORLD_MARGIN, l1 + WORLD_MARGIN, -WORLD_MARGIN, l2 + WORLD_MARGIN, -1.0, ceiling)
 
 
-def park_positions(city: City, n: int) -> np.ndarray:
+def park_positions(spec: MissionSpec, n: int) -> np.ndarray:
     """Where diverged drones are put: in a row far above the map, 3 m apart, out of the way."""
-    altitude = city.tallest + defaults.ROOF_CLEARANCE + 200.0
+    altitude = spec.city.tallest + spec.clearance + 200.0
     return np.column_stack([3.0 * np.arange(n), np.full(n, -10.0), np.full(n, altitude)])
 
 
@@ -195,12 +196,13 @@ def _camera_framing_height(extent: tuple[float, float], fovy_deg: float, aspect:
     return needed / math.tan(half_v)
 
 
-def build_spec(city: City, config: WorldConfig, start_positions: np.ndarray) -> mujoco.MjSpec:
+def build_mjspec(mission: MissionSpec, config: WorldConfig, start_positions: np.ndarray) -> mujoco.MjSpec:
     """The whole scene as an MjSpec: ground, buildings, lights, cameras, n drones."""
+    city = mission.city
     l1, l2 = city.extent
     spec = mujoco.MjSpec()
     spec.modelname = f"urbansim_{city.name}"
-    spec.option.timestep = config.timestep
+    spec.option.timestep = mission.timestep
     spec.option.gravity = (0.0, 0.0, -GRAVITY)
     # drag is applied with the rotor wrench (urbansim.actuation); MuJoCo's fluid pass stays off
     spec.option.density = 0.0
@@ -256,7 +258,7 @@ def build_spec(city: City, config: WorldConfig, start_positions: np.ndarray) -> 
     world.add_camera(name="overview", pos=(l1 / 2, -0.6 * l2, 0.9 * max(l1, l2)),
                      xyaxes=(1, 0, 0, 0, 0.8, 0.6), fovy=fovy)
 
-    vehicle_text = Path(config.vehicle_xml).read_text()
+    vehicle_text = Path(mission.vehicle_xml).read_text()
     for i, p in enumerate(start_positions):
         vehicle = mujoco.MjSpec.from_string(vehicle_text)
         # the rotor constants live in VehicleParams; n copies of them would only slow attach
@@ -271,15 +273,15 @@ def build_spec(city: City, config: WorldConfig, start_positions: np.ndarray) -> 
     return spec
 
 
-def build_world(city: City, config: WorldConfig = WorldConfig(), keep_spec: bool = True) -> World:
-    """Compile `city` with `config.n_agents` drones; start poses drawn from `config.seed`."""
+def build_world(spec: MissionSpec, config: WorldConfig = WorldConfig(), keep_spec: bool = True) -> World:
+    """Compile `spec.city` with `config.n_agents` drones; start poses drawn from `config.seed`."""
     config.validate()
-    vehicle = VehicleParams.from_mjcf(config.vehicle_xml)
+    city = spec.city
+    vehicle = spec.vehicle
     rng = np.random.default_rng(np.random.SeedSequence([config.seed, 0x57A27]))
-    half_diagonal = math.hypot(vehicle.half_size[0], vehicle.half_size[1])
-    starts = sample_start_positions(city, config, rng, half_diagonal)
-    spec = build_spec(city, config, starts)
-    model = spec.compile()
+    starts = sample_start_positions(spec, config, rng)
+    mjspec = build_mjspec(spec, config, starts)
+    model = mjspec.compile()
     data = mujoco.MjData(model)
     n = config.n_agents
 
@@ -300,7 +302,7 @@ def build_world(city: City, config: WorldConfig = WorldConfig(), keep_spec: bool
     qvel = data.qvel.reshape(n, 6)
     xfrc = data.xfrc_applied[body_ids[0]:body_ids[0] + n]
     world = World(
-        city=city, config=config, vehicle=vehicle, model=model, data=data,
+        spec=spec, config=config, vehicle=vehicle, model=model, data=data,
         start_positions=starts,
         drone_body_ids=body_ids,
         drone_geom_ids=ids(mujoco.mjtObj.mjOBJ_GEOM, [f"drone{i}/hull" for i in range(n)]),
@@ -308,9 +310,9 @@ def build_world(city: City, config: WorldConfig = WorldConfig(), keep_spec: bool
         building_geom_ids=ids(mujoco.mjtObj.mjOBJ_GEOM, [f"building{i}" for i in range(len(city.buildings))]),
         ground_geom_id=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "ground")),
         qpos=qpos, qvel=qvel, xfrc=xfrc,
-        rotors=RotorBank(vehicle, n, config.timestep, qpos, qvel, xfrc, park_positions(city, n),
-                         world_box=world_box(city, config), air_density=AIR_DENSITY if config.drag else 0.0),
-        spec=spec if keep_spec else None,
+        rotors=RotorBank(vehicle, n, spec.timestep, qpos, qvel, xfrc, park_positions(spec, n),
+                         world_box=world_box(spec, config), air_density=AIR_DENSITY if config.drag else 0.0),
+        mjspec=mjspec if keep_spec else None,
     )
     world.reset()
     return world

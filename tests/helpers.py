@@ -1,0 +1,28 @@
+"""Small helpers shared by the test modules."""
+
+from __future__ import annotations
+
+import re
+
+
+def help_entries(text: str) -> dict[str, str]:
+    """Parse argparse's `--help` output into {flag: its help text}, as a reader sees it.
+
+    An entry starts on a line indented by two spaces with `-x` or `--name` (its aliases
+    and metavar on the same line); its help runs on until the next entry or section.
+    """
+    entries: dict[str, str] = {}
+    current: list[str] | None = None
+    for line in text.splitlines():
+        start = re.match(r"^  (-{1,2}[\w-]+)", line)
+        if start:
+            flags = re.findall(r"(?:^|[ ,])(-{1,2}[\w-]+)", line.split("  ", 2)[1] if line.count("  ") > 1 else line)
+            rest = re.split(r"\s{2,}", line.strip(), maxsplit=1)
+            current = [rest[1]] if len(rest) > 1 else []
+            for flag in flags or [start.group(1)]:
+                entries[flag] = current  # type: ignore[assignment]
+        elif current is not None and line.startswith("    ") and line.strip():
+            current.append(line.strip())
+        elif not line.strip() or not line.startswith(" "):
+            current = None
+    return {flag: " ".join(parts) for flag, parts in entries.items()}  # type: ignore[arg-type]
