@@ -1,8 +1,25 @@
 """The batched cascade flight controller: position -> velocity -> attitude -> rate -> mixer.
 
-One `CascadeController` flies the whole swarm. Its state is two preallocated arrays made
-in `reset` (a parameter vector and an (n, S_SIZE) per-drone state table) and the loops run
-in one numba kernel per physics step, over all drones, with no per-drone Python.
+One `CascadeController` flies the whole swarm. Its state is two preallocated numpy
+structured arrays made in `reset`, which the loops read by field name:
+- `params`, one record of dtype `PARAMS` (shape (1,)): the gains and vehicle constants the
+  kernel needs, derived once per reset by `pack_params` (`xy_p`, `att_p` (3,), `inertia`
+  (3,), the inverse allocation `ainv` (4, 4), the loop periods and divisors, ...);
+- `state`, one record of dtype `STATE` per drone (shape (n,)): its targets (`target_pos`,
+  `target_vel`, `target_acc`, `target_yaw`, `target_age`), hold point (`hold_pos`,
+  `hold_yaw`), `mode` (one of MODE_*) and loop memory (`vel_int`, `vel_prev`, `rate_int`,
+  `rate_prev`, `q_sp`, `thrust_sp`, `sat`, `corr`, `corr_acc`).
+Outside the kernel a field is a view over all drones: `ctrl.state["hold_pos"]` is (n, 3).
+The loops run in one numba kernel per physics step, over all drones, with no per-drone
+Python; inside it `S[i]` is drone i's record and `S[i].vel_int[2]` compiles to a load at a
+fixed offset, as a column of a flat (n, k) table would. Records were chosen by profiling:
+each record array adds about 0.1 us to dispatching a call, against a plain float array,
+while a structref or a namedtuple of named arrays adds 0.2 to 0.5 us more, and the
+compiled loops run no slower on records than on a flat table. Each stage of the loops is
+a jitted helper of its own (`_shaped_correction`, `_follow_xy`, `_velocity_pid`,
+`_thrust_vector`, `_attitude_setpoint`, `_attitude_error`, `_rate_pid`, `_mix`, ...),
+inlined into `_outer` and `_inner` (inline="always": left as separate calls, they made a
+step about twice as slow for 25 drones, several times for one).
 
 Why numba: `step()` runs before every physics step (250 Hz). Written in numpy, each of the
 cascade's ~100 small operations on (n, 3) arrays would pay ~1 us of per-call overhead,
@@ -59,108 +76,99 @@ from urbansim.protocols import Targets
 from urbansim.vehicle import GRAVITY, VehicleParams
 
 # -- per-drone modes --------------------------------------------------------------------------
-MODE_TRACK = 0.0   # follow the planner's targets
-MODE_HOVER = 1.0   # hold the position and yaw captured by hover()
-MODE_LAND = 2.0    # descend at land_speed over the captured x, y; rotors cut near the ground
-MODE_OFF = 3.0     # rotors cut (landed)
+MODE_TRACK = 0   # follow the planner's targets
+MODE_HOVER = 1   # hold the position and yaw captured by hover()
+MODE_LAND = 2    # descend at land_speed over the captured x, y; rotors cut near the ground
+MODE_OFF = 3     # rotors cut (landed)
 MODE_NAMES = {MODE_TRACK: "track", MODE_HOVER: "hover", MODE_LAND: "land", MODE_OFF: "off"}
 
-# -- per-drone state table: column layout ----------------------------------------------------
-T_POS = 0       # 3  target position, m
-T_VEL = 3       # 3  target velocity feed-forward, m/s
-T_ACC = 6       # 3  target acceleration feed-forward, m/s^2
-T_YAW = 9       # 1  target yaw, rad
-H_POS = 10      # 3  hold position (hover / land), m
-H_YAW = 13      # 1  hold yaw, rad
-MODE = 14       # 1  one of MODE_*
-VEL_INT = 15    # 3  velocity integrators, m/s^2
-VEL_PREV = 18   # 3  velocity at the last outer update (for D), m/s
-RATE_INT = 21   # 3  body-rate integrators, rad/s^2
-RATE_PREV = 24  # 3  body rates at the last inner update (for D), rad/s
-Q_SP = 27       # 4  attitude setpoint (w, x, y, z)
-THRUST_SP = 31  # 1  collective thrust setpoint, N
-SAT = 32        # 3  last mixer saturation per torque axis: +1 / -1 the sign cut, 0 none
-CORR = 35       # 3  shaped correction velocity of the position loop, m/s
-CORR_ACC = 38   # 3  its acceleration (fed forward), m/s^2
-T_AGE = 41      # 1  time since set_targets at the coming outer update, s
-S_SIZE = 42
+# -- the records the kernel reads ------------------------------------------------------------
+# align=True keeps every field on its natural boundary, so the kernel's loads stay aligned.
+PARAMS = np.dtype([
+    # position loop
+    ("xy_p", "f8"), ("z_p", "f8"),                 # 1/s
+    ("xy_acc", "f8"), ("z_acc", "f8"),             # m/s^2, braking that shapes the approach
+    ("xy_jerk", "f8"), ("z_jerk", "f8"),           # m/s^3
+    ("horizon", "f8"),                             # s, longest a target is propagated along its velocity and acceleration
+    ("u_max", "f8"), ("xy_vel_max", "f8"),         # m/s
+    ("climb", "f8"), ("descent", "f8"),            # m/s
+    ("land_speed", "f8"), ("land_cut", "f8"),      # m/s, m
+    # velocity loop
+    ("xy_vel_p", "f8"), ("xy_vel_i", "f8"), ("xy_vel_d", "f8"),
+    ("z_vel_p", "f8"), ("z_vel_i", "f8"), ("z_vel_d", "f8"),
+    ("xy_int_lim", "f8"), ("z_int_lim", "f8"),     # m/s^2
+    # thrust vector
+    ("tan_tilt", "f8"),
+    ("f_min", "f8"), ("f_max", "f8"),              # specific collective thrust floor and ceiling, m/s^2
+    ("g", "f8"), ("mass", "f8"),                   # m/s^2, kg
+    # attitude and body rates: roll, pitch, yaw
+    ("att_p", "f8", (3,)), ("yaw_weight", "f8"),
+    ("rate_max", "f8", (3,)),                      # rad/s
+    ("rate_p", "f8", (3,)), ("rate_i", "f8", (3,)), ("rate_d", "f8", (3,)),
+    ("rate_int_lim", "f8", (3,)),                  # rad/s^2
+    ("inertia", "f8", (3,)),                       # principal, kg m^2
+    # mixer
+    ("rotor_max", "f8"),                           # per-rotor thrust limit, N
+    ("ainv", "f8", (4, 4)),                        # inverse allocation: rotor thrusts from [T, tx, ty, tz]
+    # schedule
+    ("dt_out", "f8"), ("dt_in", "f8"),             # s between outer / inner updates
+    ("div_out", "i8"), ("div_in", "i8"),           # physics steps between outer / inner updates
+], align=True)
 
-# -- parameter vector layout -----------------------------------------------------------------
-P_XY_P = 0
-P_Z_P = 1
-P_XY_ACC = 2
-P_Z_ACC = 3
-P_XY_VEL_P = 4
-P_XY_VEL_I = 5
-P_XY_VEL_D = 6
-P_Z_VEL_P = 7
-P_Z_VEL_I = 8
-P_Z_VEL_D = 9
-P_ATT_P = 10       # 3 roll, pitch, yaw
-P_YAW_W = 13
-P_RATE_P = 14      # 3
-P_RATE_I = 17      # 3
-P_RATE_D = 20      # 3
-P_U_MAX = 23
-P_XY_VEL_MAX = 24
-P_CLIMB = 25
-P_DESCENT = 26
-P_TAN_TILT = 27
-P_RATE_MAX = 28    # 3 rad/s
-P_F_MIN = 31       # specific collective thrust floor, m/s^2
-P_F_MAX = 32       # specific collective thrust ceiling, m/s^2
-P_XY_INT_LIM = 33
-P_Z_INT_LIM = 34
-P_RATE_INT_LIM = 35  # 3
-P_LAND_SPEED = 38
-P_LAND_CUT = 39
-P_MASS = 40
-P_J = 41           # 3 principal inertia, kg m^2
-P_G = 44
-P_ROTOR_MAX = 45   # per-rotor thrust limit, N
-P_DT_OUT = 46
-P_DT_IN = 47
-P_DIV_OUT = 48
-P_DIV_IN = 49
-P_AINV = 50        # 16, inverse allocation row-major: rotor thrusts from [T, tx, ty, tz]
-P_XY_JERK = 66
-P_Z_JERK = 67
-P_HORIZON = 68     # s, longest a target is propagated along its velocity and acceleration
-P_SIZE = 69
+STATE = np.dtype([
+    ("target_pos", "f8", (3,)),   # m
+    ("target_vel", "f8", (3,)),   # m/s, feed-forward
+    ("target_acc", "f8", (3,)),   # m/s^2, feed-forward
+    ("target_yaw", "f8"),         # rad
+    ("hold_pos", "f8", (3,)),     # m, hover / land
+    ("hold_yaw", "f8"),           # rad
+    ("mode", "i8"),               # one of MODE_*
+    ("vel_int", "f8", (3,)),      # velocity integrators, m/s^2
+    ("vel_prev", "f8", (3,)),     # velocity at the last outer update (for D), m/s
+    ("rate_int", "f8", (3,)),     # body-rate integrators, rad/s^2
+    ("rate_prev", "f8", (3,)),    # body rates at the last inner update (for D), rad/s
+    ("q_sp", "f8", (4,)),         # attitude setpoint (w, x, y, z)
+    ("thrust_sp", "f8"),          # collective thrust setpoint, N
+    ("sat", "f8", (3,)),          # last mixer saturation per torque axis: +1 / -1 the sign cut, 0 none
+    ("corr", "f8", (3,)),         # shaped correction velocity of the position loop, m/s
+    ("corr_acc", "f8", (3,)),     # its acceleration (fed forward), m/s^2
+    ("target_age", "f8"),         # time since set_targets at the coming outer update, s
+], align=True)
 
 
 def pack_params(gains: ControllerGains, vehicle: VehicleParams, timestep: float) -> np.ndarray:
-    """The parameter vector the kernel reads, derived once per reset."""
+    """The parameter record the kernel reads, derived once per reset: shape (1,), dtype `PARAMS`."""
     g = gains.validate()
     div_out, div_in = g.divisors(timestep)
-    p = np.zeros(P_SIZE)
-    p[P_XY_P], p[P_Z_P], p[P_XY_ACC], p[P_Z_ACC] = g.xy_p, g.z_p, g.xy_acc, g.z_acc
-    p[P_XY_JERK], p[P_Z_JERK] = g.xy_jerk, g.z_jerk
-    p[P_HORIZON] = g.target_horizon
-    p[P_XY_VEL_P], p[P_XY_VEL_I], p[P_XY_VEL_D] = g.xy_vel_p, g.xy_vel_i, g.xy_vel_d
-    p[P_Z_VEL_P], p[P_Z_VEL_I], p[P_Z_VEL_D] = g.z_vel_p, g.z_vel_i, g.z_vel_d
-    p[P_ATT_P:P_ATT_P + 3] = g.roll_p, g.pitch_p, g.yaw_p
-    p[P_YAW_W] = g.yaw_weight
-    p[P_RATE_P:P_RATE_P + 3] = g.rollrate_p, g.pitchrate_p, g.yawrate_p
-    p[P_RATE_I:P_RATE_I + 3] = g.rollrate_i, g.pitchrate_i, g.yawrate_i
-    p[P_RATE_D:P_RATE_D + 3] = g.rollrate_d, g.pitchrate_d, g.yawrate_d
-    p[P_U_MAX], p[P_XY_VEL_MAX] = g.u_max, g.xy_vel_max
-    p[P_CLIMB], p[P_DESCENT] = g.climb_rate, g.descent_rate
-    p[P_TAN_TILT] = math.tan(math.radians(g.max_tilt_deg))
-    p[P_RATE_MAX:P_RATE_MAX + 3] = np.radians([g.max_roll_rate_deg, g.max_pitch_rate_deg, g.max_yaw_rate_deg])
+    params = np.zeros(1, PARAMS)
+    p = params[0]
+    p["xy_p"], p["z_p"], p["xy_acc"], p["z_acc"] = g.xy_p, g.z_p, g.xy_acc, g.z_acc
+    p["xy_jerk"], p["z_jerk"] = g.xy_jerk, g.z_jerk
+    p["horizon"] = g.target_horizon
+    p["xy_vel_p"], p["xy_vel_i"], p["xy_vel_d"] = g.xy_vel_p, g.xy_vel_i, g.xy_vel_d
+    p["z_vel_p"], p["z_vel_i"], p["z_vel_d"] = g.z_vel_p, g.z_vel_i, g.z_vel_d
+    p["att_p"] = g.roll_p, g.pitch_p, g.yaw_p
+    p["yaw_weight"] = g.yaw_weight
+    p["rate_p"] = g.rollrate_p, g.pitchrate_p, g.yawrate_p
+    p["rate_i"] = g.rollrate_i, g.pitchrate_i, g.yawrate_i
+    p["rate_d"] = g.rollrate_d, g.pitchrate_d, g.yawrate_d
+    p["u_max"], p["xy_vel_max"] = g.u_max, g.xy_vel_max
+    p["climb"], p["descent"] = g.climb_rate, g.descent_rate
+    p["tan_tilt"] = math.tan(math.radians(g.max_tilt_deg))
+    p["rate_max"] = np.radians([g.max_roll_rate_deg, g.max_pitch_rate_deg, g.max_yaw_rate_deg])
     max_specific = 4.0 * vehicle.max_rotor_thrust / vehicle.mass
-    p[P_F_MIN], p[P_F_MAX] = g.thrust_min * max_specific, g.thrust_max * max_specific
-    p[P_XY_INT_LIM], p[P_Z_INT_LIM] = g.xy_vel_int_lim, g.z_vel_int_lim
-    p[P_RATE_INT_LIM:P_RATE_INT_LIM + 3] = g.rate_int_lim, g.rate_int_lim, g.yaw_rate_int_lim
-    p[P_LAND_SPEED], p[P_LAND_CUT] = g.land_speed, g.land_cut_height
-    p[P_MASS] = vehicle.mass
-    p[P_J:P_J + 3] = vehicle.inertia
-    p[P_G] = GRAVITY
-    p[P_ROTOR_MAX] = vehicle.max_rotor_thrust
-    p[P_DT_OUT], p[P_DT_IN] = div_out * timestep, div_in * timestep
-    p[P_DIV_OUT], p[P_DIV_IN] = div_out, div_in
-    p[P_AINV:P_AINV + 16] = np.linalg.inv(vehicle.allocation_matrix()).ravel()
-    return p
+    p["f_min"], p["f_max"] = g.thrust_min * max_specific, g.thrust_max * max_specific
+    p["xy_int_lim"], p["z_int_lim"] = g.xy_vel_int_lim, g.z_vel_int_lim
+    p["rate_int_lim"] = g.rate_int_lim, g.rate_int_lim, g.yaw_rate_int_lim
+    p["land_speed"], p["land_cut"] = g.land_speed, g.land_cut_height
+    p["mass"] = vehicle.mass
+    p["inertia"] = vehicle.inertia
+    p["g"] = GRAVITY
+    p["rotor_max"] = vehicle.max_rotor_thrust
+    p["dt_out"], p["dt_in"] = div_out * timestep, div_in * timestep
+    p["div_out"], p["div_in"] = div_out, div_in
+    p["ainv"] = np.linalg.inv(vehicle.allocation_matrix())
+    return params
 
 
 def yaw_of(quaternions: np.ndarray) -> np.ndarray:
@@ -170,6 +178,8 @@ def yaw_of(quaternions: np.ndarray) -> np.ndarray:
 
 
 # -- the kernel ------------------------------------------------------------------------------
+# `p` is the parameter record, `s` one drone's state record; both are references into the
+# arrays, so the helpers write the drone's loop memory in place.
 
 @numba.njit(cache=True, inline="always")
 def _clip(x, lo, hi):  # pragma: no cover - jitted
@@ -188,152 +198,160 @@ def _braking_speed(d, acc, jerk):  # pragma: no cover - jitted
     return 0.5 * (math.sqrt(b * b + 8.0 * acc * d) - b)
 
 
-@numba.njit(cache=True)
-def _outer(i, qpos, qvel, P, S):  # pragma: no cover - jitted
-    """Position, velocity and attitude-setpoint loops for drone i."""
-    mode = S[i, MODE]
-    age = S[i, T_AGE]
-    S[i, T_AGE] = age + P[P_DT_OUT]
-    if mode == MODE_OFF:
-        return
-    px, py, pz = qpos[i, 0], qpos[i, 1], qpos[i, 2]
-    vx, vy, vz = qvel[i, 0], qvel[i, 1], qvel[i, 2]
+@numba.njit(cache=True, inline="always")
+def _track_reference(p, s, age):  # pragma: no cover - jitted
+    """The target sampled `age` s ago, followed on: reference position, velocity and acceleration.
+
+    p + v t + a t^2 / 2 for t up to `horizon`, then held where that leads (no feed-forward).
+    """
+    tau = min(age, p.horizon)
+    h2 = 0.5 * tau * tau
+    tp, tv, ta = s.target_pos, s.target_vel, s.target_acc
+    rx = tp[0] + tv[0] * tau + ta[0] * h2
+    ry = tp[1] + tv[1] * tau + ta[1] * h2
+    rz = tp[2] + tv[2] * tau + ta[2] * h2
     fvx = fvy = fvz = 0.0
     fax = fay = faz = 0.0
-    descent = P[P_DESCENT]
-    if mode == MODE_TRACK:
-        # the target is a sample of a trajectory: follow it on, p + v t + a t^2 / 2, for
-        # up to target_horizon s, then hold where that leads
-        tau = min(age, P[P_HORIZON])
-        h2 = 0.5 * tau * tau
-        rx = S[i, T_POS] + S[i, T_VEL] * tau + S[i, T_ACC] * h2
-        ry = S[i, T_POS + 1] + S[i, T_VEL + 1] * tau + S[i, T_ACC + 1] * h2
-        rz = S[i, T_POS + 2] + S[i, T_VEL + 2] * tau + S[i, T_ACC + 2] * h2
-        if age <= P[P_HORIZON]:
-            fvx = S[i, T_VEL] + S[i, T_ACC] * tau
-            fvy = S[i, T_VEL + 1] + S[i, T_ACC + 1] * tau
-            fvz = S[i, T_VEL + 2] + S[i, T_ACC + 2] * tau
-            fax, fay, faz = S[i, T_ACC], S[i, T_ACC + 1], S[i, T_ACC + 2]
-        yaw_sp = S[i, T_YAW]
-    elif mode == MODE_HOVER:
-        rx, ry, rz = S[i, H_POS], S[i, H_POS + 1], S[i, H_POS + 2]
-        yaw_sp = S[i, H_YAW]
-    else:  # land: hold x, y; aim at the ground, descending at most at land_speed
-        if pz < P[P_LAND_CUT]:
-            S[i, MODE] = MODE_OFF
-            for j in range(3):
-                S[i, VEL_INT + j] = 0.0
-                S[i, RATE_INT + j] = 0.0
-            return
-        rx, ry, rz = S[i, H_POS], S[i, H_POS + 1], 0.0
-        descent = P[P_LAND_SPEED]
-        yaw_sp = S[i, H_YAW]
+    if age <= p.horizon:
+        fvx = tv[0] + ta[0] * tau
+        fvy = tv[1] + ta[1] * tau
+        fvz = tv[2] + ta[2] * tau
+        fax, fay, faz = ta[0], ta[1], ta[2]
+    return rx, ry, rz, fvx, fvy, fvz, fax, fay, faz
 
-    # position P, shaped: never faster than braking at *_acc, reached at *_jerk, allows
-    # to stop on the target (v^2 / 2a + v a / 2j <= |e|)
-    ex, ey, ez = rx - px, ry - py, rz - pz
+
+@numba.njit(cache=True, inline="always")
+def _shaped_correction(p, ex, ey, ez, descent):  # pragma: no cover - jitted
+    """Position P, shaped: the correction velocity toward a position error (ex, ey, ez).
+
+    Never faster than braking at *_acc, reached at *_jerk, allows to stop on the target
+    (v^2 / 2a + v a / 2j <= |e|); horizontal speed at most u_max, vertical within
+    [-descent, climb].
+    """
     d = math.sqrt(ex * ex + ey * ey)
     cx = cy = 0.0
     if d > 0.0:
-        s = min(P[P_XY_P] * d, _braking_speed(d, P[P_XY_ACC], P[P_XY_JERK]), P[P_U_MAX])
-        cx, cy = s * ex / d, s * ey / d
+        v = min(p.xy_p * d, _braking_speed(d, p.xy_acc, p.xy_jerk), p.u_max)
+        cx, cy = v * ex / d, v * ey / d
     az_ = abs(ez)
-    cz = min(P[P_Z_P] * az_, _braking_speed(az_, P[P_Z_ACC], P[P_Z_JERK]))
+    cz = min(p.z_p * az_, _braking_speed(az_, p.z_acc, p.z_jerk))
     if ez < 0.0:
         cz = -cz
-    cz = _clip(cz, -descent, P[P_CLIMB])
-    # the correction velocity follows that at most at *_acc, with its jerk limited to
-    # *_jerk; its acceleration is fed forward (a jerk-limited profile, as PX4's)
-    dt = P[P_DT_OUT]
-    ecx, ecy = cx - S[i, CORR], cy - S[i, CORR + 1]
+    cz = _clip(cz, -descent, p.climb)
+    return cx, cy, cz
+
+
+@numba.njit(cache=True, inline="always")
+def _follow_xy(p, s, cx, cy, dt):  # pragma: no cover - jitted
+    """Horizontal acceleration that follows the correction velocity (cx, cy), jerk-limited.
+
+    Heads for it at most at xy_acc (less when close, as a jerk-limited stop would), its
+    change limited to xy_jerk dt, and lands exactly on it rather than pass it.
+    """
+    ecx, ecy = cx - s.corr[0], cy - s.corr[1]
     en = math.sqrt(ecx * ecx + ecy * ecy)
     adx = ady = 0.0
     if en > 0.0:
-        mag = min(P[P_XY_ACC], math.sqrt(2.0 * P[P_XY_JERK] * en))
+        mag = min(p.xy_acc, math.sqrt(2.0 * p.xy_jerk * en))
         adx, ady = mag * ecx / en, mag * ecy / en
-    dax, day = adx - S[i, CORR_ACC], ady - S[i, CORR_ACC + 1]
+    dax, day = adx - s.corr_acc[0], ady - s.corr_acc[1]
     dn = math.sqrt(dax * dax + day * day)
-    lim = P[P_XY_JERK] * dt
+    lim = p.xy_jerk * dt
     if dn > lim:
         dax, day = dax * lim / dn, day * lim / dn
-    sax, say = S[i, CORR_ACC] + dax, S[i, CORR_ACC + 1] + day
+    sax, say = s.corr_acc[0] + dax, s.corr_acc[1] + day
     if sax * ecx + say * ecy > 0.0 and math.sqrt(sax * sax + say * say) * dt >= en:
         sax, say = ecx / dt, ecy / dt  # would pass the target velocity: land on it
-    ez_ = cz - S[i, CORR + 2]
-    adz = min(P[P_Z_ACC], math.sqrt(2.0 * P[P_Z_JERK] * abs(ez_)))
+    return sax, say
+
+
+@numba.njit(cache=True, inline="always")
+def _follow_z(p, s, cz, dt):  # pragma: no cover - jitted
+    """Vertical counterpart of `_follow_xy`, at z_acc and z_jerk."""
+    ez_ = cz - s.corr[2]
+    adz = min(p.z_acc, math.sqrt(2.0 * p.z_jerk * abs(ez_)))
     if ez_ < 0.0:
         adz = -adz
-    limz = P[P_Z_JERK] * dt
-    saz = S[i, CORR_ACC + 2] + _clip(adz - S[i, CORR_ACC + 2], -limz, limz)
+    limz = p.z_jerk * dt
+    saz = s.corr_acc[2] + _clip(adz - s.corr_acc[2], -limz, limz)
     if saz * ez_ > 0.0 and abs(saz) * dt >= abs(ez_):
         saz = ez_ / dt
-    cx = S[i, CORR] + sax * dt
-    cy = S[i, CORR + 1] + say * dt
-    cz = S[i, CORR + 2] + saz * dt
-    S[i, CORR], S[i, CORR + 1], S[i, CORR + 2] = cx, cy, cz
-    S[i, CORR_ACC], S[i, CORR_ACC + 1], S[i, CORR_ACC + 2] = sax, say, saz
-    fax, fay, faz = fax + sax, fay + say, faz + saz
-    vsx, vsy = fvx + cx, fvy + cy
-    h = math.sqrt(vsx * vsx + vsy * vsy)
-    if h > P[P_XY_VEL_MAX]:
-        k = P[P_XY_VEL_MAX] / h
-        vsx, vsy = vsx * k, vsy * k
-    vsz = _clip(fvz + cz, -P[P_DESCENT], P[P_CLIMB])
+    return saz
 
-    # velocity PID (D on the measurement) plus acceleration feed-forward
+
+@numba.njit(cache=True, inline="always")
+def _velocity_setpoint(p, vx, vy, vz):  # pragma: no cover - jitted
+    """(vx, vy, vz) within the horizontal speed limit and the climb / descent rates."""
+    h = math.sqrt(vx * vx + vy * vy)
+    if h > p.xy_vel_max:
+        k = p.xy_vel_max / h
+        vx, vy = vx * k, vy * k
+    return vx, vy, _clip(vz, -p.descent, p.climb)
+
+
+@numba.njit(cache=True, inline="always")
+def _velocity_pid(p, s, vsx, vsy, vsz, vx, vy, vz, fax, fay, faz, dt):  # pragma: no cover - jitted
+    """Velocity PID (D on the measurement) plus the feed-forward (fax, fay, faz).
+
+    Returns the acceleration command and the velocity error; updates `vel_prev`. The
+    integrators are advanced later, once the saturations are known.
+    """
     evx, evy, evz = vsx - vx, vsy - vy, vsz - vz
-    dvx = (vx - S[i, VEL_PREV]) / dt
-    dvy = (vy - S[i, VEL_PREV + 1]) / dt
-    dvz = (vz - S[i, VEL_PREV + 2]) / dt
-    S[i, VEL_PREV], S[i, VEL_PREV + 1], S[i, VEL_PREV + 2] = vx, vy, vz
-    ax = fax + P[P_XY_VEL_P] * evx + S[i, VEL_INT] - P[P_XY_VEL_D] * dvx
-    ay = fay + P[P_XY_VEL_P] * evy + S[i, VEL_INT + 1] - P[P_XY_VEL_D] * dvy
-    az = faz + P[P_Z_VEL_P] * evz + S[i, VEL_INT + 2] - P[P_Z_VEL_D] * dvz
+    prev = s.vel_prev
+    dvx = (vx - prev[0]) / dt
+    dvy = (vy - prev[1]) / dt
+    dvz = (vz - prev[2]) / dt
+    prev[0], prev[1], prev[2] = vx, vy, vz
+    vi = s.vel_int
+    ax = fax + p.xy_vel_p * evx + vi[0] - p.xy_vel_d * dvx
+    ay = fay + p.xy_vel_p * evy + vi[1] - p.xy_vel_d * dvy
+    az = faz + p.z_vel_p * evz + vi[2] - p.z_vel_d * dvz
+    return ax, ay, az, evx, evy, evz
 
-    # thrust vector: vertical first, then what tilt and total thrust leave for horizontal
-    fz = az + P[P_G]
+
+@numba.njit(cache=True, inline="always")
+def _thrust_vector(p, ax, ay, az):  # pragma: no cover - jitted
+    """Specific thrust (ax, ay, fz) for an acceleration command, with the tilt limit.
+
+    Vertical first: fz within [f_min, f_max]; then the horizontal part scaled to what the
+    tilt limit and the total thrust leave. Also returns the saturations (sat_z: +1 / -1
+    the side cut, 0 none; sat_xy: horizontal cut).
+    """
+    fz = az + p.g
     sat_z = 0.0
-    if fz > P[P_F_MAX]:
-        fz = P[P_F_MAX]
+    if fz > p.f_max:
+        fz = p.f_max
         sat_z = 1.0
-    elif fz < P[P_F_MIN]:
-        fz = P[P_F_MIN]
+    elif fz < p.f_min:
+        fz = p.f_min
         sat_z = -1.0
-    h_lim = min(fz * P[P_TAN_TILT], math.sqrt(max(P[P_F_MAX] * P[P_F_MAX] - fz * fz, 0.0)))
+    h_lim = min(fz * p.tan_tilt, math.sqrt(max(p.f_max * p.f_max - fz * fz, 0.0)))
     h = math.sqrt(ax * ax + ay * ay)
     sat_xy = False
     if h > h_lim:
         k = h_lim / h
         ax, ay = ax * k, ay * k
         sat_xy = True
+    return ax, ay, fz, sat_z, sat_xy
 
-    # integrators: conditional integration, then clamp
-    lim = P[P_Z_INT_LIM]
+
+@numba.njit(cache=True, inline="always")
+def _velocity_integrators(p, s, evx, evy, evz, sat_z, sat_xy, dt):  # pragma: no cover - jitted
+    """Conditional integration (not into a saturation), then clamp."""
+    vi = s.vel_int
+    lim = p.z_int_lim
     if not ((sat_z > 0.0 and evz > 0.0) or (sat_z < 0.0 and evz < 0.0)):
-        S[i, VEL_INT + 2] = _clip(S[i, VEL_INT + 2] + P[P_Z_VEL_I] * evz * dt, -lim, lim)
-    lim = P[P_XY_INT_LIM]
-    if (not sat_xy) or evx * S[i, VEL_INT] < 0.0:
-        S[i, VEL_INT] = _clip(S[i, VEL_INT] + P[P_XY_VEL_I] * evx * dt, -lim, lim)
-    if (not sat_xy) or evy * S[i, VEL_INT + 1] < 0.0:
-        S[i, VEL_INT + 1] = _clip(S[i, VEL_INT + 1] + P[P_XY_VEL_I] * evy * dt, -lim, lim)
+        vi[2] = _clip(vi[2] + p.z_vel_i * evz * dt, -lim, lim)
+    lim = p.xy_int_lim
+    if (not sat_xy) or evx * vi[0] < 0.0:
+        vi[0] = _clip(vi[0] + p.xy_vel_i * evx * dt, -lim, lim)
+    if (not sat_xy) or evy * vi[1] < 0.0:
+        vi[1] = _clip(vi[1] + p.xy_vel_i * evy * dt, -lim, lim)
 
-    # attitude setpoint: body z along the thrust, body x toward the yaw setpoint
-    norm = math.sqrt(ax * ax + ay * ay + fz * fz)
-    if norm < 1e-9:
-        bzx, bzy, bzz = 0.0, 0.0, 1.0
-    else:
-        bzx, bzy, bzz = ax / norm, ay / norm, fz / norm
-    ycx, ycy = -math.sin(yaw_sp), math.cos(yaw_sp)
-    bxx, bxy, bxz = ycy * bzz, -ycx * bzz, ycx * bzy - ycy * bzx
-    n_bx = math.sqrt(bxx * bxx + bxy * bxy + bxz * bxz)
-    bxx, bxy, bxz = bxx / n_bx, bxy / n_bx, bxz / n_bx
-    byx = bzy * bxz - bzz * bxy
-    byy = bzz * bxx - bzx * bxz
-    byz = bzx * bxy - bzy * bxx
-    # rotation matrix [bx by bz] (columns) to quaternion
-    r00, r01, r02 = bxx, byx, bzx
-    r10, r11, r12 = bxy, byy, bzy
-    r20, r21, r22 = bxz, byz, bzz
+
+@numba.njit(cache=True, inline="always")
+def _matrix_to_quat(r00, r01, r02, r10, r11, r12, r20, r21, r22):  # pragma: no cover - jitted
+    """Rotation matrix to quaternion (w, x, y, z), Shepperd's method, canonical (w >= 0)."""
     tr = r00 + r11 + r22
     if tr > 0.0:
         s = math.sqrt(tr + 1.0) * 2.0
@@ -349,23 +367,94 @@ def _outer(i, qpos, qvel, P, S):  # pragma: no cover - jitted
         qw, qx, qy, qz = (r10 - r01) / s, (r02 + r20) / s, (r12 + r21) / s, 0.25 * s
     if qw < 0.0:
         qw, qx, qy, qz = -qw, -qx, -qy, -qz
-    S[i, Q_SP], S[i, Q_SP + 1], S[i, Q_SP + 2], S[i, Q_SP + 3] = qw, qx, qy, qz
-    S[i, THRUST_SP] = P[P_MASS] * norm
+    return qw, qx, qy, qz
+
+
+@numba.njit(cache=True, inline="always")
+def _attitude_setpoint(fx, fy, fz, yaw_sp):  # pragma: no cover - jitted
+    """Attitude with body z along the thrust (fx, fy, fz) and body x toward `yaw_sp`.
+
+    Returns the quaternion and |f|.
+    """
+    norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+    if norm < 1e-9:
+        bzx, bzy, bzz = 0.0, 0.0, 1.0
+    else:
+        bzx, bzy, bzz = fx / norm, fy / norm, fz / norm
+    ycx, ycy = -math.sin(yaw_sp), math.cos(yaw_sp)
+    bxx, bxy, bxz = ycy * bzz, -ycx * bzz, ycx * bzy - ycy * bzx
+    n_bx = math.sqrt(bxx * bxx + bxy * bxy + bxz * bxz)
+    bxx, bxy, bxz = bxx / n_bx, bxy / n_bx, bxz / n_bx
+    byx = bzy * bxz - bzz * bxy
+    byy = bzz * bxx - bzx * bxz
+    byz = bzx * bxy - bzy * bxx
+    qw, qx, qy, qz = _matrix_to_quat(bxx, byx, bzx, bxy, byy, bzy, bxz, byz, bzz)  # columns bx, by, bz
+    return qw, qx, qy, qz, norm
 
 
 @numba.njit(cache=True)
-def _inner(i, qpos, qvel, P, S, out):  # pragma: no cover - jitted
-    """Attitude, body-rate loops and mixer for drone i; writes out[i]."""
-    if S[i, MODE] == MODE_OFF:
-        for r in range(4):
-            out[i, r] = 0.0
+def _outer(p, s, qpos, qvel, i):  # pragma: no cover - jitted
+    """Position, velocity and attitude-setpoint loops for drone i (state record `s`)."""
+    mode = s.mode
+    age = s.target_age
+    s.target_age = age + p.dt_out
+    if mode == MODE_OFF:
         return
-    w, x, y, z = qpos[i, 3], qpos[i, 4], qpos[i, 5], qpos[i, 6]
-    nq = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / nq, x / nq, y / nq, z / nq
-    dw, dx, dy, dz = S[i, Q_SP], S[i, Q_SP + 1], S[i, Q_SP + 2], S[i, Q_SP + 3]
+    px, py, pz = qpos[i, 0], qpos[i, 1], qpos[i, 2]
+    vx, vy, vz = qvel[i, 0], qvel[i, 1], qvel[i, 2]
+    fvx = fvy = fvz = 0.0
+    fax = fay = faz = 0.0
+    descent = p.descent
+    if mode == MODE_TRACK:
+        rx, ry, rz, fvx, fvy, fvz, fax, fay, faz = _track_reference(p, s, age)
+        yaw_sp = s.target_yaw
+    elif mode == MODE_HOVER:
+        rx, ry, rz = s.hold_pos[0], s.hold_pos[1], s.hold_pos[2]
+        yaw_sp = s.hold_yaw
+    else:  # land: hold x, y; aim at the ground, descending at most at land_speed
+        if pz < p.land_cut:
+            s.mode = MODE_OFF
+            for j in range(3):
+                s.vel_int[j] = 0.0
+                s.rate_int[j] = 0.0
+            return
+        rx, ry, rz = s.hold_pos[0], s.hold_pos[1], 0.0
+        descent = p.land_speed
+        yaw_sp = s.hold_yaw
 
-    # attitude error, PX4 style: reduced attitude (thrust axis) first, yaw weighted
+    cx, cy, cz = _shaped_correction(p, rx - px, ry - py, rz - pz, descent)
+    # the correction velocity follows that at most at *_acc, with its jerk limited to
+    # *_jerk; its acceleration is fed forward (a jerk-limited profile, as PX4's)
+    dt = p.dt_out
+    sax, say = _follow_xy(p, s, cx, cy, dt)
+    saz = _follow_z(p, s, cz, dt)
+    corr, corr_acc = s.corr, s.corr_acc
+    cx = corr[0] + sax * dt
+    cy = corr[1] + say * dt
+    cz = corr[2] + saz * dt
+    corr[0], corr[1], corr[2] = cx, cy, cz
+    corr_acc[0], corr_acc[1], corr_acc[2] = sax, say, saz
+    fax, fay, faz = fax + sax, fay + say, faz + saz
+    vsx, vsy, vsz = _velocity_setpoint(p, fvx + cx, fvy + cy, fvz + cz)
+
+    # velocity PID plus acceleration feed-forward, then the thrust vector
+    ax, ay, az, evx, evy, evz = _velocity_pid(p, s, vsx, vsy, vsz, vx, vy, vz, fax, fay, faz, dt)
+    ax, ay, fz, sat_z, sat_xy = _thrust_vector(p, ax, ay, az)
+    _velocity_integrators(p, s, evx, evy, evz, sat_z, sat_xy, dt)
+
+    qw, qx, qy, qz, norm = _attitude_setpoint(ax, ay, fz, yaw_sp)
+    q_sp = s.q_sp
+    q_sp[0], q_sp[1], q_sp[2], q_sp[3] = qw, qx, qy, qz
+    s.thrust_sp = p.mass * norm
+
+
+@numba.njit(cache=True, inline="always")
+def _reduced_attitude(w, x, y, z, dw, dx, dy, dz):  # pragma: no cover - jitted
+    """PX4's reduced attitude setpoint: q turned the shortest way to align its body z with qd's.
+
+    Falls back to qd itself where that turn is undefined (body z axes opposite) or close
+    to a half turn about x or y.
+    """
     ezx, ezy, ezz = 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
     edx, edy, edz = 2.0 * (dx * dz + dw * dy), 2.0 * (dy * dz - dw * dx), 1.0 - 2.0 * (dx * dx + dy * dy)
     crx = ezy * edz - ezz * edy
@@ -373,6 +462,7 @@ def _inner(i, qpos, qvel, P, S, out):  # pragma: no cover - jitted
     crz = ezx * edy - ezy * edx
     dot = ezx * edx + ezy * edy + ezz * edz
     use_full = False
+    a0 = a1 = a2 = a3 = 0.0
     if math.sqrt(crx * crx + cry * cry + crz * crz) < 1e-5 and dot < 0.0:
         use_full = True
     else:
@@ -382,12 +472,23 @@ def _inner(i, qpos, qvel, P, S, out):  # pragma: no cover - jitted
         if abs(a1) > 1.0 - 1e-5 or abs(a2) > 1.0 - 1e-5:
             use_full = True
     if use_full:
-        rw, rx, ry, rz = dw, dx, dy, dz
-    else:  # red = a * q
-        rw = a0 * w - a1 * x - a2 * y - a3 * z
-        rx = a0 * x + a1 * w + a2 * z - a3 * y
-        ry = a0 * y + a2 * w + a3 * x - a1 * z
-        rz = a0 * z + a3 * w + a1 * y - a2 * x
+        return dw, dx, dy, dz
+    # red = a * q
+    rw = a0 * w - a1 * x - a2 * y - a3 * z
+    rx = a0 * x + a1 * w + a2 * z - a3 * y
+    ry = a0 * y + a2 * w + a3 * x - a1 * z
+    rz = a0 * z + a3 * w + a1 * y - a2 * x
+    return rw, rx, ry, rz
+
+
+@numba.njit(cache=True, inline="always")
+def _attitude_error(w, x, y, z, dw, dx, dy, dz, yaw_weight):  # pragma: no cover - jitted
+    """Vector part of the attitude error quaternion from q to qd, yaw weighted (PX4 style).
+
+    The reduced attitude (thrust axis) is reached first; of the remaining turn about body
+    z only the fraction `yaw_weight` is asked for.
+    """
+    rw, rx, ry, rz = _reduced_attitude(w, x, y, z, dw, dx, dy, dz)
     # mix = conj(red) * qd
     mw = rw * dw + rx * dx + ry * dy + rz * dz
     mz = rw * dz - rz * dw - rx * dy + ry * dx
@@ -395,8 +496,7 @@ def _inner(i, qpos, qvel, P, S, out):  # pragma: no cover - jitted
         mw, mz = -mw, -mz
     mw = _clip(mw, -1.0, 1.0)
     mz = _clip(mz, -1.0, 1.0)
-    yw_ = P[P_YAW_W]
-    cw, cz = math.cos(yw_ * math.acos(mw)), math.sin(yw_ * math.asin(mz))
+    cw, cz = math.cos(yaw_weight * math.acos(mw)), math.sin(yaw_weight * math.asin(mz))
     # qd2 = red * (cw, 0, 0, cz)
     tw = rw * cw - rz * cz
     tx = rx * cw + ry * cz
@@ -409,64 +509,87 @@ def _inner(i, qpos, qvel, P, S, out):  # pragma: no cover - jitted
     ez = w * tz - z * tw - x * ty + y * tx
     if ew < 0.0:
         ex, ey, ez = -ex, -ey, -ez
-    spx = _clip(P[P_ATT_P] * 2.0 * ex, -P[P_RATE_MAX], P[P_RATE_MAX])
-    spy = _clip(P[P_ATT_P + 1] * 2.0 * ey, -P[P_RATE_MAX + 1], P[P_RATE_MAX + 1])
-    spz = _clip(P[P_ATT_P + 2] * 2.0 * ez, -P[P_RATE_MAX + 2], P[P_RATE_MAX + 2])
+    return ex, ey, ez
 
-    # body-rate PID (D on the measurement), times inertia, plus gyroscopic term
-    dt = P[P_DT_IN]
-    ox, oy, oz = qvel[i, 3], qvel[i, 4], qvel[i, 5]
+
+@numba.njit(cache=True, inline="always")
+def _rate_setpoint(p, ex, ey, ez):  # pragma: no cover - jitted
+    """Attitude P: body-rate setpoint from the error quaternion's vector part, within rate_max."""
+    kp, lim = p.att_p, p.rate_max
+    spx = _clip(kp[0] * 2.0 * ex, -lim[0], lim[0])
+    spy = _clip(kp[1] * 2.0 * ey, -lim[1], lim[1])
+    spz = _clip(kp[2] * 2.0 * ez, -lim[2], lim[2])
+    return spx, spy, spz
+
+
+@numba.njit(cache=True, inline="always")
+def _rate_pid(p, s, spx, spy, spz, ox, oy, oz):  # pragma: no cover - jitted
+    """Body-rate PID (D on the measurement) times the inertia, plus the gyroscopic term.
+
+    Returns the body torque; updates `rate_prev` and the integrators, which stop in the
+    direction the last mixer run could not deliver (`sat`).
+    """
+    dt = p.dt_in
     erx, ery, erz = spx - ox, spy - oy, spz - oz
-    dox = (ox - S[i, RATE_PREV]) / dt
-    doy = (oy - S[i, RATE_PREV + 1]) / dt
-    doz = (oz - S[i, RATE_PREV + 2]) / dt
-    S[i, RATE_PREV], S[i, RATE_PREV + 1], S[i, RATE_PREV + 2] = ox, oy, oz
-    alx = P[P_RATE_P] * erx + S[i, RATE_INT] - P[P_RATE_D] * dox
-    aly = P[P_RATE_P + 1] * ery + S[i, RATE_INT + 1] - P[P_RATE_D + 1] * doy
-    alz = P[P_RATE_P + 2] * erz + S[i, RATE_INT + 2] - P[P_RATE_D + 2] * doz
-    jx, jy, jz = P[P_J], P[P_J + 1], P[P_J + 2]
+    prev = s.rate_prev
+    dox = (ox - prev[0]) / dt
+    doy = (oy - prev[1]) / dt
+    doz = (oz - prev[2]) / dt
+    prev[0], prev[1], prev[2] = ox, oy, oz
+    kp, kd, ri = p.rate_p, p.rate_d, s.rate_int
+    alx = kp[0] * erx + ri[0] - kd[0] * dox
+    aly = kp[1] * ery + ri[1] - kd[1] * doy
+    alz = kp[2] * erz + ri[2] - kd[2] * doz
+    jx, jy, jz = p.inertia[0], p.inertia[1], p.inertia[2]
     tqx = jx * alx + (oy * jz * oz - oz * jy * oy)
     tqy = jy * aly + (oz * jx * ox - ox * jz * oz)
     tqz = jz * alz + (ox * jy * oy - oy * jx * ox)
-    # integrators, stopped in the direction the last mixer run could not deliver
     for j in range(3):
         e = erx if j == 0 else (ery if j == 1 else erz)
-        sat = S[i, SAT + j]
+        sat = s.sat[j]
         if not ((sat > 0.0 and e > 0.0) or (sat < 0.0 and e < 0.0)):
-            lim = P[P_RATE_INT_LIM + j]
-            S[i, RATE_INT + j] = _clip(S[i, RATE_INT + j] + P[P_RATE_I + j] * e * dt, -lim, lim)
+            lim = p.rate_int_lim[j]
+            ri[j] = _clip(ri[j] + p.rate_i[j] * e * dt, -lim, lim)
+    return tqx, tqy, tqz
 
-    # mixer: collective and roll/pitch first, yaw last
-    fmax = P[P_ROTOR_MAX]
-    thrust = S[i, THRUST_SP]
+
+@numba.njit(cache=True, inline="always")
+def _mix(p, s, thrust, tqx, tqy, tqz, out, i):  # pragma: no cover - jitted
+    """Mixer: rotor thrusts into out[i] for collective `thrust` and body torque (tqx, tqy, tqz).
+
+    Collective and roll/pitch first, yaw last; records in `sat` which torque axes it cut.
+    """
+    a = p.ainv
+    fmax = p.rotor_max
     dmax = -1e300
     dmin = 1e300
     for r in range(4):
-        dr = P[P_AINV + 4 * r + 1] * tqx + P[P_AINV + 4 * r + 2] * tqy
+        dr = a[r, 1] * tqx + a[r, 2] * tqy
         dmax = max(dmax, dr)
         dmin = min(dmin, dr)
     span = dmax - dmin
     sat_x = sat_y = sat_yaw = 0.0
-    if span > fmax:
+    if span > fmax:  # roll/pitch alone do not fit: scale them down
         k = fmax / span
         sat_x, sat_y = _sign(tqx), _sign(tqy)
         tqx, tqy = tqx * k, tqy * k
+    # shift the collective only as far as roll/pitch need to fit
     lower = -1e300
     upper = 1e300
     for r in range(4):
-        a = P[P_AINV + 4 * r]
-        c = a * thrust + P[P_AINV + 4 * r + 1] * tqx + P[P_AINV + 4 * r + 2] * tqy
-        lower = max(lower, (0.0 - c) / a)
-        upper = min(upper, (fmax - c) / a)
+        c = a[r, 0] * thrust + a[r, 1] * tqx + a[r, 2] * tqy
+        lower = max(lower, (0.0 - c) / a[r, 0])
+        upper = min(upper, (fmax - c) / a[r, 0])
     if lower <= upper:
         shift = min(max(0.0, lower), upper)
     else:
         shift = 0.5 * (lower + upper)
     thrust += shift
+    # yaw: scaled to what fits around the others
     scale = 1.0
     for r in range(4):
-        b = P[P_AINV + 4 * r] * thrust + P[P_AINV + 4 * r + 1] * tqx + P[P_AINV + 4 * r + 2] * tqy
-        yr = P[P_AINV + 4 * r + 3] * tqz
+        b = a[r, 0] * thrust + a[r, 1] * tqx + a[r, 2] * tqy
+        yr = a[r, 3] * tqz
         if yr > 0.0:
             scale = min(scale, (fmax - b) / yr)
         elif yr < 0.0:
@@ -475,9 +598,26 @@ def _inner(i, qpos, qvel, P, S, out):  # pragma: no cover - jitted
     if scale < 1.0:
         sat_yaw = _sign(tqz)
     for r in range(4):
-        b = P[P_AINV + 4 * r] * thrust + P[P_AINV + 4 * r + 1] * tqx + P[P_AINV + 4 * r + 2] * tqy
-        out[i, r] = _clip(b + scale * P[P_AINV + 4 * r + 3] * tqz, 0.0, fmax)
-    S[i, SAT], S[i, SAT + 1], S[i, SAT + 2] = sat_x, sat_y, sat_yaw
+        b = a[r, 0] * thrust + a[r, 1] * tqx + a[r, 2] * tqy
+        out[i, r] = _clip(b + scale * a[r, 3] * tqz, 0.0, fmax)
+    s.sat[0], s.sat[1], s.sat[2] = sat_x, sat_y, sat_yaw
+
+
+@numba.njit(cache=True)
+def _inner(p, s, qpos, qvel, i, out):  # pragma: no cover - jitted
+    """Attitude, body-rate loops and mixer for drone i (state record `s`); writes out[i]."""
+    if s.mode == MODE_OFF:
+        for r in range(4):
+            out[i, r] = 0.0
+        return
+    w, x, y, z = qpos[i, 3], qpos[i, 4], qpos[i, 5], qpos[i, 6]
+    nq = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / nq, x / nq, y / nq, z / nq
+    qd = s.q_sp
+    ex, ey, ez = _attitude_error(w, x, y, z, qd[0], qd[1], qd[2], qd[3], p.yaw_weight)
+    spx, spy, spz = _rate_setpoint(p, ex, ey, ez)
+    tqx, tqy, tqz = _rate_pid(p, s, spx, spy, spz, qvel[i, 3], qvel[i, 4], qvel[i, 5])
+    _mix(p, s, s.thrust_sp, tqx, tqy, tqz, out, i)
 
 
 @numba.njit(cache=True)
@@ -493,19 +633,23 @@ def _row_finite(qpos, qvel, i):  # pragma: no cover - jitted
 
 @numba.njit(cache=True)
 def cascade_step(step_index, qpos, qvel, P, S, out):  # pragma: no cover - jitted
-    """One physics step of the whole swarm: outer loops if due, inner loops if due."""
-    div_in = int(P[P_DIV_IN])
-    if step_index % div_in != 0:
+    """One physics step of the whole swarm: outer loops if due, inner loops if due.
+
+    P: the (1,) `PARAMS` record array; S: the (n,) `STATE` record array; out: (n, 4) N.
+    """
+    p = P[0]
+    if step_index % p.div_in != 0:
         return
-    do_outer = step_index % int(P[P_DIV_OUT]) == 0
+    do_outer = step_index % p.div_out == 0
     for i in range(qpos.shape[0]):
         if not _row_finite(qpos, qvel, i):
             for r in range(4):
                 out[i, r] = np.nan
             continue
+        s = S[i]
         if do_outer:
-            _outer(i, qpos, qvel, P, S)
-        _inner(i, qpos, qvel, P, S, out)
+            _outer(p, s, qpos, qvel, i)
+        _inner(p, s, qpos, qvel, i, out)
 
 
 # -- the controller --------------------------------------------------------------------------
@@ -535,8 +679,8 @@ class CascadeController:
         self._qpos: np.ndarray | None = None
         self._n = 0
         self._timestep: float | None = None
-        self.params = np.zeros(P_SIZE)
-        self.state = np.zeros((0, S_SIZE))
+        self.params = np.zeros(1, PARAMS)    # one PARAMS record
+        self.state = np.zeros(0, STATE)       # one STATE record per drone
         self._out = np.zeros((0, 4))
         self.nonfinite_targets = np.zeros(0, dtype=np.int64)  # per drone: target rows replaced by a hold
         self._warned_nonfinite = np.zeros(0, dtype=bool)
@@ -549,19 +693,19 @@ class CascadeController:
         self._timestep = world.timestep
         self._qpos = world.qpos
         self.params = pack_params(self.gains, world.vehicle, world.timestep)
-        s = np.zeros((n, S_SIZE))
+        s = np.zeros(n, STATE)
         pos = np.asarray(world.qpos[:, :3], dtype=float)
         yaw = yaw_of(world.qpos[:, 3:7])
-        s[:, T_POS:T_POS + 3] = pos
-        s[:, T_YAW] = yaw
-        s[:, H_POS:H_POS + 3] = pos
-        s[:, H_YAW] = yaw
-        s[:, MODE] = MODE_TRACK
-        s[:, VEL_PREV:VEL_PREV + 3] = world.qvel[:, :3]
-        s[:, RATE_PREV:RATE_PREV + 3] = world.qvel[:, 3:6]
-        s[:, Q_SP] = np.cos(yaw / 2)
-        s[:, Q_SP + 3] = np.sin(yaw / 2)
-        s[:, THRUST_SP] = world.vehicle.weight
+        s["target_pos"] = pos
+        s["target_yaw"] = yaw
+        s["hold_pos"] = pos
+        s["hold_yaw"] = yaw
+        s["mode"] = MODE_TRACK
+        s["vel_prev"] = world.qvel[:, :3]
+        s["rate_prev"] = world.qvel[:, 3:6]
+        s["q_sp"][:, 0] = np.cos(yaw / 2)
+        s["q_sp"][:, 3] = np.sin(yaw / 2)
+        s["thrust_sp"] = world.vehicle.weight
         self.state = s
         self._out = np.full((n, 4), world.vehicle.hover_rotor_thrust)
         self.nonfinite_targets = np.zeros(n, dtype=np.int64)
@@ -589,13 +733,13 @@ class CascadeController:
                 vel[clipped] = 0.0
                 acc[clipped] = 0.0
         s = self.state
-        s[:, T_POS:T_POS + 3] = pos
-        s[:, T_VEL:T_VEL + 3] = vel
-        s[:, T_ACC:T_ACC + 3] = acc
-        s[:, T_AGE] = 0.0
+        s["target_pos"] = pos
+        s["target_vel"] = vel
+        s["target_acc"] = acc
+        s["target_age"] = 0.0
         if yaw is not None:
             good = ~bad
-            s[good, T_YAW] = yaw[good]
+            s["target_yaw"][good] = yaw[good]
 
     def step(self, step_index: int, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """(n, 4) rotor thrust commands, N; the returned array is reused on every call."""
@@ -607,23 +751,24 @@ class CascadeController:
         """Hold the drones in `mask` (all if None) at their current position and heading."""
         m = self._mask(mask)
         self._capture(m)
-        self.state[m, MODE] = MODE_HOVER
+        self.state["mode"][m] = MODE_HOVER
 
     def land(self, mask: np.ndarray | None = None) -> None:
         """Descend at `land_speed` over the current x, y; cut the rotors below `land_cut_height`."""
         m = self._mask(mask)
-        self._capture(m & (self.state[:, MODE] != MODE_LAND))
-        self.state[m & (self.state[:, MODE] != MODE_OFF), MODE] = MODE_LAND
+        mode = self.state["mode"]
+        self._capture(m & (mode != MODE_LAND))
+        mode[m & (mode != MODE_OFF)] = MODE_LAND
 
     def track(self, mask: np.ndarray | None = None) -> None:
         """Hand the drones in `mask` back to the planner's targets (also restarts landed ones)."""
         m = self._mask(mask)
-        self.state[m, MODE] = MODE_TRACK
+        self.state["mode"][m] = MODE_TRACK
 
     @property
     def modes(self) -> list[str]:
         """Each drone's mode: 'track', 'hover', 'land' or 'off'."""
-        return [MODE_NAMES[float(v)] for v in self.state[:, MODE]]
+        return [MODE_NAMES[int(v)] for v in self.state["mode"]]
 
     def schedule(self, timestep: float | None = None) -> tuple[LoopRate, ...]:
         """Which loop runs at which rate, for the bound world (or `timestep`, s)."""
@@ -661,8 +806,8 @@ class CascadeController:
 
     def _capture(self, m: np.ndarray) -> None:
         assert self._qpos is not None
-        self.state[m, H_POS:H_POS + 3] = self._qpos[m, :3]
-        self.state[m, H_YAW] = yaw_of(self._qpos[m, 3:7])
+        self.state["hold_pos"][m] = self._qpos[m, :3]
+        self.state["hold_yaw"][m] = yaw_of(self._qpos[m, 3:7])
 
     @staticmethod
     def _optional(value, shape, name) -> np.ndarray:

@@ -3,7 +3,7 @@
 `ReferenceController` runs exactly the loops of `controllers.cascade` (same order, same
 saturations, same anti-windup, same mixer priorities) with small numpy vectors and named
 fields, derived from `ControllerGains` and `VehicleParams` directly rather than from the
-kernel's packed parameter vector. It is slow (a Python loop over drones) and exists only so
+kernel's parameter record. It is slow (a Python loop over drones) and exists only so
 a test can hold the batched controller to it; it is not meant for flying missions.
 """
 
@@ -66,7 +66,7 @@ def clamp(x: float, lo: float, hi: float) -> float:
 
 @dataclass
 class DroneLoops:
-    """One drone's loop state, by name (units as in `controllers.cascade`'s table)."""
+    """One drone's loop state; fields and units as in `controllers.cascade.STATE`, plus the last command."""
 
     target_pos: np.ndarray
     target_vel: np.ndarray
@@ -74,7 +74,7 @@ class DroneLoops:
     target_yaw: float
     hold_pos: np.ndarray
     hold_yaw: float
-    mode: float
+    mode: int
     vel_int: np.ndarray
     vel_prev: np.ndarray
     rate_int: np.ndarray
@@ -88,35 +88,16 @@ class DroneLoops:
     command: np.ndarray
 
     @classmethod
-    def from_row(cls, row: np.ndarray, command: np.ndarray) -> "DroneLoops":
-        r = np.asarray(row, dtype=float)
-        return cls(r[c.T_POS:c.T_POS + 3].copy(), r[c.T_VEL:c.T_VEL + 3].copy(), r[c.T_ACC:c.T_ACC + 3].copy(),
-                   float(r[c.T_YAW]), r[c.H_POS:c.H_POS + 3].copy(), float(r[c.H_YAW]), float(r[c.MODE]),
-                   r[c.VEL_INT:c.VEL_INT + 3].copy(), r[c.VEL_PREV:c.VEL_PREV + 3].copy(),
-                   r[c.RATE_INT:c.RATE_INT + 3].copy(), r[c.RATE_PREV:c.RATE_PREV + 3].copy(),
-                   r[c.Q_SP:c.Q_SP + 4].copy(), float(r[c.THRUST_SP]), r[c.SAT:c.SAT + 3].copy(),
-                   r[c.CORR:c.CORR + 3].copy(), r[c.CORR_ACC:c.CORR_ACC + 3].copy(), float(r[c.T_AGE]),
-                   np.array(command, dtype=float))
+    def from_record(cls, record: np.void, command: np.ndarray) -> "DroneLoops":
+        """A copy of one `controllers.cascade.STATE` record and the drone's last command."""
+        values = {name: np.array(record[name], dtype=float) if np.ndim(record[name]) else record[name].item()
+                  for name in c.STATE.names}  # .item(): mode an int, the rest floats
+        return cls(**values, command=np.array(command, dtype=float))
 
-    def to_row(self) -> np.ndarray:
-        r = np.zeros(c.S_SIZE)
-        r[c.T_POS:c.T_POS + 3] = self.target_pos
-        r[c.T_VEL:c.T_VEL + 3] = self.target_vel
-        r[c.T_ACC:c.T_ACC + 3] = self.target_acc
-        r[c.T_YAW] = self.target_yaw
-        r[c.H_POS:c.H_POS + 3] = self.hold_pos
-        r[c.H_YAW] = self.hold_yaw
-        r[c.MODE] = self.mode
-        r[c.VEL_INT:c.VEL_INT + 3] = self.vel_int
-        r[c.VEL_PREV:c.VEL_PREV + 3] = self.vel_prev
-        r[c.RATE_INT:c.RATE_INT + 3] = self.rate_int
-        r[c.RATE_PREV:c.RATE_PREV + 3] = self.rate_prev
-        r[c.Q_SP:c.Q_SP + 4] = self.q_sp
-        r[c.THRUST_SP] = self.thrust_sp
-        r[c.SAT:c.SAT + 3] = self.sat
-        r[c.CORR:c.CORR + 3] = self.corr
-        r[c.CORR_ACC:c.CORR_ACC + 3] = self.corr_acc
-        r[c.T_AGE] = self.target_age
+    def to_record(self) -> np.void:
+        r = np.zeros(1, c.STATE)[0]
+        for name in c.STATE.names:
+            r[name] = getattr(self, name)
         return r
 
 
@@ -149,11 +130,12 @@ class ReferenceController:
     @classmethod
     def from_controller(cls, ctrl: c.CascadeController, vehicle: VehicleParams, timestep: float) -> "ReferenceController":
         """A reference holding a copy of `ctrl`'s current loop state and last command."""
-        drones = [DroneLoops.from_row(ctrl.state[i], ctrl._out[i]) for i in range(ctrl.state.shape[0])]
+        drones = [DroneLoops.from_record(ctrl.state[i], ctrl._out[i]) for i in range(ctrl.state.shape[0])]
         return cls(ctrl.gains, vehicle, timestep, drones)
 
     def state_table(self) -> np.ndarray:
-        return np.array([d.to_row() for d in self.drones])
+        """Every drone's loop state as an (n,) `controllers.cascade.STATE` array."""
+        return np.array([d.to_record() for d in self.drones], dtype=c.STATE)
 
     def commands(self) -> np.ndarray:
         return np.array([d.command for d in self.drones])

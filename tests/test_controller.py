@@ -43,27 +43,33 @@ def _random_state(ctrl, rng, near_hover):
     def r(scale, shape):
         return rng.normal(0.0, scale, shape)
     base = rng.uniform(10, 90, (n, 3))
-    s[:, c.T_POS:c.T_POS + 3] = base + (r(0.01, (n, 3)) if near_hover else r(10.0, (n, 3)))
-    s[:, c.T_VEL:c.T_VEL + 3] = r(0.02 if near_hover else 3.0, (n, 3))
-    s[:, c.T_ACC:c.T_ACC + 3] = r(0.1 if near_hover else 3.0, (n, 3))
-    s[:, c.T_YAW] = r(0.05, n) if near_hover else rng.uniform(-math.pi, math.pi, n)
-    s[:, c.H_POS:c.H_POS + 3] = base + r(0.01 if near_hover else 0.5, (n, 3))
-    s[:, c.H_YAW] = r(0.05, n) if near_hover else rng.uniform(-4, 4, n)
-    s[:, c.MODE] = rng.choice([c.MODE_TRACK, c.MODE_HOVER, c.MODE_LAND, c.MODE_OFF], n, p=[0.55, 0.2, 0.2, 0.05])
-    s[:, c.VEL_INT:c.VEL_INT + 3] = r(0.3, (n, 3))
-    s[:, c.VEL_PREV:c.VEL_PREV + 3] = r(0.05 if near_hover else 1.0, (n, 3))
-    s[:, c.RATE_INT:c.RATE_INT + 3] = r(1.0, (n, 3))
-    s[:, c.RATE_PREV:c.RATE_PREV + 3] = r(0.02 if near_hover else 0.5, (n, 3))
+    s["target_pos"] = base + (r(0.01, (n, 3)) if near_hover else r(10.0, (n, 3)))
+    s["target_vel"] = r(0.02 if near_hover else 3.0, (n, 3))
+    s["target_acc"] = r(0.1 if near_hover else 3.0, (n, 3))
+    s["target_yaw"] = r(0.05, n) if near_hover else rng.uniform(-math.pi, math.pi, n)
+    s["hold_pos"] = base + r(0.01 if near_hover else 0.5, (n, 3))
+    s["hold_yaw"] = r(0.05, n) if near_hover else rng.uniform(-4, 4, n)
+    s["mode"] = rng.choice([c.MODE_TRACK, c.MODE_HOVER, c.MODE_LAND, c.MODE_OFF], n, p=[0.55, 0.2, 0.2, 0.05])
+    s["vel_int"] = r(0.3, (n, 3))
+    s["vel_prev"] = r(0.05 if near_hover else 1.0, (n, 3))
+    s["rate_int"] = r(1.0, (n, 3))
+    s["rate_prev"] = r(0.02 if near_hover else 0.5, (n, 3))
     q = np.column_stack([np.ones(n), r(0.02, (n, 3))]) if near_hover else r(1.0, (n, 4))
-    s[:, c.Q_SP:c.Q_SP + 4] = q / np.linalg.norm(q, axis=1)[:, None]
-    s[:, c.THRUST_SP] = rng.uniform(15, 25, n) if near_hover else rng.uniform(2, 38, n)
-    s[:, c.SAT:c.SAT + 3] = rng.choice([-1.0, 0.0, 1.0], (n, 3), p=[0.15, 0.7, 0.15])
-    s[:, c.CORR:c.CORR + 3] = r(0.02 if near_hover else 2.0, (n, 3))
-    s[:, c.CORR_ACC:c.CORR_ACC + 3] = r(0.05 if near_hover else 2.0, (n, 3))
-    s[:, c.T_AGE] = rng.choice([0.0, 0.1, 0.3, 0.6], n)
-    s[0, c.MODE] = c.MODE_LAND  # and one about to touch down
+    s["q_sp"] = q / np.linalg.norm(q, axis=1)[:, None]
+    s["thrust_sp"] = rng.uniform(15, 25, n) if near_hover else rng.uniform(2, 38, n)
+    s["sat"] = rng.choice([-1.0, 0.0, 1.0], (n, 3), p=[0.15, 0.7, 0.15])
+    s["corr"] = r(0.02 if near_hover else 2.0, (n, 3))
+    s["corr_acc"] = r(0.05 if near_hover else 2.0, (n, 3))
+    s["target_age"] = rng.choice([0.0, 0.1, 0.3, 0.6], n)
+    s["mode"][0] = c.MODE_LAND  # and one about to touch down
     base[0, 2] = 0.2
     return base
+
+
+def _assert_states_close(a, b, atol):
+    assert a.dtype == b.dtype == c.STATE
+    for name in c.STATE.names:
+        np.testing.assert_allclose(a[name], b[name], rtol=0, atol=atol, equal_nan=True, err_msg=name)
 
 
 @pytest.mark.parametrize("near_hover", [True, False])
@@ -88,12 +94,12 @@ def test_batched_matches_reference(near_hover):
         a = ctrl.step(k, qpos, qvel).copy()
         b = ref.step(k, qpos, qvel)
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9, equal_nan=True)
-        np.testing.assert_allclose(ctrl.state, ref.state_table(), rtol=0, atol=1e-9)
+        _assert_states_close(ctrl.state, ref.state_table(), atol=1e-9)
     assert np.isfinite(a[np.arange(n) != 5]).all()
-    assert ctrl.state[0, c.MODE] == c.MODE_OFF and (a[0] == 0).all()
+    assert ctrl.state["mode"][0] == c.MODE_OFF and (a[0] == 0).all()
     if near_hover:
         # the unsaturated paths were exercised too, not only the clamps
-        assert (ctrl.state[:, c.SAT:c.SAT + 3] == 0).all(axis=1).sum() > n // 3
+        assert (ctrl.state["sat"] == 0).all(axis=1).sum() > n // 3
 
 
 def test_protocol_and_schedule():
@@ -113,12 +119,12 @@ def test_protocol_and_schedule():
 
 
 def test_rates_must_divide_physics():
-    world = _world(1)
+    w = _world(1)
     with pytest.raises(ConfigError) as err:
-        CascadeController(ControllerGains(inner_hz=240.0)).reset(world)
+        CascadeController(ControllerGains(inner_hz=240.0)).reset(w)
     assert err.value.field == "rates.inner_hz" and "250" in err.value.detail
     with pytest.raises(ConfigError) as err:
-        CascadeController(ControllerGains(outer_hz=50.0, inner_hz=125.0)).reset(world)  # inner >= 200
+        CascadeController(ControllerGains(outer_hz=50.0, inner_hz=125.0)).reset(w)  # inner >= 200
     with pytest.raises(ConfigError):
         ControllerGains(outer_hz=300.0).validate()
 
@@ -264,8 +270,8 @@ def test_controller_applies_guard_and_holds_non_finite_targets():
     assert any("not finite" in str(w.message) for w in record)
     assert any("drone 0" in str(w.message) for w in record)
     s = ctrl.state
-    assert s[0, c.T_POS + 2] == pytest.approx(14.0) and (s[0, c.T_VEL:c.T_VEL + 3] == 0).all()
-    assert np.array_equal(s[1, c.T_POS:c.T_POS + 3], pos[1]) and (s[1, c.T_VEL:c.T_VEL + 3] == 0).all()
+    assert s["target_pos"][0, 2] == pytest.approx(14.0) and (s["target_vel"][0] == 0).all()
+    assert np.array_equal(s["target_pos"][1], pos[1]) and (s["target_vel"][1] == 0).all()
     assert ctrl.nonfinite_targets.tolist() == [0, 1, 0]
     assert ctrl.guard.clipped.tolist() == [1, 0, 0]
     with pytest.raises(ValueError):
@@ -301,7 +307,7 @@ def test_failed_drone_falls_others_fly_on():
     ctrl.reset(world)
     start = world.positions.copy()
     k = _fly(world, ctrl, 50)
-    ctrl.state[1, c.VEL_INT + 2] = np.nan  # its loop state is poisoned: commands NaN from here on
+    ctrl.state["vel_int"][1, 2] = np.nan  # its loop state is poisoned: commands NaN from here on
     k = _fly(world, ctrl, int(2.0 / world.timestep), k)
     assert world.rotors.failed.tolist() == [False, True, False]
     assert world.positions[1, 2] < start[1, 2] - 5.0  # rotors cut: it fell
@@ -354,7 +360,7 @@ def test_hover_and_land_commands():
     k = _fly(world, ctrl, int(3.0 / world.timestep), k)
     assert ctrl.modes == ["hover", "track"]
     assert np.linalg.norm(world.positions[0] - held) < 1.0  # brakes from speed, comes back
-    assert np.linalg.norm(world.positions[0] - ctrl.state[0, c.H_POS:c.H_POS + 3]) < 0.05
+    assert np.linalg.norm(world.positions[0] - ctrl.state["hold_pos"][0]) < 0.05
     assert np.linalg.norm(world.positions[1] - (start[1] + (3.0, 0.0, 0.0))) < 0.05
     ctrl.land()
     z = []
