@@ -64,7 +64,7 @@ def measure(n: int, steps: int, repeats: int) -> dict[str, float]:
     world = build_world(City("open", (100.0, 100.0), ()), WorldConfig(n_agents=n, start_altitude=10.0),
                         keep_spec=False)
     ctrl = CascadeController()
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     ctrl.set_targets(Targets(position=world.positions.copy()))
     command = np.full((n, 4), world.vehicle.hover_rotor_thrust)
     k = 0

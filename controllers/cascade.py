@@ -686,31 +686,37 @@ class CascadeController:
         self._warned_nonfinite = np.zeros(0, dtype=bool)
 
     # -- protocol ---------------------------------------------------------------------------
-    def reset(self, world) -> None:
-        """Bind to `world` (vehicle, timestep, n); targets = where each drone is now."""
-        n = world.n_agents
+    def reset(self, vehicle: VehicleParams, timestep: float, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Bind to n = qpos.shape[0] drones of `vehicle` stepped every `timestep` s; clear all loop state.
+
+        `qpos` (n, 7) and `qvel` (n, 6) are the live state views: the targets start where
+        each drone is now, and `hover` / `land` later capture the position from `qpos`.
+        """
+        n = qpos.shape[0]
+        if qpos.shape != (n, 7) or qvel.shape != (n, 6):
+            raise ValueError(f"qpos must be (n, 7) and qvel (n, 6), got {qpos.shape} and {qvel.shape}")
+        self.params = pack_params(self.gains, vehicle, timestep)
         self._n = n
-        self._timestep = world.timestep
-        self._qpos = world.qpos
-        self.params = pack_params(self.gains, world.vehicle, world.timestep)
+        self._timestep = timestep
+        self._qpos = qpos
         s = np.zeros(n, STATE)
-        pos = np.asarray(world.qpos[:, :3], dtype=float)
-        yaw = yaw_of(world.qpos[:, 3:7])
+        pos = np.asarray(qpos[:, :3], dtype=float)
+        yaw = yaw_of(qpos[:, 3:7])
         s["target_pos"] = pos
         s["target_yaw"] = yaw
         s["hold_pos"] = pos
         s["hold_yaw"] = yaw
         s["mode"] = MODE_TRACK
-        s["vel_prev"] = world.qvel[:, :3]
-        s["rate_prev"] = world.qvel[:, 3:6]
+        s["vel_prev"] = qvel[:, :3]
+        s["rate_prev"] = qvel[:, 3:6]
         s["q_sp"][:, 0] = np.cos(yaw / 2)
         s["q_sp"][:, 3] = np.sin(yaw / 2)
-        s["thrust_sp"] = world.vehicle.weight
+        s["thrust_sp"] = vehicle.weight
         self.state = s
-        self._out = np.full((n, 4), world.vehicle.hover_rotor_thrust)
+        self._out = np.full((n, 4), vehicle.hover_rotor_thrust)
         self.nonfinite_targets = np.zeros(n, dtype=np.int64)
         self._warned_nonfinite = np.zeros(n, dtype=bool)
-        if self.guard is not None and hasattr(self.guard, "reset"):
+        if self.guard is not None:
             self.guard.reset(n)
 
     def set_targets(self, targets: Targets) -> None:
@@ -788,7 +794,7 @@ class CascadeController:
     # -- helpers ----------------------------------------------------------------------------
     def _require_bound(self) -> int:
         if self._qpos is None:
-            raise RuntimeError("CascadeController.reset(world) must be called before use")
+            raise RuntimeError("CascadeController.reset(vehicle, timestep, qpos, qvel) must be called before use")
         return self._n
 
     def _mask(self, mask: np.ndarray | None) -> np.ndarray:

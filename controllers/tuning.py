@@ -229,7 +229,7 @@ def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Tra
     mujoco.mj_forward(model, data)
     yaw0 = 0.0
     controller = CascadeController(gains)
-    controller.reset(world)
+    controller.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     dt = world.timestep
     tick = steps_per_tick(defaults.TICK, dt)
     steps = int(round(DURATIONS[name] / dt))

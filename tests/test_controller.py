@@ -77,7 +77,7 @@ def test_batched_matches_reference(near_hover):
     n = 40
     world = _world(n)
     ctrl = CascadeController(load_gains())
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     rng = np.random.default_rng(7 if near_hover else 8)
     base = _random_state(ctrl, rng, near_hover)
     ref = ReferenceController.from_controller(ctrl, world.vehicle, world.timestep)
@@ -106,7 +106,7 @@ def test_protocol_and_schedule():
     ctrl = CascadeController()
     assert isinstance(ctrl, FlightController)
     world = _world(2)
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     sched = {s.loop: s for s in ctrl.schedule()}
     outer = [s for s in sched.values() if s.stage == "outer"]
     inner = [s for s in sched.values() if s.stage == "inner"]
@@ -116,15 +116,17 @@ def test_protocol_and_schedule():
     out1 = ctrl.step(0, world.qpos, world.qvel)
     out2 = ctrl.step(1, world.qpos, world.qvel)
     assert out1 is out2 and out1.shape == (2, 4)  # preallocated, reused
+    with pytest.raises(ValueError, match="qvel"):  # n comes from qpos; qvel must agree
+        ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel[:1])
 
 
 def test_rates_must_divide_physics():
     w = _world(1)
     with pytest.raises(ConfigError) as err:
-        CascadeController(ControllerGains(inner_hz=240.0)).reset(w)
+        CascadeController(ControllerGains(inner_hz=240.0)).reset(w.vehicle, w.timestep, w.qpos, w.qvel)
     assert err.value.field == "rates.inner_hz" and "250" in err.value.detail
-    with pytest.raises(ConfigError) as err:
-        CascadeController(ControllerGains(outer_hz=50.0, inner_hz=125.0)).reset(w)  # inner >= 200
+    with pytest.raises(ConfigError) as err:  # inner >= 200
+        CascadeController(ControllerGains(outer_hz=50.0, inner_hz=125.0)).reset(w.vehicle, w.timestep, w.qpos, w.qvel)
     with pytest.raises(ConfigError):
         ControllerGains(outer_hz=300.0).validate()
 
@@ -260,7 +262,7 @@ def test_controller_applies_guard_and_holds_non_finite_targets():
     city = City("block", (60.0, 60.0), (Building(((20.0, 20.0), (30.0, 20.0), (30.0, 30.0), (20.0, 30.0)), 12.0),))
     world = build_world(city, WorldConfig(n_agents=3, start_altitude=4.0))
     ctrl = CascadeController(guard=TargetGuard(city))
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     pos = world.positions.copy()
     targets = pos.copy()
     targets[0] = (25.0, 25.0, 4.0)
@@ -283,13 +285,13 @@ def test_controller_applies_guard_and_holds_non_finite_targets():
 def test_nan_state_of_one_drone_leaves_the_others_untouched():
     world = _world(4)
     ctrl = CascadeController()
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     rng = np.random.default_rng(3)
     qpos = world.qpos.copy()
     qpos[:, :3] += rng.normal(0, 0.5, (4, 3))
     qvel = rng.normal(0, 0.5, (4, 6))
     clean = CascadeController()
-    clean.reset(world)
+    clean.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     expected = clean.step(0, qpos, qvel).copy()
     bad_pos, bad_vel = qpos.copy(), qvel.copy()
     bad_vel[2, 4] = np.nan
@@ -304,7 +306,7 @@ def test_nan_state_of_one_drone_leaves_the_others_untouched():
 def test_failed_drone_falls_others_fly_on():
     world = _world(3)
     ctrl = CascadeController()
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     start = world.positions.copy()
     k = _fly(world, ctrl, 50)
     ctrl.state["vel_int"][1, 2] = np.nan  # its loop state is poisoned: commands NaN from here on
@@ -322,7 +324,7 @@ def test_ten_drones_track_their_own_steps_independently():
     n = 10
     world = _world(n, altitude=15.0)
     ctrl = CascadeController()
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     start = world.positions.copy()
     rng = np.random.default_rng(11)
     steps = rng.uniform(-3.0, 3.0, (n, 3))
@@ -340,7 +342,7 @@ def test_ten_drones_track_their_own_steps_independently():
     solo.qpos[0, :3] = start[4]
     mujoco.mj_forward(solo.model, solo.data)
     one = CascadeController()
-    one.reset(solo)
+    one.reset(solo.vehicle, solo.timestep, solo.qpos, solo.qvel)
     one.set_targets(Targets(position=(start[4] + steps[4])[None]))
     for k in range(traj.shape[0]):
         solo.rotors.apply(one.step(k, solo.qpos, solo.qvel))
@@ -351,7 +353,7 @@ def test_ten_drones_track_their_own_steps_independently():
 def test_hover_and_land_commands():
     world = _world(2, altitude=4.0)
     ctrl = CascadeController()
-    ctrl.reset(world)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     start = world.positions.copy()
     ctrl.set_targets(Targets(position=start + (3.0, 0.0, 0.0)))
     k = _fly(world, ctrl, 150)  # 0.6 s under way

@@ -313,8 +313,8 @@ class _Hold:
 class _Hover:
     """Controller: hover thrust on every rotor, no feedback."""
 
-    def reset(self, world):
-        self.command = np.full((world.n_agents, 4), world.vehicle.hover_rotor_thrust)
+    def reset(self, vehicle, timestep, qpos, qvel):
+        self.command = np.full((qpos.shape[0], 4), vehicle.hover_rotor_thrust)
 
     def set_targets(self, targets):
         pass

@@ -14,7 +14,7 @@ import numpy as np
 if TYPE_CHECKING:
     from urbansim.city import City
     from urbansim.sim import TickState
-    from urbansim.world import World
+    from urbansim.vehicle import VehicleParams
 
 
 @dataclass
@@ -54,8 +54,12 @@ class Planner(Protocol):
 class FlightController(Protocol):
     """Turns targets into rotor thrust commands for the whole swarm at once."""
 
-    def reset(self, world: "World") -> None:
-        """Bind to a world (vehicle parameters, timestep, n) and clear all loop state."""
+    def reset(self, vehicle: "VehicleParams", timestep: float, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Bind to n = qpos.shape[0] drones of `vehicle` at physics `timestep` s; clear all loop state.
+
+        `qpos` (n, 7) and `qvel` (n, 6) are the world's live state views; the controller may
+        keep them, e.g. to capture where a drone is when told to hover or land.
+        """
 
     def set_targets(self, targets: Targets) -> None:
         """Take new targets; they hold until the next call."""

@@ -184,7 +184,7 @@ class Simulation:
         self.step_index = 0
         self._resets = data_reset_count(w.data)
         self._reported = np.zeros(w.n_agents, dtype=bool)
-        self.controller.reset(w)
+        self.controller.reset(w.vehicle, w.timestep, w.qpos, w.qvel)
         self.planner.reset(w.city, w.n_agents, w.positions.copy(), self.rng)
         self._started = True
 
