@@ -12,10 +12,12 @@ structured arrays made in `reset`, which the loops read by field name:
 Outside the kernel a field is a view over all drones: `ctrl.state["hold_pos"]` is (n, 3).
 The loops run in one numba kernel per physics step, over all drones, with no per-drone
 Python; inside it `S[i]` is drone i's record and `S[i].vel_int[2]` compiles to a load at a
-fixed offset, as a column of a flat (n, k) table would. Records were chosen by profiling:
-each record array adds about 0.1 us to dispatching a call, against a plain float array,
-while a structref or a namedtuple of named arrays adds 0.2 to 0.5 us more, and the
-compiled loops run no slower on records than on a flat table. Each stage of the loops is
+fixed offset, as a column of a flat (n, k) table would. Chosen by profiling: the compiled
+loops run no slower on records than on a flat table, and a structref or a namedtuple of
+named arrays would cost 0.3 to 0.7 us more per call to dispatch. The two record arrays
+reach the kernel as float64 views of their bytes (`as_words`), which it views back as
+records, because numba dispatches plain float arrays on its fast path and would spend
+about 0.1 us more per call on each structured one. Each stage of the loops is
 a jitted helper of its own (`_shaped_correction`, `_follow_xy`, `_velocity_pid`,
 `_thrust_vector`, `_attitude_setpoint`, `_attitude_error`, `_rate_pid`, `_mix`, ...),
 inlined into `_outer` and `_inner` (inline="always": left as separate calls, they made a
@@ -83,7 +85,8 @@ MODE_OFF = 3     # rotors cut (landed)
 MODE_NAMES = {MODE_TRACK: "track", MODE_HOVER: "hover", MODE_LAND: "land", MODE_OFF: "off"}
 
 # -- the records the kernel reads ------------------------------------------------------------
-# align=True keeps every field on its natural boundary, so the kernel's loads stay aligned.
+# Every field is 8 bytes wide, so a record is a whole number of float64 words (`as_words`);
+# align=True keeps that so should a narrower field ever be added.
 PARAMS = np.dtype([
     # position loop
     ("xy_p", "f8"), ("z_p", "f8"),                 # 1/s
@@ -631,13 +634,26 @@ def _row_finite(qpos, qvel, i):  # pragma: no cover - jitted
     return True
 
 
+def as_words(records: np.ndarray) -> np.ndarray:
+    """The bytes of a C-contiguous `PARAMS` or `STATE` array as a flat float64 array (a view).
+
+    The kernel takes its records in this form and views them back as records itself:
+    numba dispatches a call on plain float arrays on its fast path, while each structured
+    array argument would add about 0.1 us to every call, some 4 % of a physics step for
+    one drone.
+    """
+    return records.reshape(-1).view(np.float64)
+
+
 @numba.njit(cache=True)
-def cascade_step(step_index, qpos, qvel, P, S, out):  # pragma: no cover - jitted
+def cascade_step(step_index, qpos, qvel, params, state, out):  # pragma: no cover - jitted
     """One physics step of the whole swarm: outer loops if due, inner loops if due.
 
-    P: the (1,) `PARAMS` record array; S: the (n,) `STATE` record array; out: (n, 4) N.
+    params: `as_words` of the (1,) `PARAMS` array; state: `as_words` of the (n,) `STATE`
+    array; out: (n, 4) rotor thrusts, N.
     """
-    p = P[0]
+    p = params.view(PARAMS)[0]
+    S = state.view(STATE)
     if step_index % p.div_in != 0:
         return
     do_outer = step_index % p.div_out == 0
@@ -679,8 +695,10 @@ class CascadeController:
         self._qpos: np.ndarray | None = None
         self._n = 0
         self._timestep: float | None = None
-        self.params = np.zeros(1, PARAMS)    # one PARAMS record
-        self.state = np.zeros(0, STATE)       # one STATE record per drone
+        self._params = np.zeros(1, PARAMS)
+        self._state = np.zeros(0, STATE)
+        self._params_words = as_words(self._params)
+        self._state_words = as_words(self._state)
         self._out = np.zeros((0, 4))
         self.nonfinite_targets = np.zeros(0, dtype=np.int64)  # per drone: target rows replaced by a hold
         self._warned_nonfinite = np.zeros(0, dtype=bool)
@@ -695,7 +713,7 @@ class CascadeController:
         n = qpos.shape[0]
         if qpos.shape != (n, 7) or qvel.shape != (n, 6):
             raise ValueError(f"qpos must be (n, 7) and qvel (n, 6), got {qpos.shape} and {qvel.shape}")
-        self.params = pack_params(self.gains, vehicle, timestep)
+        params = pack_params(self.gains, vehicle, timestep)
         self._n = n
         self._timestep = timestep
         self._qpos = qpos
@@ -712,7 +730,8 @@ class CascadeController:
         s["q_sp"][:, 0] = np.cos(yaw / 2)
         s["q_sp"][:, 3] = np.sin(yaw / 2)
         s["thrust_sp"] = vehicle.weight
-        self.state = s
+        self._params, self._state = params, s
+        self._params_words, self._state_words = as_words(params), as_words(s)
         self._out = np.full((n, 4), vehicle.hover_rotor_thrust)
         self.nonfinite_targets = np.zeros(n, dtype=np.int64)
         self._warned_nonfinite = np.zeros(n, dtype=bool)
@@ -749,8 +768,18 @@ class CascadeController:
 
     def step(self, step_index: int, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """(n, 4) rotor thrust commands, N; the returned array is reused on every call."""
-        cascade_step(step_index, qpos, qvel, self.params, self.state, self._out)
+        cascade_step(step_index, qpos, qvel, self._params_words, self._state_words, self._out)
         return self._out
+
+    @property
+    def params(self) -> np.ndarray:
+        """The (1,) `PARAMS` record the loops read (derived from the gains and vehicle at reset)."""
+        return self._params
+
+    @property
+    def state(self) -> np.ndarray:
+        """The (n,) `STATE` records, one per drone; write fields in place (`state["mode"][i] = ...`)."""
+        return self._state
 
     # -- commands ---------------------------------------------------------------------------
     def hover(self, mask: np.ndarray | None = None) -> None:
