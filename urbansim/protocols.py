@@ -92,8 +92,11 @@ class FlightController(Protocol):
     """Turns targets into rotor thrust commands for the whole swarm at once."""
 
     def reset(self, vehicle: "VehicleParams", timestep: float, qpos: np.ndarray, qvel: np.ndarray) -> None:
-        """Clear all loop state for n = len(qpos) drones of `vehicle`, physics steps of
-        `timestep` s; `qpos` (n, 7) and `qvel` (n, 6) are the live state views."""
+        """Bind to n = qpos.shape[0] drones of `vehicle` at physics `timestep` s; clear all loop state.
+
+        `qpos` (n, 7) and `qvel` (n, 6) are the world's live state views; the controller may
+        keep them, e.g. to capture where a drone is when told to hover or land.
+        """
 
     def set_targets(self, targets: Targets) -> None:
         """Take new targets; they hold until the next call."""
