@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -184,17 +184,6 @@ class ControllerGains(Config):
                 kwargs[key] = float(value)
         return cls(**kwargs).validate()
 
-    def with_values(self, **values: float) -> "ControllerGains":
-        """A validated copy with some fields replaced."""
-        return replace(self, **values).validate()
-
-    def as_dict(self) -> dict[str, float]:
-        return asdict(self)
-
-
-def field_units() -> dict[str, str]:
-    """Field name -> unit, for tables and help text."""
-    return {f.name: f.metadata["unit"] for f in fields(ControllerGains)}
 
 
 def load_gains(path: str | Path | None = None) -> ControllerGains:

@@ -487,7 +487,7 @@ def _from_unit(base: ControllerGains, u: np.ndarray) -> ControllerGains:
         values[name] = v
         for other in _SHARED.get(name, ()):
             values[other] = v
-    return base.with_values(**values)
+    return base.replace(**values)
 
 
 @dataclass

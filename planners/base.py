@@ -24,8 +24,6 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from planners.geometry import (AltitudeRaster, PackedPolygons, convex_sdist, pack_buildings,  # noqa: F401
-                               raster_lookup, signed_distance)
 from planners.separation import Separation
 from urbansim.bounds import keep_targets_in_box, map_box
 from urbansim.config import Config, param, require

@@ -255,10 +255,6 @@ class FlyOver:
         self.z_commit = np.zeros(n_agents)
         self.travelled = np.zeros(n_agents)
 
-    @property
-    def holding(self) -> np.ndarray:
-        return self.mode == HOLD
-
     def required_altitude(self, xy: np.ndarray) -> np.ndarray:
         return self.raster.lookup(xy)
 

@@ -12,7 +12,6 @@ import numpy as np
 from urbansim.city import City
 
 
-# -- geometry ------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PackedPolygons:
     """Convex CCW footprints packed for the kernels: vertices (B, V, 2), counts, boxes, heights."""

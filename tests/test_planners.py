@@ -9,7 +9,6 @@ ergodic metric, exactly along the commanded velocity (`positions += velocity * d
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
@@ -18,7 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planners import PLANNERS, make_planner, planner_config, planner_names
-from planners.base import MISSION_QUANTITIES, pack_buildings, signed_distance
+from planners.base import MISSION_QUANTITIES
+from planners.geometry import pack_buildings, signed_distance
 from planners.flyover import FlyOver, repair_path, required_altitude_raster
 from planners.lawnmower import boustrophedon
 from planners.rectangular import rectangles, rows_for

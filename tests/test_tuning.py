@@ -133,7 +133,7 @@ def test_cli_failing_requirement_exits_1(tmp_path, capsys):
     from controllers.gains import save_gains
 
     slow = tmp_path / "slow.toml"
-    save_gains(load_gains().with_values(u_max=0.8), slow)
+    save_gains(load_gains().replace(u_max=0.8), slow)
     assert tune.run(_args("--manoeuvres", "lateral_step", "--gains", str(slow), "--no-plots",
                           "--out", str(tmp_path / "o"))) == 1
     assert "FAIL  5 m lateral step inside 0.1 m" in capsys.readouterr().out

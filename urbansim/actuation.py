@@ -31,7 +31,6 @@ STATE_LIMIT = 1e8   # |qpos|, |qvel| beyond this (or not finite) is a diverged d
 FAULT_NONE = 0
 FAULT_COMMAND = 1   # the controller's command was not finite
 FAULT_STATE = 2     # the drone's own state was not finite
-FAULT_CUT = 3       # cut from outside the kernel
 FAULT_OUTSIDE = 4   # left the world box
 FAULT_SPEED = 5     # faster than any flight: diverged
 MAX_SPEED = 60.0    # m/s
@@ -190,15 +189,5 @@ class RotorBank:
         """(n,) True for drones whose rotors are cut for good."""
         return self.fault != FAULT_NONE
 
-    def cut(self, mask: np.ndarray) -> None:
-        """Cut the rotors of the drones in `mask` for good."""
-        self.fault[mask & (self.fault == FAULT_NONE)] = FAULT_CUT
-        self.thrust[mask] = 0.0
-        self._xfrc[mask] = 0.0
-
     def apply(self, command: np.ndarray) -> None:
         _rotor_step(command, self._qpos, self._qvel, self._xfrc, self._state, self._const, self.fault)
-
-    def wrench_body(self) -> np.ndarray:
-        """[collective thrust, tau_x, tau_y, tau_z] per drone, (n, 4), body frame."""
-        return self.thrust @ self.allocation.T

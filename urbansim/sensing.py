@@ -31,7 +31,6 @@ them side by side.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import mujoco
 import numba

@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 import mujoco
 import numpy as np
 
-from urbansim.actuation import (FAULT_COMMAND, FAULT_CUT, FAULT_OUTSIDE, FAULT_SPEED, FAULT_STATE,
+from urbansim.actuation import (FAULT_COMMAND, FAULT_OUTSIDE, FAULT_SPEED, FAULT_STATE,
                                 MAX_SPEED)
 from urbansim.protocols import (ContactEvent, FailureEvent, FlightController, GroundSensor, Planner, TickObserver,
                                 TickState)
@@ -25,7 +25,6 @@ FAULT_REASONS = {
     FAULT_COMMAND: "controller command not finite",
     FAULT_OUTSIDE: "left the world",
     FAULT_SPEED: f"diverged: speed above {MAX_SPEED} m/s",
-    FAULT_CUT: "rotors cut",
 }
 
 

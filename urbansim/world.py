@@ -25,8 +25,6 @@ from urbansim.spec import MissionSpec
 from urbansim.vehicle import GRAVITY, VEHICLE_BODY, VehicleParams
 
 GROUP_GROUND = 0
-GROUP_VISUAL = 1
-GROUP_DRONE = 2
 GROUP_BUILDING = 3
 BUILDING_GEOMGROUP = np.array([0, 0, 0, 1, 0, 0], dtype=np.uint8)  # for mj_ray / mj_multiRay
 MAX_AGENTS = 1000  # drones in one world; more would take minutes to compile
