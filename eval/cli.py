@@ -208,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run(sub)
     _add_tune(sub)
     _add_bench(sub)
+    from eval.experiments import cli as experiments_cli
+    experiments_cli.add_parsers(sub, _formatter)
     return parser
 
 

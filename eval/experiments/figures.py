@@ -1,0 +1,173 @@
+"""The paper's Figs. 2-4 from a sweep's tables, one figure per city, plus a summary across cities.
+
+Left column: each metric against team size at the last tick, the mean over trials with the
+spread (population std) as error bars, a line per planner. Right column: the same metrics
+over time for n = 10 (the nearest team size flown when 10 was not). Planners differ by line
+style and marker as well as colour, so a black-and-white print still tells them apart.
+"""
+
+from __future__ import annotations
+
+import io
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Sequence
+
+import matplotlib
+import matplotlib.ticker
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from eval.experiments.findings import TEAM_FOR_TIME  # noqa: E402
+from urbansim.atomic import write_atomic  # noqa: E402
+
+FIGURES_DIR = "figures"
+# (column, the paper's panel title, axis label in the paper's units)
+METRICS = (
+    ("coverage_percent", "Coverage", "Area covered (%)"),
+    ("visits_mean", "Number of visits", "Visits per point"),
+    ("revisit_time_mean_paper", "Time between successive visits", "Duration (s)"),
+    ("time_spent_mean", "Time spent", "Cumulative time (s)"),
+)
+# Okabe-Ito colours (colour-blind safe), each with its own dash pattern and marker
+STYLES = {
+    "lawnmower": ("#000000", "-", "o"),
+    "ergodic": ("#E69F00", "--", "s"),
+    "biased-ergodic": ("#0072B2", "-.", "^"),
+    "avoiding-ergodic": ("#009E73", (0, (1, 1.2)), "v"),
+    "voronoi": ("#CC79A7", (0, (6, 2, 1, 2, 1, 2)), "D"),
+    "rectangular": ("#D55E00", (0, (8, 3)), "X"),
+}
+_SPARE = [("#56B4E9", (0, (3, 1, 1, 1)), "P"), ("#F0E442", (0, (2, 2)), "*")]
+
+
+def style(planner: str, index: int) -> dict[str, Any]:
+    colour, dash, marker = STYLES.get(planner, _SPARE[index % len(_SPARE)])
+    return {"color": colour, "linestyle": dash, "marker": marker, "markerfacecolor": "white",
+            "markeredgecolor": colour, "markersize": 5, "linewidth": 1.4}
+
+
+def _save(fig: Any, stem: Path) -> list[Path]:
+    written = []
+    for ext in ("png", "pdf"):
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=ext, dpi=130 if ext == "png" else None)
+        path = stem.with_suffix(f".{ext}")
+        write_atomic(path, buffer.getvalue())
+        written.append(path)
+    plt.close(fig)
+    return written
+
+
+def _float(v: Any) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def city_figure(city: str, runs: Sequence[dict[str, Any]], overtime: Sequence[dict[str, Any]],
+                planners: Sequence[str], stem: Path, title: str, steps: int | None) -> list[Path]:
+    by_cell: dict[tuple[str, int], list[dict[str, Any]]] = defaultdict(list)
+    for r in runs:
+        by_cell[(r["planner"], int(r["agents"]))].append(r)
+    teams_flown = sorted({int(r["agents"]) for r in overtime}) or [TEAM_FOR_TIME]
+    n_time = min(teams_flown, key=lambda t: (abs(t - TEAM_FOR_TIME), t))
+    fig, axes = plt.subplots(len(METRICS), 2, figsize=(11, 12.5), sharex="col")
+    for row, (metric, panel, label) in enumerate(METRICS):
+        ax_n, ax_t = axes[row]
+        for i, planner in enumerate(planners):
+            st = style(planner, i)
+            teams = sorted(n for (p, n) in by_cell if p == planner)
+            if teams:
+                vals = [[_float(r.get(metric)) for r in by_cell[(planner, n)]] for n in teams]
+                mean = [np.nanmean(v) if np.isfinite(v).any() else np.nan for v in vals]
+                spread = [np.nanstd(v) if np.isfinite(v).any() else np.nan for v in vals]
+                ax_n.errorbar(teams, mean, yerr=spread, capsize=2.5, elinewidth=0.8, label=planner,
+                              markevery=max(1, len(teams) // 8), **st)
+            series = sorted((r for r in overtime if r["planner"] == planner and int(r["agents"]) == n_time),
+                            key=lambda r: r["tick"])
+            if series:
+                t = np.array([r["tick"] for r in series], float)
+                m = np.array([_float(r.get(metric)) for r in series])
+                ax_t.plot(t, m, label=planner, markevery=max(1, len(t) // 8), **st)
+        ax_n.set_ylabel(label)
+        ax_n.set_title(f"{panel}, at the last tick", fontsize=10)
+        ax_t.set_title(f"{panel}, {n_time} drones over time", fontsize=10)
+        for ax in (ax_n, ax_t):
+            ax.grid(alpha=0.3, linewidth=0.6)
+            ax.set_ylim(bottom=0)
+        if metric == "coverage_percent":
+            ax_n.set_ylim(0, 100)
+            ax_t.set_ylim(0, 100)
+    axes[-1][0].xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+    axes[-1][0].set_xlabel("Number of agents")
+    axes[-1][1].set_xlabel("Time step (ticks)")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    if not handles:
+        handles, labels = axes[0][1].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)) or 1, frameon=False,
+               fontsize=9, handlelength=3.2)
+    at = f"{steps} ticks" if steps else "the last tick"
+    fig.suptitle(f"{title}: after {at} (left), {n_time} drones over time (right)", fontsize=12)
+    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
+    return _save(fig, stem)
+
+
+def summary_figure(runs: Sequence[dict[str, Any]], planners: Sequence[str], cities: Sequence[str],
+                   stem: Path) -> list[Path]:
+    """Final coverage and share of drone time observing, planner x city, at n = 10 (or nearest)."""
+    teams = sorted({int(r["agents"]) for r in runs}) or [TEAM_FOR_TIME]
+    n = min(teams, key=lambda t: (abs(t - TEAM_FOR_TIME), t))
+    panels = (("coverage_percent", f"Final coverage (%), {n} drones", 1.0, 100.0),
+              ("observing_share", f"Drone time observing (%), {n} drones", 100.0, 100.0))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 0.55 * len(planners) + 2.2))
+    for ax, (metric, title, scale, vmax) in zip(axes, panels):
+        grid = np.full((len(planners), len(cities)), np.nan)
+        for i, p in enumerate(planners):
+            for j, c in enumerate(cities):
+                vals = [_float(r.get(metric)) for r in runs if r["planner"] == p and r["city"] == c
+                        and int(r["agents"]) == n]
+                if vals and np.isfinite(vals).any():
+                    grid[i, j] = scale * np.nanmean(vals)
+        ax.imshow(np.ma.masked_invalid(grid), cmap="Greys", vmin=0, vmax=vmax * 1.25, aspect="auto")
+        for i in range(len(planners)):
+            for j in range(len(cities)):
+                text = "no runs" if np.isnan(grid[i, j]) else f"{grid[i, j]:.0f}"
+                ax.text(j, i, text, ha="center", va="center", fontsize=10,
+                        color="white" if not np.isnan(grid[i, j]) and grid[i, j] > 0.6 * vmax else "black")
+        ax.set_xticks(range(len(cities)), cities, rotation=20, ha="right")
+        ax.set_yticks(range(len(planners)), planners)
+        ax.set_title(title, fontsize=11)
+    fig.tight_layout()
+    return _save(fig, stem)
+
+
+def plot_all(out: Path, runs: Sequence[dict[str, Any]], overtime: Sequence[dict[str, Any]],
+             axis: str | None = None, city_titles: dict[str, str] | None = None) -> list[Path]:
+    """Every figure of a sweep into out/figures/; returns the files written."""
+    folder = out / FIGURES_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    planners = list(dict.fromkeys(r["planner"] for r in runs))
+    order = list(STYLES)
+    planners.sort(key=lambda p: order.index(p) if p in order else len(order))
+    cities = list(dict.fromkeys(r["city"] for r in runs))
+    axis_values = list(dict.fromkeys(r.get(axis) for r in runs)) if axis else [None]
+    written: list[Path] = []
+    for city in cities:
+        for value in axis_values:
+            keep = (lambda r: r["city"] == city and (axis is None or r.get(axis) == value))
+            sub_runs = [r for r in runs if keep(r)]
+            if not sub_runs:
+                continue
+            steps = max(int(r["steps"]) for r in sub_runs)
+            name = _safe(city if axis is None else f"{city}_{axis}={value}")
+            title = (city_titles or {}).get(city, city) + ("" if axis is None else f", {axis} = {value}")
+            written += city_figure(city, sub_runs, [r for r in overtime if keep(r)], planners,
+                                   folder / name, title, steps)
+    if runs:
+        written += summary_figure(runs, planners, cities, folder / "summary")
+    return written
+
+
+def _safe(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_=." else "_" for ch in Path(name).stem if ch)

@@ -1,0 +1,172 @@
+"""The tidy tables of a sweep folder, readable by pandas (`pandas.read_csv`) or the csv module.
+
+    DIR/runs.csv       a row per finished run: labels, every config field, the final scalar
+                       metrics, and the shares of drone time observing and above the band
+    DIR/overtime.csv   per city, planner, team size (and axis value) and logged tick: the mean
+                       and spread (population std) over trials of the paper's four metrics
+    DIR/gather.json    how many of the planned runs the tables hold
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+
+from eval.experiments.sweep import MANIFEST_FILE, RUN_FILE, RUNS_DIR
+from eval.mission import METRICS_FILE, TIMESERIES_FILE
+from urbansim.atomic import write_atomic
+from urbansim.errors import ConfigError
+
+RUNS_TABLE = "runs.csv"
+OVERTIME_TABLE = "overtime.csv"
+GATHER_FILE = "gather.json"
+LABELS = ("run_id", "city", "planner", "agents", "trial")
+OVERTIME_METRICS = ("coverage_percent", "visits_mean", "revisit_time_mean_paper", "revisit_time_mean",
+                    "time_spent_mean", "time_above_band_mean")
+
+
+def sweep_dir(path: str | Path) -> Path:
+    out = Path(path)
+    if not any((out / name).exists() for name in (MANIFEST_FILE, RUNS_DIR, RUNS_TABLE)):
+        raise ConfigError("DIR", f"{str(out)!r} is not a sweep folder (no {MANIFEST_FILE} or {RUNS_DIR}/); "
+                                 "give the --out of `urbansim sweep`")
+    return out
+
+
+def manifest(out: Path) -> dict[str, Any]:
+    path = out / MANIFEST_FILE
+    return json.loads(path.read_text()) if path.is_file() else {"runs": [], "axis": None}
+
+
+def finished_runs(out: Path) -> Iterable[tuple[dict[str, Any], dict[str, Any], Path]]:
+    """(labels, metrics.json document, folder) of every finished run, in the manifest's order."""
+    order = {r["run_id"]: i for i, r in enumerate(manifest(out)["runs"])}
+    folders = [p for p in (out / RUNS_DIR).iterdir() if (p / METRICS_FILE).is_file()] \
+        if (out / RUNS_DIR).is_dir() else []
+    folders.sort(key=lambda p: (order.get(p.name, len(order)), p.name))
+    for folder in folders:
+        labels = json.loads((folder / RUN_FILE).read_text())["labels"]
+        yield labels, json.loads((folder / METRICS_FILE).read_text()), folder
+
+
+def run_row(labels: dict[str, Any], doc: dict[str, Any]) -> dict[str, Any]:
+    config = doc["config"]
+    metrics = doc["metrics"]
+    row: dict[str, Any] = dict(labels)
+    if config.get("city") != labels.get("city"):
+        row["city_file"] = config["city"]
+    for key, value in config.items():
+        if key in row:
+            continue
+        row[key] = json.dumps(value, sort_keys=True) if isinstance(value, (dict, list)) else value
+    for key, value in metrics.items():
+        if isinstance(value, (int, float, bool)) or value is None:
+            row[key] = value
+    duration = config["steps"] * config["tick"]
+    row["duration_s"] = duration
+    row["observing_share"] = metrics["time_observing_mean"] / duration
+    row["above_band_share"] = metrics["time_above_band_mean"] / duration
+    row["failed_drones"] = len(metrics.get("failed_agents") or [])
+    row["wall_time_s"] = doc.get("timing", {}).get("wall_time_s")
+    return row
+
+
+def _csv(rows: list[dict[str, Any]], columns: list[str]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=columns, lineterminator="\n", extrasaction="ignore")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: "" if row.get(k) is None else (repr(row[k]) if isinstance(row[k], float) else row[k])
+                         for k in columns})
+    return buffer.getvalue()
+
+
+def _read_timeseries(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    with open(path, newline="") as handle:
+        reader = csv.DictReader(handle)
+        rows = list(reader)
+    ticks = np.array([int(r["tick"]) for r in rows], dtype=np.int64)
+    values = {m: np.array([float(r[m]) if r.get(m) not in (None, "") else math.nan for r in rows])
+              for m in OVERTIME_METRICS}
+    return ticks, values
+
+
+def gather(path: str | Path) -> dict[str, Any]:
+    """Write runs.csv, overtime.csv and gather.json into the sweep folder; returns gather.json's content."""
+    out = sweep_dir(path)
+    info = manifest(out)
+    axis = info.get("axis")
+    group_keys = ["city", "planner", "agents"] + ([axis] if axis else [])
+    rows: list[dict[str, Any]] = []
+    series: dict[tuple, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = defaultdict(list)
+    for labels, doc, folder in finished_runs(out):
+        rows.append(run_row(labels, doc))
+        series[tuple(labels.get(k) for k in group_keys)].append(_read_timeseries(folder / TIMESERIES_FILE))
+    columns: list[str] = list(LABELS) + ([axis] if axis else [])
+    for row in rows:
+        columns.extend(k for k in row if k not in columns)
+    write_atomic(out / RUNS_TABLE, _csv(rows, columns))
+
+    over_rows: list[dict[str, Any]] = []
+    for key, items in series.items():
+        common = items[0][0]
+        for ticks, _ in items[1:]:
+            common = np.intersect1d(common, ticks)
+        for i, tick in enumerate(common):
+            row = dict(zip(group_keys, key))
+            row["tick"] = int(tick)
+            row["runs"] = len(items)
+            for m in OVERTIME_METRICS:
+                vals = np.array([values[m][np.searchsorted(ticks, tick)] for ticks, values in items])
+                vals = vals[np.isfinite(vals)]
+                row[f"{m}"] = float(vals.mean()) if len(vals) else None
+                row[f"{m}_trials_std"] = float(vals.std()) if len(vals) else None
+            over_rows.append(row)
+    over_columns = group_keys + ["tick", "runs"] + [c for m in OVERTIME_METRICS for c in (m, f"{m}_trials_std")]
+    write_atomic(out / OVERTIME_TABLE, _csv(over_rows, over_columns))
+    summary = {"planned_runs": len(info["runs"]), "finished_runs": len(rows), "axis": axis,
+               "tables": [RUNS_TABLE, OVERTIME_TABLE]}
+    write_atomic(out / GATHER_FILE, json.dumps(summary, indent=2))
+    return summary
+
+
+# -- reading the tables back (no pandas needed) --------------------------------------------
+def _parse(value: str) -> Any:
+    if value == "":
+        return None
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    if value in ("True", "False"):
+        return value == "True"
+    return value
+
+
+def read_table(path: str | Path) -> list[dict[str, Any]]:
+    """A gathered CSV as a list of rows, numbers parsed."""
+    with open(path, newline="") as handle:
+        return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(handle)]
+
+
+def load_tables(path: str | Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]], dict[str, Any]]:
+    """(runs, overtime, gather.json) of a sweep folder, gathering first if the tables are missing
+    or older than the newest finished run."""
+    out = sweep_dir(path)
+    runs_table = out / RUNS_TABLE
+    stale = not runs_table.is_file() or not (out / GATHER_FILE).is_file()
+    if not stale and (out / RUNS_DIR).is_dir():
+        newest = max((p.stat().st_mtime for p in (out / RUNS_DIR).iterdir()), default=0.0)
+        stale = newest > runs_table.stat().st_mtime
+    if stale:
+        gather(out)
+    return (read_table(runs_table), read_table(out / OVERTIME_TABLE),
+            json.loads((out / GATHER_FILE).read_text()))

@@ -1,0 +1,394 @@
+"""The experiment file: a grid of missions in TOML, checked whole before anything runs.
+
+    name = "paper"
+    cities = ["tall-dense", "cities/my_city.json"]   # presets, or city JSON files (relative to this file)
+    planners = ["lawnmower", "ergodic"]
+    agents = { from = 2, to = 25 }                   # or a list: [2, 5, 10]
+    trials = 3                                        # trial seeds derived from `seed`
+    seed = 0
+    steps = 15000
+
+    [set]                                             # any MissionConfig field, for the whole grid
+    points = 10000
+    planner_options = { overlap = 0.2 }
+
+    [[override]]                                      # the same, for a named part of the grid
+    where = { planner = "lawnmower", agents = [2, 3] }
+    set = { planner_options = { overlap = 0.3 } }
+
+    [axis]                                            # optional: one more field varied
+    field = "planner_options.K"                       # a MissionConfig field or planner_options.KEY
+    values = [8, 10, 12]
+
+Every run's full `MissionConfig` is built and validated here, every city loaded, every
+gains file read and every planner configured, so bad input fails before any run starts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from eval.mission import MissionConfig, load_city, planner_capabilities
+from urbansim.errors import ConfigError
+
+TOP_KEYS = ("name", "description", "cities", "planners", "agents", "trials", "seed", "steps", "set",
+            "override", "axis")
+GRID_FIELDS = ("city", "planner", "agents", "seed")   # decided by the grid, never by `set`
+WHERE_KEYS = ("city", "planner", "agents", "trial")
+RUN_FORMAT = "urbansim.sweep-run/1"
+
+
+@dataclass(frozen=True)
+class Run:
+    """One mission of the grid: its labels, its full config and the hash that names its folder."""
+
+    city: str          # as written in the experiment file (a preset name or the file's name)
+    planner: str
+    agents: int
+    trial: int
+    axis_value: Any    # None without an axis
+    config: MissionConfig
+    run_id: str
+
+    def labels(self, axis_field: str | None) -> dict[str, Any]:
+        out = {"run_id": self.run_id, "city": self.city, "planner": self.planner, "agents": self.agents,
+               "trial": self.trial}
+        if axis_field is not None:
+            out[axis_field] = self.axis_value
+        return out
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    description: str
+    source: str                   # the TOML text, copied beside the results
+    axis_field: str | None
+    runs: tuple[Run, ...]
+
+    @property
+    def planners(self) -> list[str]:
+        return list(dict.fromkeys(r.planner for r in self.runs))
+
+    @property
+    def cities(self) -> list[str]:
+        return list(dict.fromkeys(r.city for r in self.runs))
+
+
+def trial_seed(base: int, trial: int) -> int:
+    """The seed of trial `trial`: drawn from `base`, the same for every planner, city and n, so
+    that planners are compared on the same start poses and ground points."""
+    return int(np.random.SeedSequence([base, trial]).generate_state(1, dtype=np.uint32)[0] >> 1)
+
+
+def load_experiment(path: str | Path) -> Experiment:
+    """Read and check an experiment file; raises ConfigError naming the offending key."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(str(path), f"cannot read experiment file: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(str(path), f"is not valid TOML: {exc}") from None
+    return build_experiment(data, base_dir=path.resolve().parent, source=text,
+                            default_name=path.stem)
+
+
+def build_experiment(data: dict[str, Any], base_dir: Path, source: str = "",
+                     default_name: str = "experiment") -> Experiment:
+    unknown = sorted(set(data) - set(TOP_KEYS))
+    if unknown:
+        raise ConfigError(unknown[0], f"unknown key in the experiment file; allowed: {', '.join(TOP_KEYS)}")
+    name = _typed(data.get("name", default_name), str, "name")
+    description = _typed(data.get("description", ""), str, "description")
+    cities = _names(data, "cities")
+    planners = _names(data, "planners")
+    agents = _agents(data.get("agents"))
+    trials = _whole(data.get("trials", 1), "trials", 1)
+    base_seed = _whole(data.get("seed", 0), "seed", 0)
+    steps = data.get("steps")
+    grid_set: dict[str, Any] = {}
+    if steps is not None:
+        grid_set["steps"] = steps
+    grid_set.update(_set_table(data.get("set", {}), "set"))
+    axis_field, axis_values = _axis(data.get("axis"))
+    overrides = _overrides(data.get("override", []), WHERE_KEYS + ((axis_field,) if axis_field else ()))
+
+    from planners import PLANNERS
+    for i, planner in enumerate(planners):
+        if planner not in PLANNERS:
+            raise ConfigError(f"planners[{i}]", f"unknown planner {planner!r}; choose from: "
+                                                f"{', '.join(PLANNERS.names())}")
+    city_refs = [_city_ref(c, base_dir, f"cities[{i}]") for i, c in enumerate(cities)]
+
+    runs: list[Run] = []
+    checked: dict[tuple, None] = {}
+    for city_label, city_ref in zip(cities, city_refs):
+        for planner in planners:
+            for n in agents:
+                for trial in range(trials):
+                    for axis_value in axis_values:
+                        labels = {"city": city_label, "planner": planner, "agents": n, "trial": trial}
+                        if axis_field is not None:
+                            labels[axis_field] = axis_value
+                        values: dict[str, Any] = {"city": city_ref, "planner": planner, "agents": n,
+                                                  "seed": trial_seed(base_seed, trial)}
+                        _apply(values, grid_set)
+                        for where, changes, _ in overrides:
+                            if _matches(where, labels):
+                                _apply(values, changes)
+                        if axis_field is not None:
+                            _apply(values, _set_table({axis_field.split(".")[0]: _axis_entry(axis_field, axis_value)},
+                                                      "axis"))
+                        config = _config(values, base_dir)
+                        _check_once(config, checked)
+                        runs.append(Run(city_label, planner, n, trial, axis_value, config, run_id(config)))
+    for where, _, i in overrides:
+        if not any(_matches(where, r.labels(axis_field)) for r in runs):
+            raise ConfigError(f"override[{i}].where", f"matches no run of the grid: {where}")
+    if not runs:
+        raise ConfigError("experiment", "the grid is empty")
+    return Experiment(name, description, source, axis_field, tuple(runs))
+
+
+def run_id(config: MissionConfig) -> str:
+    """A hash of everything that decides the run's outcome: its config, and the contents of
+    the city and gains files it names, so that an edited file is a new run."""
+    doc = {"format": RUN_FORMAT, "config": config.to_dict()}
+    for name in ("city", "gains"):
+        value = getattr(config, name, None)
+        if isinstance(value, str) and Path(value).is_file():
+            doc[f"{name}_sha256"] = hashlib.sha256(Path(value).read_bytes()).hexdigest()
+    text = json.dumps(doc, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+# -- pieces ------------------------------------------------------------------------------
+def _typed(value: Any, kind: type, field: str) -> Any:
+    if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
+        raise ConfigError(field, f"must be a {kind.__name__}, got {value!r}")
+    return value
+
+
+def _whole(value: Any, field: str, low: int) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < low:
+        raise ConfigError(field, f"must be a whole number >= {low}, got {value!r}")
+    return value
+
+
+def _names(data: dict[str, Any], key: str) -> list[str]:
+    if key not in data:
+        raise ConfigError(key, "is required: a list of names")
+    value = data[key]
+    if not isinstance(value, list) or not value:
+        raise ConfigError(key, f"must be a non-empty list of names, got {value!r}")
+    for i, item in enumerate(value):
+        _typed(item, str, f"{key}[{i}]")
+    if len(set(value)) != len(value):
+        raise ConfigError(key, f"lists a name twice: {value!r}")
+    return value
+
+
+def _agents(value: Any) -> list[int]:
+    if value is None:
+        raise ConfigError("agents", "is required: a list of team sizes, or {from = A, to = B}")
+    if isinstance(value, dict):
+        unknown = sorted(set(value) - {"from", "to", "step"})
+        if unknown:
+            raise ConfigError(f"agents.{unknown[0]}", "unknown key; allowed: from, to, step")
+        if "from" not in value or "to" not in value:
+            raise ConfigError("agents", "a range needs both `from` and `to`")
+        low = _whole(value["from"], "agents.from", 1)
+        high = _whole(value["to"], "agents.to", 1)
+        step = _whole(value.get("step", 1), "agents.step", 1)
+        sizes = list(range(low, high + 1, step))
+    elif isinstance(value, list):
+        sizes = [_whole(v, f"agents[{i}]", 1) for i, v in enumerate(value)]
+    else:
+        raise ConfigError("agents", f"must be a list of team sizes or {{from, to}}, got {value!r}")
+    if not sizes:
+        raise ConfigError("agents", f"gives no team size: {value!r}")
+    if len(set(sizes)) != len(sizes):
+        raise ConfigError("agents", f"lists a team size twice: {value!r}")
+    return sizes
+
+
+def _field_types() -> dict[str, Any]:
+    return typing.get_type_hints(MissionConfig)
+
+
+def _check_type(field: str, value: Any, hint: Any) -> None:
+    """The TOML value against the MissionConfig field's annotation (generic over fields)."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        errors = []
+        for option in options:
+            if option is type(None):
+                if value is None:
+                    return
+                continue
+            try:
+                _check_type(field, value, option)
+                return
+            except ConfigError as exc:
+                errors.append(exc.detail)
+        raise ConfigError(field, errors[0] if errors else f"has the wrong type: {value!r}")
+    if hint is bool:
+        ok = isinstance(value, bool)
+    elif hint is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif hint is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    elif hint is str:
+        ok = isinstance(value, str)
+    elif origin is tuple or hint is tuple:
+        ok = isinstance(value, (dict, list))  # planner_options as a TOML table
+    else:
+        return
+    if not ok:
+        name = getattr(hint, "__name__", str(hint))
+        raise ConfigError(field, f"must be a {'table' if origin is tuple else name}, got {value!r}")
+
+
+def _set_table(table: Any, where: str) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise ConfigError(where, f"must be a table of MissionConfig fields, got {table!r}")
+    hints = _field_types()
+    out = {}
+    for key, value in table.items():
+        field = f"{where}.{key}"
+        if key not in hints:
+            raise ConfigError(field, f"unknown field; allowed: {', '.join(sorted(hints))}")
+        if key in GRID_FIELDS:
+            raise ConfigError(field, "is set by the grid (cities, planners, agents, trials and seed)")
+        _check_type(field, value, hints[key])
+        if key == "planner_options" and not isinstance(value, dict):
+            raise ConfigError(field, f"must be a table of planner options, got {value!r}")
+        out[key] = value
+    return out
+
+
+def _overrides(value: Any, where_keys: tuple[str, ...]) -> list[tuple[dict[str, Any], dict[str, Any], int]]:
+    if not isinstance(value, list):
+        raise ConfigError("override", "must be an array of tables: [[override]] where = {...} set = {...}")
+    out = []
+    for i, entry in enumerate(value):
+        if not isinstance(entry, dict):
+            raise ConfigError(f"override[{i}]", f"must be a table, got {entry!r}")
+        unknown = sorted(set(entry) - {"where", "set"})
+        if unknown:
+            raise ConfigError(f"override[{i}].{unknown[0]}", "unknown key; allowed: where, set")
+        where = entry.get("where", {})
+        if not isinstance(where, dict):
+            raise ConfigError(f"override[{i}].where", f"must be a table, got {where!r}")
+        for key in where:
+            if key not in where_keys:
+                raise ConfigError(f"override[{i}].where.{key}", f"unknown key; allowed: {', '.join(where_keys)}")
+        if "set" not in entry:
+            raise ConfigError(f"override[{i}].set", "is required: the fields to change")
+        out.append((where, _set_table(entry["set"], f"override[{i}].set"), i))
+    return out
+
+
+def _axis(value: Any) -> tuple[str | None, list[Any]]:
+    if value is None:
+        return None, [None]
+    if not isinstance(value, dict):
+        raise ConfigError("axis", f"must be a table with `field` and `values`, got {value!r}")
+    unknown = sorted(set(value) - {"field", "values"})
+    if unknown:
+        raise ConfigError(f"axis.{unknown[0]}", "unknown key; allowed: field, values")
+    field = _typed(value.get("field"), str, "axis.field")
+    values = value.get("values")
+    if not isinstance(values, list) or not values:
+        raise ConfigError("axis.values", f"must be a non-empty list, got {values!r}")
+    head, _, option = field.partition(".")
+    hints = _field_types()
+    if head not in hints or (option and head != "planner_options") or (head == "planner_options" and not option):
+        raise ConfigError("axis.field", f"must be a MissionConfig field ({', '.join(sorted(hints))}) "
+                                        f"or planner_options.KEY, got {field!r}")
+    if head in GRID_FIELDS:
+        raise ConfigError("axis.field", f"{head!r} is already an axis of the grid")
+    if field in WHERE_KEYS:
+        raise ConfigError("axis.field", f"{field!r} is a grid label")
+    return field, values
+
+
+def _axis_entry(field: str, value: Any) -> Any:
+    head, _, option = field.partition(".")
+    return {option: value} if option else value
+
+
+def _matches(where: dict[str, Any], labels: dict[str, Any]) -> bool:
+    for key, wanted in where.items():
+        allowed = wanted if isinstance(wanted, list) else [wanted]
+        if labels.get(key) not in allowed:
+            return False
+    return True
+
+
+def _apply(values: dict[str, Any], changes: dict[str, Any]) -> None:
+    for key, value in changes.items():
+        if key == "planner_options":
+            values["planner_options"] = {**values.get("planner_options", {}), **value}
+        else:
+            values[key] = value
+
+
+def _city_ref(city: str, base_dir: Path, field: str) -> str:
+    from urbansim.citygen import PRESETS
+
+    if city in PRESETS:
+        return city
+    path = Path(city)
+    if not path.is_absolute():
+        path = base_dir / path
+    if path.suffix != ".json" and not path.exists():
+        raise ConfigError(field, f"{city!r} is neither a preset ({', '.join(PRESETS.names())}) "
+                                 "nor a city JSON file")
+    return str(path.resolve())
+
+
+def _config(values: dict[str, Any], base_dir: Path) -> MissionConfig:
+    gains = values.get("gains")
+    if isinstance(gains, str) and not Path(gains).is_absolute():
+        values["gains"] = str((base_dir / gains).resolve())
+    config = MissionConfig.from_dict(values)
+    config.validate()
+    return config
+
+
+def _check_once(config: MissionConfig, checked: dict[tuple, None]) -> None:
+    """Load each distinct city and gains file, and configure each distinct planner, once."""
+    from controllers import load_gains
+    from planners.base import planner_config
+
+    city_key = ("city", config.city, config.city_seed)
+    if city_key not in checked:
+        load_city(config.city, config.city_seed)
+        checked[city_key] = None
+    planner_key = ("planner", config.planner, config.gains, config.separation,
+                   json.dumps(config.planner_options, default=str))
+    if planner_key not in checked:
+        gains = load_gains(config.gains)
+        options = {**planner_capabilities(gains), "separation": config.separation, **dict(config.planner_options)}
+        planner_config(config.planner, **options)
+        checked[planner_key] = None
+
+
+def describe_fields() -> list[str]:
+    """The MissionConfig fields an experiment may set, for help texts."""
+    return [f.name for f in fields(MissionConfig) if f.name not in GRID_FIELDS]
