@@ -57,6 +57,7 @@ class Finding:
     tested: int = 0
     missing: int = 0                       # comparisons left out: a cell had no runs
     observing: str = ""                    # share of drone time observing, planners x cities involved
+    reason: str = ""                       # what the data shows behind a verdict other than "holds"
     details: list[str] = field(default_factory=list)
 
     def tally(self, agrees: bool | None, detail: str | None = None) -> None:
@@ -141,6 +142,27 @@ def observing_line(cells: Cells, planners: Iterable[str], cities: Iterable[str])
     return "; ".join(parts) if parts else "no runs"
 
 
+def contrast(cells: Cells, sides: dict[str, Sequence[str]], cities: Iterable[str]) -> str:
+    """Mean share of drone time observing and above the band per side of a comparison: when
+    one side's drones barely observe, the comparison is decided by flying, not by the method."""
+    cities = list(cities)
+    parts = []
+    for label, planners in sides.items():
+        obs = [cells.share("observing_share", c, p) for c in cities for p in planners]
+        above = [cells.share("above_band_share", c, p) for c in cities for p in planners]
+        obs = [x for x in obs if x is not None]
+        above = [x for x in above if x is not None]
+        if obs:
+            parts.append(f"{label} drones observe {100 * float(np.mean(obs)):.0f}% of their time"
+                         + (f" and spend {100 * float(np.mean(above)):.0f}% above the sensing band" if above else ""))
+    return "; ".join(parts)
+
+
+def _explain(f: Finding, cells: Cells, sides: dict[str, Sequence[str]], cities: Iterable[str]) -> None:
+    if f.verdict in (FAILS, MIXED):
+        f.reason = contrast(cells, sides, cities)
+
+
 def _fmt(v: float | None, digits: int = 1) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
@@ -151,7 +173,8 @@ def _slope_r2(x: Sequence[float], y: Sequence[float]) -> tuple[float, float]:
     slope, intercept = np.polyfit(x, y, 1)
     residual = y - (slope * x + intercept)
     total = float(((y - y.mean()) ** 2).sum())
-    r2 = 1.0 - float((residual ** 2).sum()) / total if total > 0 else 0.0
+    # a flat series has nothing for a line to explain: no evidence of linear growth
+    r2 = 1.0 - float((residual ** 2).sum()) / total if total > 1e-9 * max(1.0, float((y ** 2).sum())) else 0.0
     return float(slope), r2
 
 
@@ -171,7 +194,9 @@ def finding_1(cells: Cells) -> Finding:
         gaps.append(aware - blind)
         f.tally(aware > blind, f"{city} n={n}: aware {aware:.1f}% vs blind {blind:.1f}%")
     f.observing = observing_line(cells, AWARE + BLIND, cities)
-    return f.close(f"mean gap aware - blind {_fmt(float(np.mean(gaps)) if gaps else None)} points")
+    f.close(f"mean gap aware - blind {_fmt(float(np.mean(gaps)) if gaps else None)} points")
+    _explain(f, cells, {"obstacle-aware": AWARE, "obstacle-blind": BLIND}, cities)
+    return f
 
 
 def finding_2(cells: Cells) -> Finding:
@@ -189,7 +214,9 @@ def finding_2(cells: Cells) -> Finding:
         gaps.append(b - o)
         f.tally(b > o, f"{city} n={n}: biased {b:.1f}% vs avoiding {o:.1f}%")
     f.observing = observing_line(cells, ("biased-ergodic", "avoiding-ergodic"), cities)
-    return f.close(f"mean gap biased - avoiding {_fmt(float(np.mean(gaps)) if gaps else None)} points")
+    f.close(f"mean gap biased - avoiding {_fmt(float(np.mean(gaps)) if gaps else None)} points")
+    _explain(f, cells, {"biased-ergodic": ("biased-ergodic",), "avoiding-ergodic": ("avoiding-ergodic",)}, cities)
+    return f
 
 
 def _spread(cells: Cells, city: str, n: int, a: Any) -> float | None:
@@ -249,7 +276,9 @@ def finding_4(cells: Cells) -> Finding:
                 ratios.append(v / lawn)
             f.tally(v < lawn)
     f.observing = observing_line(cells, ERGODIC + ("lawnmower",), cells.cities)
-    return f.close(f"ergodic visits / lawnmower visits, median {_fmt(float(np.median(ratios)) if ratios else None, 2)}")
+    f.close(f"ergodic visits / lawnmower visits, median {_fmt(float(np.median(ratios)) if ratios else None, 2)}")
+    _explain(f, cells, {"ergodic-family": ERGODIC, "lawnmower": ("lawnmower",)}, cells.cities)
+    return f
 
 
 def finding_5(cells: Cells) -> Finding:
@@ -269,7 +298,9 @@ def finding_5(cells: Cells) -> Finding:
             real_tested += 1
             real_agree += int(real[0] < real[1] < real[2])
     f.observing = observing_line(cells, ERGODIC, cells.cities)
-    return f.close(f"on the mean of real gaps instead: {real_agree} of {real_tested} agree")
+    f.close(f"on the mean of real gaps instead: {real_agree} of {real_tested} agree")
+    _explain(f, cells, {p: (p,) for p in ("avoiding-ergodic", "biased-ergodic", "ergodic")}, cells.cities)
+    return f
 
 
 def finding_6(cells: Cells, overtime: Sequence[dict[str, Any]]) -> Finding:
@@ -308,13 +339,17 @@ def finding_6(cells: Cells, overtime: Sequence[dict[str, Any]]) -> Finding:
                 if len(t) < 3 or c[-1] <= 0:
                     f.tally(None)
                     continue
-                stop = next(i for i, v in enumerate(c) if v >= SATURATION * c[-1])
-                stop = max(stop + 1, 3)
+                stop = next(i for i, v in enumerate(c) if v >= SATURATION * c[-1]) + 1
+                if stop < 5:  # flat from the start: no growth phase for a line to fit
+                    notes.append(f"{city} {p} n={n}: no growth after tick {int(t[stop - 1])} "
+                                 f"(final {c[-1]:.1f}%)")
+                    f.tally(False, notes[-1])
+                    continue
                 _, r2 = _slope_r2(t[:stop], c[:stop])
                 notes.append(f"{city} {p} n={n} vs time: R^2 {r2:.2f}")
                 f.tally(r2 >= LINEAR_R2, notes[-1])
     f.observing = observing_line(cells, STATIC + ("lawnmower", "ergodic"), cells.cities)
-    r2s = [float(x.rsplit(" ", 1)[1]) for x in notes]
+    r2s = [float(x.rsplit(" ", 1)[1]) for x in notes if "R^2" in x]
     return f.close(f"R^2 from {_fmt(min(r2s) if r2s else None, 2)} to {_fmt(max(r2s) if r2s else None, 2)}")
 
 

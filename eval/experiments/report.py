@@ -155,6 +155,7 @@ def write_report(out: Path, runs: Sequence[dict[str, Any]], overtime: Sequence[d
                   f"- **comparison:** {f.comparison}",
                   f"- **measured:** {f.measured}",
                   f"- **verdict:** {f.verdict}",
+                  *([f"- **measured reason:** {f.reason}"] if f.reason else []),
                   f"- **share of drone time observing** (and above the sensing band): {f.observing}", ""]
         if f.details and f.verdict != "holds":
             shown = [d for d in f.details][:12]
