@@ -6,7 +6,6 @@ or two on two cores; what is checked is the sweep machinery, not the physics.
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import signal
@@ -95,7 +94,7 @@ def test_tiny_sweep_writes_tables_figures_and_report(two_worker_sweep, capsys):
     overtime = read_table(out / "overtime.csv")
     group = [r for r in overtime if r["city"] == row["city"] and r["planner"] == row["planner"]
              and r["agents"] == 3]
-    assert [r["tick"] for r in group] == [5, 10, 15, 20, 25, 30] and all(r["runs"] == 2 for r in group)
+    assert [r["ticks"] for r in group] == [5, 10, 15, 20, 25, 30] and all(r["runs"] == 2 for r in group)
     # the over-time mean at the last tick is the mean of the two trials' final coverage
     trials = [r["coverage_percent"] for r in runs if r["city"] == row["city"] and r["planner"] == row["planner"]
               and r["agents"] == 3]
@@ -249,7 +248,8 @@ BAD = [
     ("planners[0]", _toml(planners='["zigzag"]')),
     ("cities[0]", _toml(cities='["atlantis"]')),
     ("agents[0]", _toml(agents="[0]")),
-    ("set.altitude", _toml() + "[set]\naltitude = 5\n"),
+    ("set.hover_height", _toml() + "[set]\nhover_height = 5\n"),
+    ("band", _toml() + "[set]\naltitude = 4.0\nband = 3.8\n"),
     ("set.points", _toml() + "[set]\npoints = 2.5\n"),
     ("override[0].where.colour", _toml() + '[[override]]\nwhere = {colour = "red"}\nset = {points = 10}\n'),
     ("K", _toml() + "[set]\nplanner_options = {K = 0}\n"),

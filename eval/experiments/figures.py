@@ -85,9 +85,9 @@ def city_figure(city: str, runs: Sequence[dict[str, Any]], overtime: Sequence[di
                 ax_n.errorbar(teams, mean, yerr=spread, capsize=2.5, elinewidth=0.8, label=planner,
                               markevery=max(1, len(teams) // 8), **st)
             series = sorted((r for r in overtime if r["planner"] == planner and int(r["agents"]) == n_time),
-                            key=lambda r: r["tick"])
+                            key=lambda r: r["ticks"])
             if series:
-                t = np.array([r["tick"] for r in series], float)
+                t = np.array([r["ticks"] for r in series], float)
                 m = np.array([_float(r.get(metric)) for r in series])
                 ax_t.plot(t, m, label=planner, markevery=max(1, len(t) // 8), **st)
         ax_n.set_ylabel(label)

@@ -333,8 +333,8 @@ def finding_6(cells: Cells, overtime: Sequence[dict[str, Any]]) -> Finding:
                     f.tally(None)
                     continue
                 n = min(teams, key=lambda t: (abs(t - TEAM_FOR_TIME), t))
-                rows = sorted((r for r in series if int(r["agents"]) == n), key=lambda r: r["tick"])
-                t = [float(r["tick"]) for r in rows]
+                rows = sorted((r for r in series if int(r["agents"]) == n), key=lambda r: r["ticks"])
+                t = [float(r["ticks"]) for r in rows]
                 c = [float(r["coverage_percent"]) for r in rows]
                 if len(t) < 3 or c[-1] <= 0:
                     f.tally(None)

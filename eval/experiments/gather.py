@@ -92,7 +92,7 @@ def _read_timeseries(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     with open(path, newline="") as handle:
         reader = csv.DictReader(handle)
         rows = list(reader)
-    ticks = np.array([int(r["tick"]) for r in rows], dtype=np.int64)
+    ticks = np.array([int(r["ticks"]) for r in rows], dtype=np.int64)
     values = {m: np.array([float(r[m]) if r.get(m) not in (None, "") else math.nan for r in rows])
               for m in OVERTIME_METRICS}
     return ticks, values
@@ -121,7 +121,7 @@ def gather(path: str | Path) -> dict[str, Any]:
             common = np.intersect1d(common, ticks)
         for i, tick in enumerate(common):
             row = dict(zip(group_keys, key))
-            row["tick"] = int(tick)
+            row["ticks"] = int(tick)
             row["runs"] = len(items)
             for m in OVERTIME_METRICS:
                 vals = np.array([values[m][np.searchsorted(ticks, tick)] for ticks, values in items])
@@ -129,7 +129,7 @@ def gather(path: str | Path) -> dict[str, Any]:
                 row[f"{m}"] = float(vals.mean()) if len(vals) else None
                 row[f"{m}_trials_std"] = float(vals.std()) if len(vals) else None
             over_rows.append(row)
-    over_columns = group_keys + ["tick", "runs"] + [c for m in OVERTIME_METRICS for c in (m, f"{m}_trials_std")]
+    over_columns = group_keys + ["ticks", "runs"] + [c for m in OVERTIME_METRICS for c in (m, f"{m}_trials_std")]
     write_atomic(out / OVERTIME_TABLE, _csv(over_rows, over_columns))
     summary = {"planned_runs": len(info["runs"]), "finished_runs": len(rows), "axis": axis,
                "tables": [RUNS_TABLE, OVERTIME_TABLE]}

@@ -28,17 +28,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import tomllib
-import types
-import typing
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from eval.mission import MissionConfig, load_city, planner_capabilities
+from eval.mission import MissionConfig, load_city, mission_spec
+from urbansim.config import check_value
 from urbansim.errors import ConfigError
 
 TOP_KEYS = ("name", "description", "cities", "planners", "agents", "trials", "seed", "steps", "set",
@@ -225,58 +223,27 @@ def _agents(value: Any) -> list[int]:
     return sizes
 
 
-def _field_types() -> dict[str, Any]:
-    return typing.get_type_hints(MissionConfig)
-
-
-def _check_type(field: str, value: Any, hint: Any) -> None:
-    """The TOML value against the MissionConfig field's annotation (generic over fields)."""
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(hint)
-        errors = []
-        for option in options:
-            if option is type(None):
-                if value is None:
-                    return
-                continue
-            try:
-                _check_type(field, value, option)
-                return
-            except ConfigError as exc:
-                errors.append(exc.detail)
-        raise ConfigError(field, errors[0] if errors else f"has the wrong type: {value!r}")
-    if hint is bool:
-        ok = isinstance(value, bool)
-    elif hint is int:
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif hint is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    elif hint is str:
-        ok = isinstance(value, str)
-    elif origin is tuple or hint is tuple:
-        ok = isinstance(value, (dict, list))  # planner_options as a TOML table
-    else:
-        return
-    if not ok:
-        name = getattr(hint, "__name__", str(hint))
-        raise ConfigError(field, f"must be a {'table' if origin is tuple else name}, got {value!r}")
+def _field_meta() -> dict[str, dict[str, Any]]:
+    """MissionConfig's declared fields and their metadata (urbansim.config)."""
+    return {f.name: dict(f.metadata) for f in MissionConfig.declared()}
 
 
 def _set_table(table: Any, where: str) -> dict[str, Any]:
     if not isinstance(table, dict):
         raise ConfigError(where, f"must be a table of MissionConfig fields, got {table!r}")
-    hints = _field_types()
+    meta = _field_meta()
     out = {}
     for key, value in table.items():
         field = f"{where}.{key}"
-        if key not in hints:
-            raise ConfigError(field, f"unknown field; allowed: {', '.join(sorted(hints))}")
+        if key not in meta:
+            raise ConfigError(field, f"unknown field; allowed: {', '.join(sorted(meta))}")
         if key in GRID_FIELDS:
             raise ConfigError(field, "is set by the grid (cities, planners, agents, trials and seed)")
-        _check_type(field, value, hints[key])
-        if key == "planner_options" and not isinstance(value, dict):
-            raise ConfigError(field, f"must be a table of planner options, got {value!r}")
+        if key == "planner_options":
+            if not isinstance(value, dict):
+                raise ConfigError(field, f"must be a table of planner options, got {value!r}")
+        else:
+            check_value(field, value, meta[key])
         out[key] = value
     return out
 
@@ -316,7 +283,7 @@ def _axis(value: Any) -> tuple[str | None, list[Any]]:
     if not isinstance(values, list) or not values:
         raise ConfigError("axis.values", f"must be a non-empty list, got {values!r}")
     head, _, option = field.partition(".")
-    hints = _field_types()
+    hints = _field_meta()
     if head not in hints or (option and head != "planner_options") or (head == "planner_options" and not option):
         raise ConfigError("axis.field", f"must be a MissionConfig field ({', '.join(sorted(hints))}) "
                                         f"or planner_options.KEY, got {field!r}")
@@ -378,14 +345,14 @@ def _check_once(config: MissionConfig, checked: dict[tuple, None]) -> None:
 
     city_key = ("city", config.city, config.city_seed)
     if city_key not in checked:
-        load_city(config.city, config.city_seed)
-        checked[city_key] = None
-    planner_key = ("planner", config.planner, config.gains, config.separation,
-                   json.dumps(config.planner_options, default=str))
+        checked[city_key] = load_city(config.city, config.city_seed)
+    # what the planner is checked against: all but the team, the trial and the run length
+    planner_key = ("planner", json.dumps({k: v for k, v in config.to_dict().items()
+                                          if k not in ("agents", "seed", "steps", "points", "log_every")},
+                                         sort_keys=True, default=str))
     if planner_key not in checked:
-        gains = load_gains(config.gains)
-        options = {**planner_capabilities(gains), "separation": config.separation, **dict(config.planner_options)}
-        planner_config(config.planner, **options)
+        spec = mission_spec(config, checked[city_key], load_gains(config.gains))
+        planner_config(config.planner, separation=config.separation, **dict(config.planner_options)).check_spec(spec)
         checked[planner_key] = None
 
 
