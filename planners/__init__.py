@@ -8,8 +8,8 @@ separation layer, flyOverBuildings or the avoidance guard); it implements
 `urbansim.protocols.Planner`. See planners/README.md.
 """
 
-from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PlannerConfig, PlannerEntry, make_planner,
-                           planner_config, planner_names)
+from planners.base import (PLANNERS, AvoidanceConfig, FlyoverConfig, LayeredPlanner, PlannerConfig, PlannerEntry,
+                           planner_names)
 # registration order is the paper's Table I order
 from planners import lawnmower as _lawnmower  # noqa: E402,F401
 from planners import ergodic as _ergodic  # noqa: E402,F401
@@ -19,9 +19,11 @@ from planners.ergodic import AvoidingErgodicConfig, BiasedErgodicConfig, Ergodic
 from planners.lawnmower import LawnmowerConfig  # noqa: E402
 from planners.rectangular import RectangularConfig  # noqa: E402
 from planners.voronoi import VoronoiConfig  # noqa: E402
+# a name is a built-in, package.module:Attribute, or an installed `urbansim.planners` entry point
+from planners.plugins import PlannerContractError, known_names, make_planner, planner_config, resolve  # noqa: E402
 
 __all__ = [
-    "PLANNERS", "PlannerEntry", "PlannerConfig", "FlyoverConfig", "LayeredPlanner", "make_planner",
-    "planner_config", "planner_names", "LawnmowerConfig", "ErgodicConfig", "BiasedErgodicConfig",
+    "PLANNERS", "PlannerEntry", "PlannerConfig", "FlyoverConfig", "AvoidanceConfig", "LayeredPlanner",
+    "make_planner", "planner_config", "planner_names", "known_names", "resolve", "PlannerContractError", "LawnmowerConfig", "ErgodicConfig", "BiasedErgodicConfig",
     "AvoidingErgodicConfig", "VoronoiConfig", "RectangularConfig",
 ]

@@ -18,7 +18,7 @@ would cost more than the arithmetic.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
@@ -83,6 +83,17 @@ class FlyoverConfig(PlannerConfig):
                 f"corner, {Path(spec.vehicle_xml).name}), got {self.flyover_margin:g}")
 
 
+@dataclass(frozen=True)
+class AvoidanceConfig(PlannerConfig):
+    """Options of a planner that stays at the sensing altitude behind the avoidance guard
+    (avoiding-ergodic's layer) instead of flying over buildings."""
+
+    wall_margin: float = param(0.5, "m", low=0.0, high=5.0,
+                               doc="gap the guard keeps beyond the vehicle's half-width from every tall footprint")
+    lookahead: float = param(0.05, "s", low=0.0, high=5.0,
+                             doc="a target may lead its drone along its velocity by this much")
+
+
 def hold_goals(goals: np.ndarray, altitude: float, yaw: float) -> Targets:
     """Targets that hold each drone at its (n, 2) goal at `altitude`, observing, at rest."""
     n = goals.shape[0]
@@ -107,33 +118,6 @@ PLANNERS: Registry[PlannerEntry] = Registry(kind="planner", field="planner")
 def planner_names() -> list[str]:
     """Registered planner names, in the paper's Table I order."""
     return PLANNERS.names()
-
-
-def planner_config(name: str, **overrides: Any) -> PlannerConfig:
-    """The validated config of planner `name` with `overrides` applied.
-
-    A mission quantity given as a planner option (say `altitude`) is refused, naming the
-    one place that sets it: a planner that flew at another altitude than the camera
-    observes from would make a mission that disagrees with itself.
-    """
-    entry = PLANNERS.get(name)
-    known = {f.name for f in fields(entry.config_type)}
-    for key in overrides:
-        if key in MISSION_QUANTITIES:
-            raise ConfigError(f"planner option {key}", f"is shared by the whole mission and set by "
-                                                       f"{MISSION_QUANTITIES[key]}, not by planner {name!r}")
-        if key not in known:
-            raise ConfigError(key, f"unknown option of planner {name!r}; allowed: {sorted(known)}")
-    return entry.config_type(**overrides).validate()
-
-
-def make_planner(name: str, **overrides: Any) -> "LayeredPlanner":
-    """The full pipeline of planner `name`: core method + separation + obstacle layer.
-
-    Everything the mission shares comes from the `MissionSpec` passed to `reset`.
-    """
-    config = planner_config(name, **overrides)
-    return PLANNERS.get(name).build(config)
 
 
 # -- the pipeline -------------------------------------------------------------------------

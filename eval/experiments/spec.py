@@ -124,11 +124,12 @@ def build_experiment(data: dict[str, Any], base_dir: Path, source: str = "",
     axis_field, axis_values = _axis(data.get("axis"))
     overrides = _overrides(data.get("override", []), WHERE_KEYS + ((axis_field,) if axis_field else ()))
 
-    from planners import PLANNERS
+    from planners import resolve
     for i, planner in enumerate(planners):
-        if planner not in PLANNERS:
-            raise ConfigError(f"planners[{i}]", f"unknown planner {planner!r}; choose from: "
-                                                f"{', '.join(PLANNERS.names())}")
+        try:
+            resolve(planner)
+        except ConfigError as exc:
+            raise ConfigError(f"planners[{i}]", exc.detail) from None
     city_refs = [_city_ref(c, base_dir, f"cities[{i}]") for i, c in enumerate(cities)]
 
     runs: list[Run] = []
@@ -341,7 +342,7 @@ def _config(values: dict[str, Any], base_dir: Path) -> MissionConfig:
 def _check_once(config: MissionConfig, checked: dict[tuple, None]) -> None:
     """Load each distinct city and gains file, and configure each distinct planner, once."""
     from controllers import load_gains
-    from planners.base import planner_config
+    from planners import planner_config
 
     city_key = ("city", config.city, config.city_seed)
     if city_key not in checked:
