@@ -68,134 +68,119 @@ def _drop_approach(mx, my, ex, ey, w, toward, extra):  # pragma: no cover - jitt
     return -toward * w * a * ex, -toward * w * a * ey
 
 
+# The helpers the pair loop calls take and return numbers, not arrays: an array handed to
+# a helper in a loop costs reference counting per call, which would dominate the loop.
+
+@numba.njit(cache=True, inline="always")
+def _closest_offset(dx, dy, rvx, rvy, horizon):  # pragma: no cover - jitted
+    """A pair's horizontal offset (dx, dy) at its closest within `horizon` s, flying on at
+    relative velocity (rvx, rvy); the offset now if they are not closing."""
+    rv2 = rvx * rvx + rvy * rvy
+    s = 0.0
+    if rv2 > 1e-12:
+        s = min(max(-(dx * rvx + dy * rvy) / rv2, 0.0), horizon)
+    return dx + s * rvx, dy + s * rvy
+
+
+@numba.njit(cache=True, inline="always")
+def _stacked(dx, dy, dz, rvx, rvy, stack):  # pragma: no cover - jitted
+    """Whether a pair is stacked (v_level < |dz| < v_reach) with columns that come within
+    v_radius of each other within the horizon, so that it gets vertical limits. `stack`
+    is (v_level, v_radius, v_gap, v_reach, horizon)."""
+    v_level, v_radius, v_gap, v_reach, horizon = stack
+    if not (v_level < abs(dz) < v_reach):
+        return False
+    ox, oy = _closest_offset(dx, dy, rvx, rvy, horizon)
+    return math.sqrt(ox * ox + oy * oy) < v_radius
+
+
+@numba.njit(cache=True, inline="always")
+def _pair_weight(dx, dy, d, rvx, rvy, radius, contact, horizon):  # pragma: no cover - jitted
+    """The pair search: whether a pair at one level is close, and how close. Returns its
+    weight w, rising linearly from 0 at `radius` to 1 at `contact` on the closest
+    horizontal distance now or within the horizon, or -1 when that distance is at least
+    `radius` (the pair is left alone)."""
+    dpred = d
+    if rvx * rvx + rvy * rvy > 1e-12:
+        px, py = _closest_offset(dx, dy, rvx, rvy, horizon)
+        dpred = math.sqrt(px * px + py * py)
+    if dpred >= radius:
+        return -1.0
+    w = (radius - dpred) / (radius - contact)
+    return min(max(w, 0.0), 1.0)
+
+
+@numba.njit(cache=True, inline="always")
+def _pair_direction(i, j, dx, dy, d):  # pragma: no cover - jitted
+    """The unit vector e from drone j to drone i; coincident drones split along a
+    direction fixed by their indices."""
+    if d > 1e-9:
+        return dx / d, dy / d
+    ang = 2.399963 * (i + 1) + 0.7 * j
+    return math.cos(ang), math.sin(ang)
+
+
+@numba.njit(cache=True, inline="always")
+def _head_on(ai, aj, w, side):  # pragma: no cover - jitted
+    """Whether a pair is head on (both commanded motions close on the other, by ai and
+    aj), and the sideways nudge each then gets to its right: side x w x the smaller."""
+    if ai > 0.0 and aj > 0.0:
+        return True, side * w * min(ai, aj)
+    return False, 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _box_axes(dx, dy, box):  # pragma: no cover - jitted
+    """The two box axes of a pair, pointing from j to i, and their weight: 0 while the
+    box (Chebyshev) offset in the common body frame is at least box_near, 1 from box_full
+    in. Returns (a1x, a1y, a2x, a2y, wc); `box` is (box_near, box_full, cos yaw, sin yaw)."""
+    box_near, box_full, cyaw, syaw = box
+    wc = 0.0
+    sgx = 1.0
+    sgy = 1.0
+    bx = dx * cyaw + dy * syaw     # offset in the common body frame
+    by = -dx * syaw + dy * cyaw
+    dcheb = max(abs(bx), abs(by))
+    if dcheb < box_near:
+        wc = min(max((box_near - dcheb) / (box_near - box_full), 0.0), 1.0)
+        sgx = 1.0 if bx >= 0.0 else -1.0
+        sgy = 1.0 if by >= 0.0 else -1.0
+    return sgx * cyaw, sgx * syaw, -sgy * syaw, sgy * cyaw, wc
+
+
+@numba.njit(cache=True, inline="always")
+def _without_approach(ux, uy, vx, vy, brake, toward, axes):  # pragma: no cover - jitted
+    """The change to one drone's commanded motion (ux, uy) that removes, axis by axis (the
+    pair line e, then the two box axes), the weighted part closing on the other drone,
+    which lies `toward` (-1 or +1) along them; with `brake` it also asks to brake the
+    approach its velocity (vx, vy) flies along each. `axes` is (ex, ey, w, a1x, a1y, a2x,
+    a2y, wc)."""
+    ex, ey, w, a1x, a1y, a2x, a2y, wc = axes
+    tx = 0.0
+    ty = 0.0
+    for ax in range(3):
+        if ax == 0:
+            fx, fy, wt = ex, ey, w
+        elif ax == 1:
+            fx, fy, wt = a1x, a1y, wc
+        else:
+            fx, fy, wt = a2x, a2y, wc
+        extra = 0.0
+        if brake:
+            extra = max(toward * (vx * fx + vy * fy), 0.0)
+        qx, qy = _drop_approach(ux + tx, uy + ty, fx, fy, wt, toward, extra)
+        tx += qx
+        ty += qy
+    return tx, ty
+
+
 @numba.njit(cache=True)
-def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, side, box_near, box_full,
-              cyaw, syaw, v_level, v_radius, v_gap, v_reach,
-              zgrid, roofgrid, res, tol, dm, dv, floor, ceiling):  # pragma: no cover - jitted
-    n = pos.shape[0]
-    for i in range(n):
-        dm[i, 0] = 0.0
-        dm[i, 1] = 0.0
-        dv[i, 0] = 0.0
-        dv[i, 1] = 0.0
-        floor[i] = -np.inf
-        ceiling[i] = np.inf
-    for i in range(n):
-        mix = tpos[i, 0] - pos[i, 0]
-        miy = tpos[i, 1] - pos[i, 1]
-        for j in range(i + 1, n):
-            dz = pos[i, 2] - pos[j, 2]
-            dx = pos[i, 0] - pos[j, 0]
-            dy = pos[i, 1] - pos[j, 1]
-            d = math.sqrt(dx * dx + dy * dy)
-            adz = abs(dz)
-            if v_level < adz < v_reach:
-                # stacked: while their columns are close, the upper one may not descend
-                # below the lower + v_gap and the lower one may not climb
-                rvx = vel[i, 0] - vel[j, 0]
-                rvy = vel[i, 1] - vel[j, 1]
-                rv2 = rvx * rvx + rvy * rvy
-                s = 0.0
-                if rv2 > 1e-12:
-                    s = min(max(-(dx * rvx + dy * rvy) / rv2, 0.0), horizon)
-                ex_ = dx + s * rvx
-                ey_ = dy + s * rvy
-                if math.sqrt(ex_ * ex_ + ey_ * ey_) < v_radius:   # closest within the horizon
-                    up = i if dz > 0.0 else j
-                    lo = j if dz > 0.0 else i
-                    floor[up] = max(floor[up], pos[lo, 2] + v_gap)
-                    # at or below where it is now, less the overshoot of a climb under way
-                    ceiling[lo] = min(ceiling[lo], pos[lo, 2] - 0.3 * max(vel[lo, 2], 0.0))
-            if adz >= dz_band:
-                continue
-            rvx = vel[i, 0] - vel[j, 0]
-            rvy = vel[i, 1] - vel[j, 1]
-            # closest distance within the horizon at the current relative velocity
-            rv2 = rvx * rvx + rvy * rvy
-            dpred = d
-            if rv2 > 1e-12:
-                s = -(dx * rvx + dy * rvy) / rv2
-                s = min(max(s, 0.0), horizon)
-                px = dx + s * rvx
-                py = dy + s * rvy
-                dpred = math.sqrt(px * px + py * py)
-            if dpred >= radius:
-                continue
-            if d > 1e-9:
-                ex = dx / d
-                ey = dy / d
-            else:  # coincident: split along a direction fixed by the indices
-                ang = 2.399963 * (i + 1) + 0.7 * j
-                ex = math.cos(ang)
-                ey = math.sin(ang)
-            w = (radius - dpred) / (radius - contact)
-            w = min(max(w, 0.0), 1.0)
-            mjx = tpos[j, 0] - pos[j, 0]
-            mjy = tpos[j, 1] - pos[j, 1]
-            # approach components: i moves along -e toward j, j along +e toward i
-            ai = -(mix * ex + miy * ey)
-            aj = mjx * ex + mjy * ey
-            if ai > 0.0 and aj > 0.0:  # head on: both keep right
-                k = side * w * min(ai, aj)
-                dm[i, 0] -= k * ey   # right of i's heading -e
-                dm[i, 1] += k * ex
-                dm[j, 0] += k * ey   # right of j's heading +e
-                dm[j, 1] -= k * ex
-            # the bodies are boxes at one heading: near each other (box offset under
-            # box_near), no approach along either box axis either
-            wc = 0.0
-            sgx = 1.0
-            sgy = 1.0
-            bx = dx * cyaw + dy * syaw     # offset in the common body frame
-            by = -dx * syaw + dy * cyaw
-            dcheb = max(abs(bx), abs(by))
-            if dcheb < box_near:
-                wc = min(max((box_near - dcheb) / (box_near - box_full), 0.0), 1.0)
-                sgx = 1.0 if bx >= 0.0 else -1.0
-                sgy = 1.0 if by >= 0.0 else -1.0
-            a1x = sgx * cyaw
-            a1y = sgx * syaw
-            a2x = -sgy * syaw
-            a2y = sgy * cyaw
-            # i moves toward j along -e (and -a1, -a2), j toward i along +e
-            for who in range(2):
-                k = i if who == 0 else j
-                toward = -1.0 if who == 0 else 1.0
-                for part in range(2):   # 0: motion (target - position), 1: feed-forward
-                    if part == 0:
-                        ux_ = tpos[k, 0] - pos[k, 0]
-                        uy_ = tpos[k, 1] - pos[k, 1]
-                    else:
-                        ux_ = tvel[k, 0]
-                        uy_ = tvel[k, 1]
-                    tx_ = 0.0
-                    ty_ = 0.0
-                    for ax in range(3):
-                        if ax == 0:
-                            fx_, fy_, wt = ex, ey, w
-                        elif ax == 1:
-                            fx_, fy_, wt = a1x, a1y, wc
-                        else:
-                            fx_, fy_, wt = a2x, a2y, wc
-                        extra = 0.0
-                        if part == 1:   # brake an approach already flown, too
-                            extra = max(toward * (vel[k, 0] * fx_ + vel[k, 1] * fy_), 0.0)
-                        qx, qy = _drop_approach(ux_ + tx_, uy_ + ty_, fx_, fy_, wt, toward, extra)
-                        tx_ += qx
-                        ty_ += qy
-                    if part == 0:
-                        dm[k, 0] += tx_
-                        dm[k, 1] += ty_
-                    else:
-                        dv[k, 0] += tx_
-                        dv[k, 1] += ty_
-            if d < radius:
-                push = 0.5 * gain * (radius - d)
-                dm[i, 0] += push * ex
-                dm[i, 1] += push * ey
-                dm[j, 0] -= push * ex
-                dm[j, 1] -= push * ey
-    for i in range(n):
+def _apply_changes(pos, tpos, tvel, dm, dv, floor, ceiling, zgrid, roofgrid, res, tol):  # pragma: no cover - jitted
+    """Applies the summed changes and the vertical limits to every drone's targets, with
+    the keep-out checks: a push that would send a drone too low for it into a keep-out
+    makes it wait where it is, a target moved over a keep-out keeps its required height,
+    and a drone whose way on needs more height than its ceiling waits where it is."""
+    for i in range(pos.shape[0]):
         nx_ = tpos[i, 0] + dm[i, 0]
         ny_ = tpos[i, 1] + dm[i, 1]
         z_new = raster_lookup(zgrid, res, nx_, ny_)
@@ -225,6 +210,73 @@ def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, sid
             else:
                 tpos[i, 2] = ceiling[i]
             tvel[i, 2] = min(tvel[i, 2], 0.0)
+
+
+@numba.njit(cache=True)
+def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, side, box_near, box_full,
+              cyaw, syaw, v_level, v_radius, v_gap, v_reach,
+              zgrid, roofgrid, res, tol, dm, dv, floor, ceiling):  # pragma: no cover - jitted
+    """The layer for the whole team: what every pair asks of its two drones is summed
+    into dm (targets) and dv (feed-forward), its vertical limits into floor / ceiling;
+    then all of it is applied (`_apply_changes`)."""
+    n = pos.shape[0]
+    dm[:n] = 0.0
+    dv[:n] = 0.0
+    floor[:n] = -np.inf
+    ceiling[:n] = np.inf
+    box = (box_near, box_full, cyaw, syaw)
+    stack = (v_level, v_radius, v_gap, v_reach, horizon)
+    for i in range(n):
+        mix = tpos[i, 0] - pos[i, 0]
+        miy = tpos[i, 1] - pos[i, 1]
+        for j in range(i + 1, n):
+            dz = pos[i, 2] - pos[j, 2]
+            dx = pos[i, 0] - pos[j, 0]
+            dy = pos[i, 1] - pos[j, 1]
+            d = math.sqrt(dx * dx + dy * dy)
+            rvx = vel[i, 0] - vel[j, 0]
+            rvy = vel[i, 1] - vel[j, 1]
+            if _stacked(dx, dy, dz, rvx, rvy, stack):
+                # the upper one may not descend below the lower + v_gap, the lower one may
+                # not climb (at or below where it is, less the overshoot of a climb under way)
+                up = i if dz > 0.0 else j
+                lo = j if dz > 0.0 else i
+                floor[up] = max(floor[up], pos[lo, 2] + v_gap)
+                ceiling[lo] = min(ceiling[lo], pos[lo, 2] - 0.3 * max(vel[lo, 2], 0.0))
+            if abs(dz) >= dz_band:
+                continue
+            w = _pair_weight(dx, dy, d, rvx, rvy, radius, contact, horizon)
+            if w < 0.0:
+                continue
+            ex, ey = _pair_direction(i, j, dx, dy, d)
+            mjx = tpos[j, 0] - pos[j, 0]
+            mjy = tpos[j, 1] - pos[j, 1]
+            head_on, k = _head_on(-(mix * ex + miy * ey), mjx * ex + mjy * ey, w, side)
+            if head_on:   # both keep right
+                dm[i, 0] -= k * ey   # right of i's heading -e
+                dm[i, 1] += k * ex
+                dm[j, 0] += k * ey   # right of j's heading +e
+                dm[j, 1] -= k * ex
+            a1x, a1y, a2x, a2y, wc = _box_axes(dx, dy, box)
+            axes = (ex, ey, w, a1x, a1y, a2x, a2y, wc)
+            # approach removal: i moves toward j along -e (and -a1, -a2), j toward i along +e
+            for who in range(2):
+                k = i if who == 0 else j
+                toward = -1.0 if who == 0 else 1.0
+                qx, qy = _without_approach(tpos[k, 0] - pos[k, 0], tpos[k, 1] - pos[k, 1], 0.0, 0.0, False,
+                                           toward, axes)
+                dm[k, 0] += qx
+                dm[k, 1] += qy
+                qx, qy = _without_approach(tvel[k, 0], tvel[k, 1], vel[k, 0], vel[k, 1], True, toward, axes)
+                dv[k, 0] += qx
+                dv[k, 1] += qy
+            if d < radius:   # repulsion, shared equally
+                push = 0.5 * gain * (radius - d)
+                dm[i, 0] += push * ex
+                dm[i, 1] += push * ey
+                dm[j, 0] -= push * ex
+                dm[j, 1] -= push * ey
+    _apply_changes(pos, tpos, tvel, dm, dv, floor, ceiling, zgrid, roofgrid, res, tol)
 
 
 class Separation:
