@@ -68,7 +68,7 @@ FREE, HOLD, CROSS, DESCEND, BRAKE = 0, 1, 2, 3, 4
 MAX_CROSS = 40.0    # m, longest committed crossing before the drone is free again
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _probe(z, res, px, py, ux, uy, length, nsamp, pz, tol, reach):  # pragma: no cover - jitted
     """Max z_req along a ray, and whether a sample within `reach` needs more than pz + tol."""
     zmax = -np.inf
@@ -83,144 +83,188 @@ def _probe(z, res, px, py, ux, uy, length, nsamp, pz, tol, reach):  # pragma: no
     return zmax, block
 
 
+# The state machine runs on numbers, not arrays: a drone's phase state
+#     s = (mode, latch x, latch y, latched direction x, y, committed altitude, crossed so far)
+# is read from the layer's arrays before its phase steps and written back after them, and
+# the phase helpers take no array but the z_req grid (arrays handed to an inlined helper
+# per drone cost reference counting that shows in the tick). The drone is
+#     drone = (x, y, z, unit velocity x, y, speed, stop distance, z_req under it)
+# and what the core asks is goal = (`_way_ahead`'s tuple, the core's altitude). A phase
+# step returns (settled, target, s): if settled, target = (x, y, z, stop feed-forward) is
+# the tick's target; if not, the drone goes on in the phase s names.
+NO_TARGET = (0.0, 0.0, 0.0, True)
+
+
+@numba.njit(cache=True, inline="always")
+def _kinematics(vx, vy, brake, latency, margin):  # pragma: no cover - jitted
+    """(speed, stop distance, unit velocity x, y): v^2 / (2 brake) + latency v + margin."""
+    sp = math.sqrt(vx * vx + vy * vy)
+    lstop = sp * sp / (2.0 * brake) + sp * latency + margin
+    if sp > 1e-6:
+        return sp, lstop, vx / sp, vy / sp
+    return sp, lstop, 0.0, 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _way_ahead(dx, dy, fx, fy, lead, lstop):  # pragma: no cover - jitted
+    """What the core asks: the goal offset (dx, dy), and the way ahead along which the
+    altitude required ahead is probed. Returns (dx, dy, dist, ux, uy, hx, hy, ahead,
+    seeking): (ux, uy) toward the goal; a trajectory (feed-forward faster than 0.1 m/s) is
+    looked at along its feed-forward for at least the stop distance `lstop`, a goal toward
+    it for as long but not past it; `seeking`: a fixed goal (no feed-forward)."""
+    dist = math.sqrt(dx * dx + dy * dy)
+    ux = 0.0
+    uy = 0.0
+    if dist > 1e-9:
+        ux = dx / dist
+        uy = dy / dist
+    fs = math.sqrt(fx * fx + fy * fy)
+    hx = ux
+    hy = uy
+    ahead = max(min(dist, lead), min(dist, lstop))
+    if fs > 0.1:
+        hx = fx / fs
+        hy = fy / fs
+        ahead = max(min(dist, lead), lstop)
+    return dx, dy, dist, ux, uy, hx, hy, ahead, fs < 1e-6
+
+
+@numba.njit(cache=True, inline="always")
+def _free(z, grid, drone, goal, lead, s):  # pragma: no cover - jitted
+    """free: a carrot at most `lead` toward the goal, at least z_req under the drone and
+    under the carrot. Goes to hold (latching the way ahead) if the way ahead needs more
+    than the drone's altitude + tol within the stop distance, to brake if only its
+    momentum carries it there."""
+    px, py, pz, wx, wy, sp, lstop, zhere = drone
+    dx, dy, dist, ux, uy, hx, hy, ahead, seeking, core_z = goal
+    res, nsamp, tol = grid
+    m, lx, ly, ldx, ldy, zc, tr = s
+    step = min(dist, lead)
+    tx = px + ux * step
+    ty = py + uy * step
+    za, ba = _probe(z, res, px, py, hx, hy, ahead, nsamp, pz, tol, lstop)
+    zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
+    if ba:   # the way ahead is too high: climb, then cross
+        return False, NO_TARGET, (HOLD, px, py, hx, hy, max(za, zhere), tr)
+    if bb:   # only the drone's own momentum carries it there: stop first
+        return False, NO_TARGET, (BRAKE, px, py, ldx, ldy, zc, tr)
+    return True, (tx, ty, max(core_z, zhere, raster_lookup(z, res, tx, ty)), False), s
+
+
+@numba.njit(cache=True, inline="always")
+def _hold(z, grid, drone, core_z, s):  # pragma: no cover - jitted
+    """hold: climbs in place at the latch point to the committed altitude (raised to z_req
+    here and there); crosses once within tol of it."""
+    px, py, pz, wx, wy, sp, lstop, zhere = drone
+    res, nsamp, tol = grid
+    m, lx, ly, ldx, ldy, zc, tr = s
+    zc = max(zc, zhere, raster_lookup(z, res, lx, ly))
+    if pz >= zc - tol:
+        return False, NO_TARGET, (CROSS, lx, ly, ldx, ldy, zc, 0.0)
+    return True, (lx, ly, max(zc, core_z), True), (m, lx, ly, ldx, ldy, zc, tr)
+
+
+@numba.njit(cache=True, inline="always")
+def _cross(z, grid, drone, goal, crossing, s):  # pragma: no cover - jitted
+    """cross: flies on at the committed altitude along the latched direction. Ends (free)
+    with no direction latched, past `max_cross`, or, seeking a fixed goal, at or past it;
+    holds again if a taller building comes up within the stop distance (ahead or along
+    its momentum); descends once neither its cell, nor `clear` ahead, nor its momentum's
+    way is raised above the core's altitude. `crossing` is (lead, max_cross, clear, dt)."""
+    px, py, pz, wx, wy, sp, lstop, zhere = drone
+    dx, dy, dist, ux, uy, hx, hy, ahead, seeking, core_z = goal
+    res, nsamp, tol = grid
+    lead, max_cross, clear, dt = crossing
+    m, lx, ly, ex, ey, zc, tr = s
+    done = (ex == 0.0 and ey == 0.0) or tr > max_cross
+    if seeking and (dx * ex + dy * ey) <= 0.3:
+        done = True   # the goal is reached or behind
+    if done:
+        return False, NO_TARGET, (FREE, lx, ly, ex, ey, zc, tr)
+    zcx, bc = _probe(z, res, px, py, ex, ey, max(lead, lstop), nsamp, pz, tol, lstop)
+    zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
+    if bc or bb:   # a taller building ahead (or drifting into one): climb again
+        return False, NO_TARGET, (HOLD, px, py, ex, ey, max(zc, zcx, zb), tr)
+    # raised under the drone or within `clear` ahead: keep crossing
+    zs, _ = _probe(z, res, px, py, ex, ey, max(clear, lstop), nsamp, pz, tol, 0.0)
+    if zhere <= core_z and zs <= core_z and zb <= core_z:
+        return False, NO_TARGET, (DESCEND, px, py, ex, ey, zc, tr)
+    tr = tr + sp * dt
+    step = lead
+    if seeking:
+        step = min(lead, max(dx * ex + dy * ey, 0.0))
+    zc = max(zc, zcx)
+    return True, (px + ex * step, py + ey * step, max(zc, core_z), True), (m, lx, ly, ex, ey, zc, tr)
+
+
+@numba.njit(cache=True, inline="always")
+def _brake(z, grid, drone, core_z, s):  # pragma: no cover - jitted
+    """brake: held at the latch point (braking as hard as it can) until the drone's
+    momentum no longer carries it anywhere too high for it; then free."""
+    px, py, pz, wx, wy, sp, lstop, zhere = drone
+    res, nsamp, tol = grid
+    m, lx, ly, ldx, ldy, zc, tr = s
+    zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
+    if not bb:
+        return False, NO_TARGET, (FREE, lx, ly, ldx, ldy, zc, tr)
+    return True, (lx, ly, max(core_z, zhere, raster_lookup(z, res, lx, ly)), True), s
+
+
+@numba.njit(cache=True, inline="always")
+def _descend(z, grid, drone, core_z, band, s):  # pragma: no cover - jitted
+    """descend: down in place at the latch point to the core's altitude; brake if its
+    momentum carries it into a keep-out; free once within `band` of that altitude, or
+    over a raised cell."""
+    px, py, pz, wx, wy, sp, lstop, zhere = drone
+    res, nsamp, tol = grid
+    m, lx, ly, ldx, ldy, zc, tr = s
+    zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
+    if bb:
+        return False, NO_TARGET, (BRAKE, px, py, ldx, ldy, zc, tr)
+    if pz <= core_z + band or zhere > core_z:
+        return False, NO_TARGET, (FREE, lx, ly, ldx, ldy, zc, tr)
+    return True, (lx, ly, max(core_z, zhere, raster_lookup(z, res, lx, ly)), True), s
+
+
 @numba.njit(cache=True)
 def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake, latency, margin, nsamp,
              max_cross, clear, dt, mode, latch_xy, latch_dir, z_commit, travelled):  # pragma: no cover - jitted
-    n = pos.shape[0]
-    for i in range(n):
+    """The online layer for the whole team: per drone, what it flies and what the core
+    asks, up to four phase steps of its state machine, then the new target and its
+    feed-forward limits."""
+    grid = (res, nsamp, tol)
+    crossing = (lead, max_cross, clear, dt)
+    for i in range(pos.shape[0]):
         px = pos[i, 0]
         py = pos[i, 1]
         pz = pos[i, 2]
-        vx = vel[i, 0]
-        vy = vel[i, 1]
-        sp = math.sqrt(vx * vx + vy * vy)
-        lstop = sp * sp / (2.0 * brake) + sp * latency + margin
-        wx = 0.0
-        wy = 0.0
-        if sp > 1e-6:
-            wx = vx / sp
-            wy = vy / sp
-        gx = tpos[i, 0]
-        gy = tpos[i, 1]
-        core_z = tpos[i, 2]
-        dx = gx - px
-        dy = gy - py
-        dist = math.sqrt(dx * dx + dy * dy)
-        ux = 0.0
-        uy = 0.0
-        if dist > 1e-9:
-            ux = dx / dist
-            uy = dy / dist
-        fx = tvel[i, 0]
-        fy = tvel[i, 1]
-        fs = math.sqrt(fx * fx + fy * fy)
-        seeking = fs < 1e-6   # a fixed goal, not a trajectory
-        # the way ahead: along the feed-forward for a trajectory, toward the goal otherwise;
-        # looked at for at least the stop distance (a goal: no further than the goal)
-        hx = ux
-        hy = uy
-        ahead = max(min(dist, lead), min(dist, lstop))
-        if fs > 0.1:
-            hx = fx / fs
-            hy = fy / fs
-            ahead = max(min(dist, lead), lstop)
+        sp, lstop, wx, wy = _kinematics(vel[i, 0], vel[i, 1], brake, latency, margin)
         zhere = raster_lookup(z, res, px, py)
-        out_x = px
-        out_y = py
-        out_z = max(core_z, zhere)
-        stop_ff = True
+        drone = (px, py, pz, wx, wy, sp, lstop, zhere)
+        core_z = tpos[i, 2]
+        dx, dy, dist, ux, uy, hx, hy, ahead, seeking = _way_ahead(tpos[i, 0] - px, tpos[i, 1] - py, tvel[i, 0],
+                                                                 tvel[i, 1], lead, lstop)
+        goal = (dx, dy, dist, ux, uy, hx, hy, ahead, seeking, core_z)
+        s = (mode[i], latch_xy[i, 0], latch_xy[i, 1], latch_dir[i, 0], latch_dir[i, 1], z_commit[i], travelled[i])
+        target = (px, py, max(core_z, zhere), True)
         for _ in range(4):
-            m = mode[i]
+            m = s[0]
             if m == FREE:
-                step = min(dist, lead)
-                tx = px + ux * step
-                ty = py + uy * step
-                za, ba = _probe(z, res, px, py, hx, hy, ahead, nsamp, pz, tol, lstop)
-                zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
-                if ba:   # the way ahead is too high: climb, then cross
-                    mode[i] = HOLD
-                    latch_xy[i, 0] = px
-                    latch_xy[i, 1] = py
-                    latch_dir[i, 0] = hx
-                    latch_dir[i, 1] = hy
-                    z_commit[i] = max(za, zhere)
-                    continue
-                if bb:   # only the drone's own momentum carries it there: stop first
-                    mode[i] = BRAKE
-                    latch_xy[i, 0] = px
-                    latch_xy[i, 1] = py
-                    continue
-                out_x = tx
-                out_y = ty
-                out_z = max(core_z, zhere, raster_lookup(z, res, tx, ty))
-                stop_ff = False
+                settled, out, s = _free(z, grid, drone, goal, lead, s)
+            elif m == HOLD:
+                settled, out, s = _hold(z, grid, drone, core_z, s)
+            elif m == CROSS:
+                settled, out, s = _cross(z, grid, drone, goal, crossing, s)
+            elif m == BRAKE:
+                settled, out, s = _brake(z, grid, drone, core_z, s)
+            else:
+                settled, out, s = _descend(z, grid, drone, core_z, band, s)
+            if settled:
+                target = out
                 break
-            if m == HOLD:
-                z_commit[i] = max(z_commit[i], zhere, raster_lookup(z, res, latch_xy[i, 0], latch_xy[i, 1]))
-                if pz >= z_commit[i] - tol:
-                    mode[i] = CROSS
-                    travelled[i] = 0.0
-                    continue
-                out_x = latch_xy[i, 0]
-                out_y = latch_xy[i, 1]
-                out_z = max(z_commit[i], core_z)
-                break
-            if m == CROSS:
-                ex = latch_dir[i, 0]
-                ey = latch_dir[i, 1]
-                done = (ex == 0.0 and ey == 0.0) or travelled[i] > max_cross
-                if seeking and (dx * ex + dy * ey) <= 0.3:
-                    done = True   # the goal is reached or behind
-                if done:
-                    mode[i] = FREE
-                    continue
-                zc, bc = _probe(z, res, px, py, ex, ey, max(lead, lstop), nsamp, pz, tol, lstop)
-                zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
-                if bc or bb:   # a taller building ahead (or drifting into one): climb again
-                    mode[i] = HOLD
-                    latch_xy[i, 0] = px
-                    latch_xy[i, 1] = py
-                    z_commit[i] = max(z_commit[i], zc, zb)
-                    continue
-                # raised under the drone or within `clear` ahead: keep crossing
-                zs, _ = _probe(z, res, px, py, ex, ey, max(clear, lstop), nsamp, pz, tol, 0.0)
-                if zhere <= core_z and zs <= core_z and zb <= core_z:
-                    mode[i] = DESCEND
-                    latch_xy[i, 0] = px
-                    latch_xy[i, 1] = py
-                    continue
-                travelled[i] += sp * dt
-                step = lead
-                if seeking:
-                    step = min(lead, max(dx * ex + dy * ey, 0.0))
-                out_x = px + ex * step
-                out_y = py + ey * step
-                z_commit[i] = max(z_commit[i], zc)
-                out_z = max(z_commit[i], core_z)
-                break
-            if m == BRAKE:
-                zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
-                if not bb:
-                    mode[i] = FREE
-                    continue
-                out_x = latch_xy[i, 0]
-                out_y = latch_xy[i, 1]
-                out_z = max(core_z, zhere, raster_lookup(z, res, out_x, out_y))
-                break
-            # DESCEND
-            zb, bb = _probe(z, res, px, py, wx, wy, lstop, nsamp, pz, tol, lstop)
-            if bb:
-                mode[i] = BRAKE
-                latch_xy[i, 0] = px
-                latch_xy[i, 1] = py
-                continue
-            if pz <= core_z + band or zhere > core_z:
-                mode[i] = FREE
-                continue
-            out_x = latch_xy[i, 0]
-            out_y = latch_xy[i, 1]
-            out_z = max(core_z, zhere, raster_lookup(z, res, out_x, out_y))
-            break
+        mode[i], latch_xy[i, 0], latch_xy[i, 1], latch_dir[i, 0], latch_dir[i, 1], z_commit[i], travelled[i] = s
+        out_x, out_y, out_z, stop_ff = target
+        # feed-forward limits: none horizontally unless free, none vertically while raised
         tpos[i, 0] = out_x
         tpos[i, 1] = out_y
         if stop_ff:
