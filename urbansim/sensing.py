@@ -152,6 +152,10 @@ def _point_grid(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray
 
 # -- kernels -----------------------------------------------------------------------------
 
+# The helpers take their arrays one by one, not in tuples: numba reference-counts a tuple of
+# arrays (and the arrays of some inlined helpers) on every call, which shows in a per-cell
+# or per-point loop.
+
 @numba.njit(cache=True, inline="always")
 def _blocked(p0, p1, t0, t1, dx, dy, planes, num):  # pragma: no cover - jitted
     """True iff the segment camera + t (dx, dy, -cz) enters a shrunk prism (Cyrus-Beck).
@@ -175,6 +179,113 @@ def _blocked(p0, p1, t0, t1, dx, dy, planes, num):  # pragma: no cover - jitted
         if t0 >= t1:
             return False
     return True
+
+
+@numba.njit(cache=True)
+def _camera_candidates(cx, cy, cz, r, t1, eps, bounds, heights, plane_start, planes, cand, cand_t0, num):  # pragma: no cover - jitted
+    """The per-camera pass: the buildings whose boxes meet the disc's square and that
+    reach above the segments' lower end, into `cand` (their count is returned), with
+    their z faces folded into a starting clip parameter `cand_t0` (a segment is below the
+    shrunk roof H - eps for t > (cz - H + eps) / cz) and their edge numerators into `num`."""
+    nc = 0
+    for k in range(bounds.shape[0]):
+        if bounds[k, 0] > cx + r or bounds[k, 2] < cx - r or bounds[k, 1] > cy + r or bounds[k, 3] < cy - r:
+            continue
+        t0 = (cz - heights[k] + eps) / cz
+        if t0 < 0.0:
+            t0 = 0.0
+        if t0 >= t1:
+            continue
+        cand[nc] = k
+        cand_t0[nc] = t0
+        nc += 1
+        for p in range(plane_start[k], plane_start[k + 1]):
+            num[p] = planes[p, 2] - eps - (planes[p, 0] * cx + planes[p, 1] * cy)
+    return nc
+
+
+@numba.njit(cache=True)
+def _cell_candidates(bx0, bx1, by0, by1, nc, bounds, cand, cell_cand):  # pragma: no cover - jitted
+    """The per-cell filter: the camera's candidates (indices into `cand`) whose boxes meet
+    the box [bx0, bx1] x [by0, by1] around the cell and the camera, the only buildings a
+    segment from the camera into the cell can reach, into `cell_cand`; returns their count."""
+    ncc = 0
+    for c in range(nc):
+        k = cand[c]
+        if bounds[k, 0] > bx1 or bounds[k, 2] < bx0 or bounds[k, 1] > by1 or bounds[k, 3] < by0:
+            continue
+        cell_cand[ncc] = c
+        ncc += 1
+    return ncc
+
+
+@numba.njit(cache=True, inline="always")
+def _mark_all(out, order, s0, s1):  # pragma: no cover - jitted
+    """Marks every point s0..s1 of a cell that lies wholly inside the disc and that no
+    building can shadow."""
+    for s in range(s0, s1):
+        out[order[s]] = 1
+
+
+@numba.njit(cache=True, inline="always")
+def _mark_in_disc(out, order, pts, s0, s1, cx, cy, r2):  # pragma: no cover - jitted
+    """Marks the points s0..s1 of a cell no building can shadow that lie within the disc
+    (radius^2 `r2` around (cx, cy)), without branching on them."""
+    for s in range(s0, s1):
+        dx = pts[s, 0] - cx
+        dy = pts[s, 1] - cy
+        j = order[s]
+        out[j] |= np.uint8(dx * dx + dy * dy <= r2)
+
+
+@numba.njit(cache=True, inline="always")
+def _sight_clear(px, py, cx, cy, t1, ncc, cell_cand, cand, cand_t0, bounds, plane_start, planes, num):  # pragma: no cover - jitted
+    """The per-point occlusion test: True iff the segment from the camera to the ground
+    point (px, py) enters none of the cell's candidates; a segment is clipped only against
+    those whose boxes meet its own box."""
+    sx0 = min(px, cx)
+    sx1 = max(px, cx)
+    sy0 = min(py, cy)
+    sy1 = max(py, cy)
+    dx = px - cx
+    dy = py - cy
+    for cc in range(ncc):
+        c = cell_cand[cc]
+        k = cand[c]
+        if bounds[k, 0] > sx1 or bounds[k, 2] < sx0 or bounds[k, 1] > sy1 or bounds[k, 3] < sy0:
+            continue
+        if _blocked(plane_start[k], plane_start[k + 1], cand_t0[c], t1, dx, dy, planes, num):
+            return False
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def _gap(c, lo, hi):  # pragma: no cover - jitted
+    """Distance from c to the interval [lo, hi] (0 inside it)."""
+    if c < lo:
+        return lo - c
+    if c > hi:
+        return c - hi
+    return 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _cell_span(c, r, g0, cell, count):  # pragma: no cover - jitted
+    """The first and last grid index along one axis whose cells meet [c - r, c + r]."""
+    return max(int(math.floor((c - r - g0) / cell)), 0), min(int(math.floor((c + r - g0) / cell)), count - 1)
+
+
+@numba.njit(cache=True, inline="always")
+def _disc_overlap(cx, xlo, xhi, ddy, fy, r2):  # pragma: no cover - jitted
+    """How a cell [xlo, xhi] x (its row) lies to the disc of radius^2 `r2` around the
+    camera: (meets, wholly inside), from the row's distance `ddy` to the camera and its
+    far extent `fy`; both tests with a margin for rounding (a cell on the rim is tested
+    point by point)."""
+    ddx = _gap(cx, xlo, xhi)
+    if ddx * ddx + ddy * ddy > r2 * (1.0 + 1e-12) + 1e-12:
+        return False, False
+    fx = max(abs(xlo - cx), abs(xhi - cx)) + 1e-9
+    return True, fx * fx + fy * fy <= r2 * (1.0 - 1e-12)
 
 
 @numba.njit(cache=True)
@@ -210,35 +321,14 @@ def _visibility(cams, radii, use, grid, cell_start, pts, order, bounds, heights,
             continue
         out = matrix[i] if per_drone else seen
         r2 = r * r
-        # z faces, along d = (point - camera) with d_z = -cz: the segment is below the
-        # shrunk roof H - eps for t > (cz - H + eps) / cz, above the shrunk floor for t < t1
-        t1 = 1.0 - eps / cz
-        nc = 0
-        for k in range(nb):
-            if bounds[k, 0] > cx + r or bounds[k, 2] < cx - r or bounds[k, 1] > cy + r or bounds[k, 3] < cy - r:
-                continue
-            t0 = (cz - heights[k] + eps) / cz
-            if t0 < 0.0:
-                t0 = 0.0
-            if t0 >= t1:
-                continue
-            cand[nc] = k
-            cand_t0[nc] = t0
-            nc += 1
-            for p in range(plane_start[k], plane_start[k + 1]):
-                num[p] = planes[p, 2] - eps - (planes[p, 0] * cx + planes[p, 1] * cy)
-        ix0 = max(int(math.floor((cx - r - gx0) / cell)), 0)
-        ix1 = min(int(math.floor((cx + r - gx0) / cell)), gnx - 1)
-        iy0 = max(int(math.floor((cy - r - gy0) / cell)), 0)
-        iy1 = min(int(math.floor((cy + r - gy0) / cell)), gny - 1)
+        t1 = 1.0 - eps / cz   # the segment is above the shrunk floor for t < t1
+        nc = _camera_candidates(cx, cy, cz, r, t1, eps, bounds, heights, plane_start, planes, cand, cand_t0, num)
+        ix0, ix1 = _cell_span(cx, r, gx0, cell, gnx)
+        iy0, iy1 = _cell_span(cy, r, gy0, cell, gny)
         for iy in range(iy0, iy1 + 1):
             ylo = gy0 + iy * cell
             yhi = ylo + cell
-            ddy = 0.0
-            if cy < ylo:
-                ddy = ylo - cy
-            elif cy > yhi:
-                ddy = cy - yhi
+            ddy = _gap(cy, ylo, yhi)
             if ddy * ddy > r2:
                 continue
             fy = max(abs(ylo - cy), abs(yhi - cy)) + 1e-9
@@ -250,43 +340,20 @@ def _visibility(cams, radii, use, grid, cell_start, pts, order, bounds, heights,
                     continue
                 xlo = gx0 + ix * cell
                 xhi = xlo + cell
-                ddx = 0.0
-                if cx < xlo:
-                    ddx = xlo - cx
-                elif cx > xhi:
-                    ddx = cx - xhi
-                if ddx * ddx + ddy * ddy > r2 * (1.0 + 1e-12) + 1e-12:
-                    continue  # wholly outside the disc
-                # wholly inside the disc (with a margin for rounding): no per-point test
-                fx = max(abs(xlo - cx), abs(xhi - cx)) + 1e-9
-                full = fx * fx + fy * fy <= r2 * (1.0 - 1e-12)
-                # buildings a segment from the camera into this cell can reach: those that
-                # meet the box around the cell and the camera
-                bx0 = min(xlo, cx) - 1e-9
-                bx1 = max(xhi, cx) + 1e-9
-                by0 = min(ylo, cy) - 1e-9
-                by1 = max(yhi, cy) + 1e-9
-                ncc = 0
-                for c in range(nc):
-                    k = cand[c]
-                    if bounds[k, 0] > bx1 or bounds[k, 2] < bx0 or bounds[k, 1] > by1 or bounds[k, 3] < by0:
-                        continue
-                    cell_cand[ncc] = c
-                    ncc += 1
-                if ncc == 0:
-                    if full:
-                        for s in range(s0, s1):
-                            out[order[s]] = 1
+                meets, full = _disc_overlap(cx, xlo, xhi, ddy, fy, r2)
+                if not meets:
+                    continue
+                ncc = _cell_candidates(min(xlo, cx) - 1e-9, max(xhi, cx) + 1e-9, min(ylo, cy) - 1e-9,
+                                       max(yhi, cy) + 1e-9, nc, bounds, cand, cell_cand)
+                if ncc == 0:   # nothing can shadow the cell: no occlusion test
+                    if full:   # nor a distance test
+                        _mark_all(out, order, s0, s1)
                     else:
-                        for s in range(s0, s1):
-                            dx = pts[s, 0] - cx
-                            dy = pts[s, 1] - cy
-                            j = order[s]
-                            out[j] |= np.uint8(dx * dx + dy * dy <= r2)
+                        _mark_in_disc(out, order, pts, s0, s1, cx, cy, r2)
                     continue
                 for s in range(s0, s1):
                     j = order[s]
-                    if out[j]:
+                    if out[j]:   # seen already (by another drone)
                         continue
                     px = pts[s, 0]
                     py = pts[s, 1]
@@ -294,20 +361,7 @@ def _visibility(cams, radii, use, grid, cell_start, pts, order, bounds, heights,
                     dy = py - cy
                     if not full and dx * dx + dy * dy > r2:
                         continue
-                    sx0 = min(px, cx)
-                    sx1 = max(px, cx)
-                    sy0 = min(py, cy)
-                    sy1 = max(py, cy)
-                    clear = True
-                    for cc in range(ncc):
-                        c = cell_cand[cc]
-                        k = cand[c]
-                        if bounds[k, 0] > sx1 or bounds[k, 2] < sx0 or bounds[k, 1] > sy1 or bounds[k, 3] < sy0:
-                            continue
-                        if _blocked(plane_start[k], plane_start[k + 1], cand_t0[c], t1, dx, dy, planes, num):
-                            clear = False
-                            break
-                    if clear:
+                    if _sight_clear(px, py, cx, cy, t1, ncc, cell_cand, cand, cand_t0, bounds, plane_start, planes, num):
                         out[j] = 1
 
 
