@@ -68,8 +68,8 @@ def _drop_approach(mx, my, ex, ey, w, toward, extra):  # pragma: no cover - jitt
     return -toward * w * a * ex, -toward * w * a * ey
 
 
-# The helpers the pair loop calls take and return numbers, not arrays: an array handed to
-# a helper in a loop costs reference counting per call, which would dominate the loop.
+# The helpers the pair loop calls take and return numbers, not arrays: numba may
+# reference-count an array handed to a helper on every call, which would dominate the loop.
 
 @numba.njit(cache=True, inline="always")
 def _closest_offset(dx, dy, rvx, rvy, horizon):  # pragma: no cover - jitted
@@ -251,12 +251,12 @@ def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, sid
             ex, ey = _pair_direction(i, j, dx, dy, d)
             mjx = tpos[j, 0] - pos[j, 0]
             mjy = tpos[j, 1] - pos[j, 1]
-            head_on, k = _head_on(-(mix * ex + miy * ey), mjx * ex + mjy * ey, w, side)
+            head_on, nudge = _head_on(-(mix * ex + miy * ey), mjx * ex + mjy * ey, w, side)
             if head_on:   # both keep right
-                dm[i, 0] -= k * ey   # right of i's heading -e
-                dm[i, 1] += k * ex
-                dm[j, 0] += k * ey   # right of j's heading +e
-                dm[j, 1] -= k * ex
+                dm[i, 0] -= nudge * ey   # right of i's heading -e
+                dm[i, 1] += nudge * ex
+                dm[j, 0] += nudge * ey   # right of j's heading +e
+                dm[j, 1] -= nudge * ex
             a1x, a1y, a2x, a2y, wc = _box_axes(dx, dy, box)
             axes = (ex, ey, w, a1x, a1y, a2x, a2y, wc)
             # approach removal: i moves toward j along -e (and -a1, -a2), j toward i along +e
