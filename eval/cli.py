@@ -139,7 +139,7 @@ def _typed(kind: type, flag: str) -> Callable[[str], object]:
 
 def _add_run(sub: argparse._SubParsersAction) -> None:
     from eval.mission import MissionConfig
-    from planners import planner_names
+    from planners import known_names
     from urbansim.citygen import PRESETS
 
     p = sub.add_parser("run", formatter_class=_formatter, help="fly a coverage mission and write its metrics",
@@ -149,7 +149,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                                    "DIR/timeseries.csv and DIR/mission.png atomically. Every mission "
                                    "flag is a field of eval.mission.MissionConfig.")
     fields_ = add_config_flags(p, MissionConfig, skip=("planner_options",),
-                               extra_help={"planner": ", ".join(planner_names()),
+                               extra_help={"planner": ", ".join(known_names()) + ", or package.module:ClassOrFactory",
                                            "city": "presets: " + ", ".join(PRESETS.names())})
     p.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
                    help="override one option of the planner's config (repeatable), e.g. overlap=0.2 "
@@ -160,11 +160,11 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from eval.mission import MissionConfig, run_mission
+    from eval.mission import MissionConfig, parse_planner_options, run_mission
     from eval.report import summary_table
 
     values = {name: getattr(args, name) for name in args.config_fields}
-    config = MissionConfig(**values, planner_options=_planner_options(args.planner_option)).validate()
+    config = MissionConfig(**values, planner_options=parse_planner_options(args.planner_option)).validate()
     out = Path(args.out)
     progress = None if args.quiet else _progress_bar(config.steps, config.tick)
     try:
@@ -175,23 +175,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(summary_table(result))
     print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'} and {out / 'mission.png'}")
     return 0
-
-
-def _planner_options(pairs: Sequence[str]) -> tuple[tuple[str, object], ...]:
-    """KEY=VALUE strings to config overrides; values read as JSON (numbers, true/false)."""
-    import json
-
-    options = {}
-    for pair in pairs:
-        key, sep, raw = pair.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError("--planner-option", f"must look like KEY=VALUE, got {pair!r}")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            value = raw
-        options[key.strip()] = value
-    return tuple(sorted(options.items()))
 
 
 def _progress_bar(total: int, tick: float) -> Callable[[int, float], None]:
@@ -240,6 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bench(sub)
     from eval.experiments import cli as experiments_cli
     experiments_cli.add_parsers(sub, _formatter)
+    from eval import contract
+    contract.add_parser(sub, _formatter)
     return parser
 
 

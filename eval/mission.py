@@ -165,6 +165,21 @@ def versions() -> dict[str, str]:
             "python": platform.python_version()}
 
 
+def parse_planner_options(pairs: Sequence[str]) -> tuple[tuple[str, object], ...]:
+    """KEY=VALUE strings to config overrides; values read as JSON (numbers, true/false)."""
+    options = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError("--planner-option", f"must look like KEY=VALUE, got {pair!r}")
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        options[key.strip()] = value
+    return tuple(sorted(options.items()))
+
+
 def city_label(config: MissionConfig) -> str:
     """The preset and its map seed, or the city file."""
     from urbansim.citygen import PRESETS
