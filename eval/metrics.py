@@ -25,6 +25,17 @@ as an energy proxy; failures as {agent, time, reason}. A drone stops accruing di
 time above the band once it has failed. Distance starts at the first tick's position unless
 `start_positions` is given.
 
+Where drone time goes: each tick's `Targets.mode` (urbansim.protocols.MODES: free in the
+band, climbing, crossing, descending, braking, holding, over a roof, raised) is counted per
+drone; `mode_share` (team) and `mode_share_by_agent` are shares of drone-ticks, and
+`observing_share` is the share of drone-ticks the camera observed (in band and level).
+Modes are counted only on ticks whose targets carry them, so their shares are of those.
+
+Pinned drones: `slowest_window_speed` is, per drone, the lowest mean speed (path length /
+`window`, 60 s) over any window that starts after `settle` (60 s), None until one has
+passed (or for a failed drone); `slowest_window_speed_min` the team's worst, with the drone
+and the window's end time.
+
 All reported values are plain Python floats, ints, None and lists (JSON-ready).
 """
 
@@ -38,6 +49,7 @@ import numpy as np
 
 from urbansim import defaults
 from urbansim.errors import ConfigError, require_positive
+from urbansim.protocols import MODES
 
 # accumulator slots (int64), updated by the point kernel; time spent is kept per visit
 # (closed visits' ticks, plus open visits counted from their start), so a tick costs work
@@ -112,6 +124,30 @@ def _agents_step(positions, failed, last, have_last, distance, above_ticks, obse
             observing_ticks[i] += 1
 
 
+@numba.njit(cache=True)
+def _modes_step(mode, failed, counts):  # pragma: no cover - jitted
+    k = counts.shape[1]
+    for i in range(mode.shape[0]):
+        m = mode[i]
+        if failed[i] or m < 0 or m >= k:
+            continue
+        counts[i, m] += 1
+
+
+@numba.njit(cache=True)
+def _window_step(distance, failed, ring, slot, back, span, slowest, slowest_end, now):  # pragma: no cover - jitted
+    """Store this tick's cumulative distances in `ring[slot]`; where `back` >= 0, the mean
+    speed since `ring[back]` (over `span` s) lowers each live drone's slowest window."""
+    for i in range(distance.shape[0]):
+        ring[slot, i] = distance[i]
+        if back < 0 or failed[i]:
+            continue
+        v = (distance[i] - ring[back, i]) / span
+        if v < slowest[i]:
+            slowest[i] = v
+            slowest_end[i] = now
+
+
 def _int_at_least(value: Any, field: str, low: int) -> int:
     if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
         raise ConfigError(field, f"must be a whole number >= {low}, got {value!r}")
@@ -128,7 +164,8 @@ class CoverageMetrics:
 
     def __init__(self, points: np.ndarray, tick: float = defaults.TICK, n_agents: int = 1,
                  log_every: int = 10, sensing_altitude: float = defaults.SENSING_ALTITUDE,
-                 band: float = defaults.SENSING_BAND, start_positions: np.ndarray | None = None) -> None:
+                 band: float = defaults.SENSING_BAND, start_positions: np.ndarray | None = None,
+                 window: float = 60.0, settle: float = 60.0) -> None:
         points = np.asarray(points, dtype=float)
         if points.ndim != 2 or points.shape[1] != 2 or len(points) < 1:
             raise ConfigError("points", f"must be a non-empty (m, 2) array of ground xy, got shape {points.shape}")
@@ -142,6 +179,11 @@ class CoverageMetrics:
         if not (isinstance(band, (int, float)) and math.isfinite(band) and band >= 0):
             raise ConfigError("band", f"must be a finite distance >= 0 m, got {band!r}")
         self.above_band_altitude = float(sensing_altitude) + float(band)
+        require_positive(window, "window", "s")
+        if not (isinstance(settle, (int, float)) and math.isfinite(settle) and settle >= 0):
+            raise ConfigError("settle", f"must be a finite time >= 0 s, got {settle!r}")
+        self.window_ticks = max(int(round(window / self.tick)), 1)
+        self.settle_ticks = int(round(settle / self.tick))
         self._start = None if start_positions is None else np.asarray(start_positions, dtype=float).reshape(-1, 3)
         if self._start is not None and len(self._start) != self.n_agents:
             raise ConfigError("start_positions", f"needs {self.n_agents} rows, got {len(self._start)}")
@@ -170,6 +212,11 @@ class CoverageMetrics:
         self._observing_ticks = np.zeros(n, dtype=np.int64)
         self._no_failures = np.zeros(n, dtype=np.bool_)
         self._impulse = np.zeros(n)
+        self._mode_ticks = np.zeros((n, len(MODES)), dtype=np.int64)
+        self._mode_reported = 0   # ticks whose targets carried modes
+        self._ring = np.zeros((self.window_ticks + 1, n))
+        self._slowest = np.full(n, np.inf)
+        self._slowest_end = np.zeros(n)
         self._contacts = {"building": 0, "agent": 0, "ground": 0}
         self._first_contact: dict[str, float | None] = {"building": None, "agent": None, "ground": None}
         self._contacts_by_agent = {k: np.zeros(n, dtype=np.int64) for k in self._contacts}
@@ -183,11 +230,13 @@ class CoverageMetrics:
         """Take one tick's state (a `TickState` or anything with the same fields)."""
         self.update(state.tick, state.time, state.seen, positions=state.positions,
                     observing=state.observing, failed=state.failed, impulse=state.impulse,
-                    new_contacts=state.new_contacts, new_failures=state.new_failures)
+                    new_contacts=state.new_contacts, new_failures=state.new_failures,
+                    mode=getattr(state.targets, "mode", None))
 
     def update(self, tick: int, time: float, seen: np.ndarray | None, positions: np.ndarray | None = None,
                observing: np.ndarray | None = None, failed: np.ndarray | None = None,
-               impulse: np.ndarray | None = None, new_contacts: Any = (), new_failures: Any = ()) -> None:
+               impulse: np.ndarray | None = None, new_contacts: Any = (), new_failures: Any = (),
+               mode: np.ndarray | None = None) -> None:
         """One tick, by field; what is None is left out of this tick's accounting."""
         if seen is None:
             seen = self._unseen
@@ -204,6 +253,16 @@ class CoverageMetrics:
                          self._distance, self._above_ticks,
                          self._no_failures if observing is None else observing, self._observing_ticks,
                          self.above_band_altitude)
+            # the ring holds one cumulative distance per tick counted (self.ticks before this one)
+            w = self.window_ticks
+            back = (self.ticks - w) % (w + 1) if self.ticks - w >= self.settle_ticks else -1
+            _window_step(self._distance, self._no_failures if failed is None else failed, self._ring,
+                         self.ticks % (w + 1), back, w * self.tick, self._slowest, self._slowest_end,
+                         float(time))
+        if mode is not None:
+            _modes_step(np.asarray(mode, dtype=np.int64), self._no_failures if failed is None else failed,
+                        self._mode_ticks)
+            self._mode_reported += 1
         if impulse is not None:
             np.copyto(self._impulse, impulse)
         for c in new_contacts:
@@ -260,7 +319,22 @@ class CoverageMetrics:
             "time_above_band_mean": float(self._above_ticks.sum() * self.tick / n),
             "distance_flown_mean": float(self._distance.sum() / n),
             "energy_proxy_total": float(self._impulse.sum()),
+            "observing_share": self._observing_share(),
+            **{f"mode_{name}": share for name, share in zip(MODES, self._team_mode_shares())},
         }
+
+    def _observing_share(self) -> float:
+        return float(self._observing_ticks.sum() / (self.n_agents * self.ticks)) if self.ticks else 0.0
+
+    def _team_mode_shares(self) -> list[float | None]:
+        total = self._mode_ticks.sum()
+        if total == 0:
+            return [None] * len(MODES)
+        return [float(v) for v in self._mode_ticks.sum(axis=0) / total]
+
+    def slowest_windows(self) -> np.ndarray:
+        """(n,) m/s, each drone's slowest window so far (inf where none has passed)."""
+        return self._slowest.copy()
 
     def final(self) -> dict[str, Any]:
         """Every metric at the last tick seen, team means beside per-drone lists."""
@@ -289,8 +363,29 @@ class CoverageMetrics:
             "distance_flown": self._distance.tolist(),
             "energy_proxy_mean": float(self._impulse.sum() / n),
             "energy_proxy": self._impulse.tolist(),
+            "mode_names": list(MODES),
+            "mode_share": dict(zip(MODES, self._team_mode_shares())),
+            "mode_share_by_agent": self._agent_mode_shares(),
+            "observing_share_by_agent": (self._observing_ticks / max(self.ticks, 1)).tolist(),
         })
+        for name in MODES:
+            del out[f"mode_{name}"]
+        slow = np.where(np.isfinite(self._slowest), self._slowest, np.nan)
+        out["slowest_window_speed"] = [None if math.isnan(v) else float(v) for v in slow]
+        if np.isfinite(self._slowest).any():
+            worst = int(np.argmin(self._slowest))
+            out["slowest_window_speed_min"] = {"agent": worst, "speed": float(self._slowest[worst]),
+                                               "window_end_time": float(self._slowest_end[worst]),
+                                               "window_s": self.window_ticks * self.tick}
+        else:
+            out["slowest_window_speed_min"] = None
         return out
+
+    def _agent_mode_shares(self) -> list[list[float]] | None:
+        per = self._mode_ticks.sum(axis=1)
+        if per.sum() == 0:
+            return None
+        return (self._mode_ticks / np.maximum(per, 1)[:, None]).tolist()
 
     def per_point(self) -> dict[str, np.ndarray]:
         """Copies of the per-point counters: visits, time spent (s), paper revisit time (s)."""

@@ -45,13 +45,15 @@ import numba
 import numpy as np
 import shapely
 
-from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PackedPolygons, PlannerConfig, PlannerEntry,
-                           HALF_WIDTH, convex_sdist, pack_buildings, param, standard_layers)
+from planners.base import (EDGE_MARGIN, PLANNERS, FlyoverConfig, LayeredPlanner, PackedPolygons, PlannerConfig,
+                           PlannerEntry, HALF_WIDTH, convex_sdist, pack_buildings, param, standard_layers)
 from planners.flyover import flying_over
 from urbansim.city import City
-from urbansim.protocols import Targets
+from urbansim.protocols import BRAKING_MODE, Targets
 
 GUARD_LATENCY = 0.15   # s, controller reaction assumed by the avoidance guard
+STUCK_SPEED = 0.3      # m/s, below this a drone the law asks to fly at u_max counts as stuck
+BRAKE_SHARE = 0.5      # the guard cutting the commanded speed below this share is braking
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,15 @@ class AvoidingErgodicConfig(PlannerConfig, SpectralFields):
                              doc="distance from a footprint where the repulsive field starts (alpha = 1)")
     wall_margin: float = param(0.5, "m", low=0.0, high=5.0,
                                doc="gap beyond the 0.5 m half-width where alpha reaches 0")
+    paper_blend: bool = param(False, doc="the paper's blend alone: no map edge in the field, no tangent where "
+                                         "the blend vanishes, no escape (drones can be pinned)")
+    vanish: float = param(0.5, "-", low=0.0, high=1.0,
+                          doc="blends shorter than this get the field's tangent filled in (0 at this length, "
+                              "all of it at 0)")
+    stuck_time: float = param(2.0, "s", low=0.1, high=600.0,
+                              doc="a drone slower than 0.3 m/s this long near an obstacle escapes along it")
+    escape_time: float = param(3.0, "s", low=0.1, high=600.0,
+                               doc="how long an escape follows the nearest wall's tangent")
 
     def check(self) -> None:
         from urbansim.errors import ConfigError
@@ -229,12 +240,16 @@ def _bbox_distance(px, py, bounds):  # pragma: no cover - jitted
 
 
 @numba.njit(cache=True)
-def _avoid_blend(pos, V, verts, counts, bounds, d_wall, d_inf, out):  # pragma: no cover - jitted
+def _avoid_blend(pos, vel, V, verts, counts, bounds, d_wall, d_inf, extent, edge_wall, vanish, dt, stuck_speed,
+                 stuck_time, escape_time, side, stuck, escape, out):  # pragma: no cover - jitted
     for i in range(pos.shape[0]):
         px = pos[i, 0]
         py = pos[i, 1]
         fx = 0.0
         fy = 0.0
+        near = math.inf   # the nearest obstacle's distance and outward normal (for the escape)
+        nx_c = 0.0
+        ny_c = 0.0
         for b in range(counts.shape[0]):
             if _bbox_distance(px, py, bounds[b]) >= d_inf:
                 continue
@@ -245,27 +260,83 @@ def _avoid_blend(pos, V, verts, counts, bounds, d_wall, d_inf, out):  # pragma: 
             beta = min(max((d_inf - sd) / (d_inf - d_wall), 0.0), 1.0)
             fx += beta * nx
             fy += beta * ny
+            if sd < near:
+                near = sd
+                nx_c = nx
+                ny_c = ny
+        # the map edge is a wall of the field too, placed so that alpha reaches 0 on the
+        # line the map-bounds layer holds targets to: its push and the edge never cancel
+        for e in range(4):
+            if e == 0:
+                sd, nx, ny = px - edge_wall, 1.0, 0.0
+            elif e == 1:
+                sd, nx, ny = extent[0] - edge_wall - px, -1.0, 0.0
+            elif e == 2:
+                sd, nx, ny = py - edge_wall, 0.0, 1.0
+            else:
+                sd, nx, ny = extent[1] - edge_wall - py, 0.0, -1.0
+            if sd >= d_inf:
+                continue
+            beta = min(max((d_inf - sd) / (d_inf - d_wall), 0.0), 1.0)
+            fx += beta * nx
+            fy += beta * ny
+            if sd < near:
+                near = sd
+                nx_c = nx
+                ny_c = ny
+        vx = V[i, 0]
+        vy = V[i, 1]
+        # escape: a drone that has stayed slower than `stuck_speed` for `stuck_time` although
+        # the law asks for u_max follows the nearest wall's tangent for `escape_time`, on the
+        # other side from its last escape
+        sp = math.sqrt(vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1])
+        if escape[i] > 0.0:
+            escape[i] -= dt
+        elif sp < stuck_speed:
+            stuck[i] += dt
+            if stuck[i] >= stuck_time and near < d_inf:
+                side[i] = -side[i]
+                escape[i] = escape_time
+                stuck[i] = 0.0
+        else:
+            stuck[i] = 0.0
+        if escape[i] > 0.0 and near < d_inf:
+            vx = -ny_c * side[i]
+            vy = nx_c * side[i]
         fn = math.sqrt(fx * fx + fy * fy)
         if fn < 1e-12:
-            out[i, 0] = V[i, 0]
-            out[i, 1] = V[i, 1]
+            out[i, 0] = vx
+            out[i, 1] = vy
             continue
         alpha = 1.0 - min(fn, 1.0)
-        vx = alpha * V[i, 0] + (1.0 - alpha) * fx / fn
-        vy = alpha * V[i, 1] + (1.0 - alpha) * fy / fn
-        nv = math.sqrt(vx * vx + vy * vy)
-        if nv > 1e-6:
-            out[i, 0] = vx / nv
-            out[i, 1] = vy / nv
-        else:  # the two cancel: slide along the wall
-            out[i, 0] = -fy / fn
-            out[i, 1] = fx / fn
+        ex = fx / fn
+        ey = fy / fn
+        bx = alpha * vx + (1.0 - alpha) * ex
+        by = alpha * vy + (1.0 - alpha) * ey
+        g = math.sqrt(bx * bx + by * by)
+        if g < vanish:
+            # the law points into the field and the two nearly cancel (the paper's local
+            # minimum): fill in the field's tangent on the side the law leans to, so the
+            # drone slides round the obstacle instead of stopping or dithering
+            tside = -ey * vx + ex * vy
+            s = side[i] if abs(tside) < 1e-9 else (1.0 if tside > 0.0 else -1.0)
+            w = (vanish - g) / vanish
+            bx += w * -ey * s
+            by += w * ex * s
+            g = math.sqrt(bx * bx + by * by)
+        if g > 1e-9:
+            out[i, 0] = bx / g
+            out[i, 1] = by / g
+        else:
+            out[i, 0] = -ey * side[i]
+            out[i, 1] = ex * side[i]
 
 
 @numba.njit(cache=True)
 def _guard(pos, vel, tpos, tvel, verts, counts, bounds, d_wall, brake, latency, lookahead, reach,
-           altitude):  # pragma: no cover - jitted
+           altitude, brake_share, braking, mode):  # pragma: no cover - jitted
     for i in range(pos.shape[0]):
+        asked = math.sqrt(tvel[i, 0] * tvel[i, 0] + tvel[i, 1] * tvel[i, 1])
         px = pos[i, 0]
         py = pos[i, 1]
         ax_ = vel[i, 0]
@@ -318,6 +389,8 @@ def _guard(pos, vel, tpos, tvel, verts, counts, bounds, d_wall, brake, latency, 
         tvel[i, 0] = vx
         tvel[i, 1] = vy
         tvel[i, 2] = 0.0
+        if asked > 0.5 and math.sqrt(vx * vx + vy * vy) < brake_share * asked:
+            mode[i] = braking
 
 
 class ErgodicCore:
@@ -350,6 +423,14 @@ class ErgodicCore:
             assert isinstance(c, AvoidingErgodicConfig)
             self.obstacles = pack_buildings(city, min_height=c.altitude - c.clearance)
             self.d_wall = HALF_WIDTH + c.wall_margin
+            self.extent = np.asarray(city.extent, dtype=float)
+            self.side = rng.choice([-1.0, 1.0], n_agents)     # which way an escape goes first
+            self.stuck = np.zeros(n_agents)                   # s slower than STUCK_SPEED
+            self.escape = np.zeros(n_agents)                  # s of escape left
+            if c.paper_blend:   # the edge out of reach of the field, no fill-in, no escape
+                self._edge, self._vanish, self._stuck_time = -2.0 * c.influence, 0.0, math.inf
+            else:
+                self._edge, self._vanish, self._stuck_time = EDGE_MARGIN - self.d_wall, c.vanish, c.stuck_time
 
     def metric(self) -> float:
         """The ergodic metric sum_k Lambda_k (C_k / (N t) - mu_k)^2 so far."""
@@ -366,9 +447,11 @@ class ErgodicCore:
         _ergodic_step(xy, dt, self.time, self.k1, self.k2, self.inv_h, self.lam, self.mu, self.C,
                       self.direction, self._dir)
         direction = self._dir
-        if self.obstacles is not None and self.obstacles.size:
+        if self.obstacles is not None:
             o = self.obstacles
-            _avoid_blend(xy, direction, o.vertices, o.counts, o.bounds, self.d_wall, c.influence, self._blend)
+            _avoid_blend(xy, velocities, direction, o.vertices, o.counts, o.bounds, self.d_wall, c.influence,
+                         self.extent, self._edge, self._vanish, dt, STUCK_SPEED, self._stuck_time,
+                         c.escape_time, self.side, self.stuck, self.escape, self._blend)
             direction = self._blend
         self.direction = direction.copy()
         n = self.n
@@ -391,7 +474,7 @@ class ErgodicCore:
         position[:, 2] = c.altitude
         self.reference = self.reference + self.velocity * dt
         return Targets(position=position, velocity=velocity, yaw=np.full(n, c.yaw),
-                       observing=np.ones(n, dtype=bool))
+                       observing=np.ones(n, dtype=bool), mode=np.zeros(n, dtype=np.int64))
 
 
 class AvoidanceGuard:
@@ -411,9 +494,12 @@ class AvoidanceGuard:
         o = self.obstacles
         assert o is not None, "reset() first"
         c = self.config
+        if targets.mode is None:
+            targets.mode = np.zeros(targets.n_agents, dtype=np.int64)
         if o.size:
             _guard(positions, velocities, targets.position, targets.velocity, o.vertices, o.counts, o.bounds,
-                   self.d_wall, c.brake_accel, GUARD_LATENCY, c.lookahead, self.reach, c.altitude)
+                   self.d_wall, c.brake_accel, GUARD_LATENCY, c.lookahead, self.reach, c.altitude,
+                   BRAKE_SHARE, BRAKING_MODE, targets.mode)
         else:
             targets.position[:, 2] = c.altitude
         return targets

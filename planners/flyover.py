@@ -53,11 +53,11 @@ import math
 import numba
 import numpy as np
 
-from planners.base import (LATENCY, STOP_MARGIN, AltitudeRaster, Core, FlyoverConfig, LayeredPlanner, raster_lookup,
+from planners.base import (EDGE_MARGIN, LATENCY, STOP_MARGIN, AltitudeRaster, Core, FlyoverConfig, LayeredPlanner, raster_lookup,
                            standard_layers, stop_distance)
 from urbansim import defaults
 from urbansim.city import City
-from urbansim.protocols import Targets
+from urbansim.protocols import FREE_MODE, HOLDING_MODE, RAISED_MODE, ROOF_MODE, Targets
 
 TOLERANCE = 0.5     # m, a drone may enter a raised cell this far below its required altitude
 SAMPLES = 17        # samples per probe (at most 0.2 m apart on a 3 m probe)
@@ -233,8 +233,79 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
             obs[i] = False
 
 
+EDGE_NEAR = 0.5      # m, a crossing this close to the map-bounds line stops pushing out of the map
+REST_SPEED = 0.1     # m/s, slower drones are read as at rest by the kernel (see `FlyOver.apply`)
+HOLD_RADIUS = 0.5    # m, a drone seeking a fixed goal this close to it, ...
+HOLD_SPEED = 0.5     # m/s, ... and this slow, is holding it
+
+
+@numba.njit(cache=True)
+def _at_rest(vel, rest, out):  # pragma: no cover - jitted
+    """`vel` with the horizontal velocity of drones slower than `rest` zeroed."""
+    for i in range(vel.shape[0]):
+        out[i, 0] = vel[i, 0]
+        out[i, 1] = vel[i, 1]
+        out[i, 2] = vel[i, 2]
+        if vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] < rest * rest:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+
+
+@numba.njit(cache=True)
+def _crossing_in_map(pos, mode, latch_dir, lo_x, lo_y, hi_x, hi_y, near):  # pragma: no cover - jitted
+    """A crossing latched toward the map edge, with the drone within `near` of the line the
+    map bounds hold it to, keeps only its direction along the edge (and ends, through the
+    kernel's own rule for a zero direction, when little of it is left): the bounds would
+    otherwise hold it at the edge, crossing for ever at a crawl."""
+    for i in range(pos.shape[0]):
+        if mode[i] != CROSS:
+            continue
+        ex = latch_dir[i, 0]
+        ey = latch_dir[i, 1]
+        if (ex < 0.0 and pos[i, 0] < lo_x + near) or (ex > 0.0 and pos[i, 0] > hi_x - near):
+            ex = 0.0
+        if (ey < 0.0 and pos[i, 1] < lo_y + near) or (ey > 0.0 and pos[i, 1] > hi_y - near):
+            ey = 0.0
+        if ex == latch_dir[i, 0] and ey == latch_dir[i, 1]:
+            continue
+        norm = math.sqrt(ex * ex + ey * ey)
+        if norm < 0.3:
+            latch_dir[i, 0] = 0.0
+            latch_dir[i, 1] = 0.0
+        else:
+            latch_dir[i, 0] = ex / norm
+            latch_dir[i, 1] = ey / norm
+
+
+@numba.njit(cache=True)
+def _classify(pos, vel, goal, goal_vel, tpos, state, ceiling, out):  # pragma: no cover - jitted
+    """Each drone's flight mode (urbansim.protocols.MODES) from the kernel's state after a
+    tick: the four non-free states as they are; a free drone seeking a fixed goal (no
+    feed-forward) and resting on it is holding (over a roof when that needs it above the
+    band); any other free drone above the band follows a raised path."""
+    for i in range(pos.shape[0]):
+        m = state[i]
+        if m != FREE:
+            out[i] = m
+            continue
+        high = tpos[i, 2] > ceiling or pos[i, 2] > ceiling
+        seeking = abs(goal_vel[i, 0]) < 1e-6 and abs(goal_vel[i, 1]) < 1e-6
+        if seeking:
+            dx = goal[i, 0] - pos[i, 0]
+            dy = goal[i, 1] - pos[i, 1]
+            sp2 = vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] + vel[i, 2] * vel[i, 2]
+            if dx * dx + dy * dy < HOLD_RADIUS * HOLD_RADIUS and sp2 < HOLD_SPEED * HOLD_SPEED:
+                out[i] = ROOF_MODE if high else HOLDING_MODE
+                continue
+        out[i] = RAISED_MODE if high else FREE_MODE
+
+
 class FlyOver:
-    """The online flyOverBuildings layer (see the module docstring)."""
+    """The online flyOverBuildings layer (see the module docstring).
+
+    After each tick `mode` holds every drone's state (FREE, HOLD, CROSS, DESCEND, BRAKE),
+    and the targets carry the drones' flight modes (`urbansim.protocols.MODES`).
+    """
 
     def __init__(self, config: FlyoverConfig) -> None:
         self.config = config
@@ -257,6 +328,12 @@ class FlyOver:
         self.latch_dir = np.zeros((n_agents, 2))
         self.z_commit = np.zeros(n_agents)
         self.travelled = np.zeros(n_agents)
+        self._goal = np.zeros((n_agents, 3))
+        self._goal_vel = np.zeros((n_agents, 3))
+        self._vel = np.zeros((n_agents, 3))
+        l1, l2 = city.extent
+        m = min(EDGE_MARGIN, l1 / 2, l2 / 2)
+        self._inside = (m, m, l1 - m, l2 - m)   # the line MapBounds holds targets to
 
     @property
     def holding(self) -> np.ndarray:
@@ -270,10 +347,23 @@ class FlyOver:
         c = self.config
         r = self.raster
         assert r is not None, "reset() first"
-        _flyover(positions, velocities, targets.position, targets.velocity, targets.observing, r.z, r.res,
+        np.copyto(self._goal, targets.position)   # the core's own goal, before the kernel edits it
+        if targets.velocity is None:
+            targets.velocity = np.zeros_like(targets.position)
+        np.copyto(self._goal_vel, targets.velocity)
+        # a drone holding still has no momentum: the kernel's brake state probes along the
+        # velocity's direction, and a hover's millimetre-per-second drift pointing at a
+        # keep-out would otherwise hold it braking for ever (seen pinned in map corners)
+        _at_rest(velocities, REST_SPEED, self._vel)
+        _crossing_in_map(positions, self.mode, self.latch_dir, *self._inside, EDGE_NEAR)
+        _flyover(positions, self._vel, targets.position, targets.velocity, targets.observing, r.z, r.res,
                  c.altitude, defaults.SENSING_BAND, TOLERANCE, c.climb_lead, c.brake_accel, LATENCY,
                  STOP_MARGIN, SAMPLES, MAX_CROSS, self.clear, c.tick, self.mode, self.latch_xy, self.latch_dir, self.z_commit,
                  self.travelled)
+        if targets.mode is None or targets.mode.shape != self.mode.shape:
+            targets.mode = np.zeros(self.mode.shape, dtype=np.int64)
+        _classify(positions, velocities, self._goal, self._goal_vel, targets.position, self.mode,
+                  c.altitude + defaults.SENSING_BAND, targets.mode)
         return targets
 
 

@@ -17,6 +17,23 @@ if TYPE_CHECKING:
     from urbansim.world import World
 
 
+# Flight modes a planner reports per drone in `Targets.mode` (index into this tuple), so
+# the metrics can say where drone time goes. The first five are flyOverBuildings' states
+# (planners/flyover.py), in its order.
+MODES = (
+    "free",        # flying the core method's targets in the sensing band
+    "climbing",    # stopped below a roof it must cross, climbing in place
+    "crossing",    # above the band, crossing a roof
+    "descending",  # descending in place back to the band after a crossing
+    "braking",     # stopping before a keep-out (flyOverBuildings) or a wall (avoidance guard)
+    "holding",     # at rest on the goal the planner's law asks it to hold (static methods,
+                   # a lawnmower drone early for its schedule)
+    "roof",        # held over a roof because the static goal lies inside a footprint
+    "raised",      # following a path or goal raised above the band (the repaired cycle)
+)
+FREE_MODE, CLIMBING_MODE, CROSSING_MODE, DESCENDING_MODE, BRAKING_MODE, HOLDING_MODE, ROOF_MODE, RAISED_MODE = range(8)
+
+
 @dataclass
 class Targets:
     """What each drone is asked to do until the next planner tick."""
@@ -26,6 +43,7 @@ class Targets:
     acceleration: np.ndarray | None = None  # (n, 3) m/s^2 feed-forward, None for zero
     yaw: np.ndarray | None = None         # (n,) rad heading, None to hold the current one
     observing: np.ndarray | None = None   # (n,) bool, the planner means to observe; None: all
+    mode: np.ndarray | None = None        # (n,) int64 index into MODES; None: not reported
 
     @property
     def n_agents(self) -> int:
@@ -35,7 +53,7 @@ class Targets:
         def c(a: np.ndarray | None) -> np.ndarray | None:
             return None if a is None else a.copy()
         return Targets(self.position.copy(), c(self.velocity), c(self.acceleration), c(self.yaw),
-                       c(self.observing))
+                       c(self.observing), c(self.mode))
 
 
 @runtime_checkable
