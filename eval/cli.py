@@ -127,7 +127,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from eval.mission import MissionConfig, run_mission
-    from eval.report import summary_table
+    from eval.report import observing_warning, summary_table
 
     config = MissionConfig(city=args.city, city_seed=args.city_seed, planner=args.planner,
                            agents=args.agents, steps=args.steps, seed=args.seed, tick=args.tick,
@@ -143,6 +143,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         if progress is not None:
             progress.close()  # type: ignore[attr-defined]
     print(summary_table(result))
+    if (warning := observing_warning(result)) is not None:
+        print(warning, file=sys.stderr)
     print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'} and {out / 'mission.png'}")
     return 0
 

@@ -253,9 +253,10 @@ class CoverageMetrics:
                          self._distance, self._above_ticks,
                          self._no_failures if observing is None else observing, self._observing_ticks,
                          self.above_band_altitude)
-            # the ring holds one cumulative distance per tick counted (self.ticks before this one)
+            # ring slot k % (w + 1) holds the cumulative distance after tick k + 1; this is tick
+            # self.ticks + 1, and its window starts after tick self.ticks + 1 - w
             w = self.window_ticks
-            back = (self.ticks - w) % (w + 1) if self.ticks - w >= self.settle_ticks else -1
+            back = (self.ticks - w) % (w + 1) if self.ticks + 1 - w >= self.settle_ticks else -1
             _window_step(self._distance, self._no_failures if failed is None else failed, self._ring,
                          self.ticks % (w + 1), back, w * self.tick, self._slowest, self._slowest_end,
                          float(time))

@@ -224,6 +224,9 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
     wall = time.perf_counter() - start
     metrics = mission.metrics.final()
     metrics["failures"] = [asdict(f) for f in sim.failures]
+    report = getattr(getattr(sim.planner, "core", None), "report", None)
+    if callable(report):  # what the planner planned, e.g. the lawnmower cycle's share in the band
+        metrics["planner_report"] = report()
     guard = getattr(sim.controller, "guard", None)
     if guard is not None:  # targets the controller had to move: never silent
         metrics["target_clips"] = int(guard.clipped.sum())

@@ -50,6 +50,39 @@ def _draw_city(ax: Any, city: City) -> None:
     ax.set_ylabel("y north (m)")
 
 
+MODE_COLOURS = {"free": "#2ca02c", "climbing": "#ff7f0e", "crossing": "#d62728", "descending": "#9467bd",
+                "braking": "#8c564b", "holding": "#1f77b4", "roof": "#7f7f7f", "raised": "#e377c2"}
+
+
+def mode_intervals(timeseries: Sequence[dict[str, Any]]) -> tuple[list[str], np.ndarray] | None:
+    """Team mode shares over each interval between time-series rows, from their cumulative
+    `mode_*` columns: (names, (rows, modes) shares), None where no modes were reported."""
+    from urbansim.protocols import MODES
+
+    names = [m for m in MODES if f"mode_{m}" in timeseries[0]]
+    if not names or any(row.get(f"mode_{names[0]}") is None for row in timeseries):
+        return None
+    ticks = np.array([float(row["tick"]) for row in timeseries])
+    cum = np.array([[float(row[f"mode_{m}"]) for m in names] for row in timeseries]) * ticks[:, None]
+    step = np.diff(np.vstack([np.zeros(len(names)), cum]), axis=0)
+    total = step.sum(axis=1, keepdims=True)
+    return names, np.divide(step, total, out=np.zeros_like(step), where=total > 0)
+
+
+def _shade_by_mode(ax: Any, timeseries: Sequence[dict[str, Any]]) -> None:
+    """Fill under the coverage curve, split by where the team's time went at each moment."""
+    got = mode_intervals(timeseries)
+    if got is None:
+        return
+    names, shares = got
+    t = [row["time"] for row in timeseries]
+    cover = np.array([row["coverage_percent"] for row in timeseries])
+    used = [k for k in range(len(names)) if shares[:, k].max() > 0.005]
+    ax.stackplot(t, *(cover * shares[:, k] for k in used), colors=[MODE_COLOURS.get(names[k], "0.5") for k in used],
+                 labels=[names[k] for k in used], alpha=0.45, lw=0)
+    ax.legend(loc="upper left", fontsize=7, title="drone time under the curve", title_fontsize=7, ncol=2)
+
+
 def plot_mission(path: str | Path, city: City, points: np.ndarray, visits: np.ndarray,
                  trajectories: np.ndarray, timeseries: Sequence[dict[str, Any]], title: str) -> None:
     """Map (points coloured by visit count, paths, buildings) beside coverage over time."""
@@ -70,7 +103,8 @@ def plot_mission(path: str | Path, city: City, points: np.ndarray, visits: np.nd
     ax_map.set_title(title, fontsize=10)
     if timeseries:
         t = [row["time"] for row in timeseries]
-        ax_cov.plot(t, [row["coverage_percent"] for row in timeseries], label="coverage (%)")
+        _shade_by_mode(ax_cov, timeseries)
+        ax_cov.plot(t, [row["coverage_percent"] for row in timeseries], color="k", lw=1.2, label="coverage (%)")
         ax_cov.set_xlabel("time (s)")
         ax_cov.set_ylabel("coverage (% of free ground)")
         ax_cov.set_ylim(0, 100)

@@ -16,10 +16,39 @@ _ROWS = [
     ("building_contacts", "building contacts", "", "{}"),
     ("agent_contacts", "drone-drone contacts", "", "{}"),
     ("time_above_band_mean", "time above sensing band", "s", "{:.1f}"),
+    ("observing_share", "drone time observing", "", "{:.1%}"),
     ("distance_flown_mean", "distance flown per drone", "m", "{:.0f}"),
     ("energy_proxy_total", "thrust impulse (energy proxy)", "N s", "{:.0f}"),
     ("target_clips", "targets moved by the guard", "", "{}"),
 ]
+
+
+OBSERVING_WARNING = 0.05   # share of drone time observing below which a run is flagged
+
+
+def observing_warning(result: MissionResult, threshold: float = OBSERVING_WARNING) -> str | None:
+    """A line flagging a planner whose drones hardly observe, or None.
+
+    A method that spends its mission above the sensing band still reports revisit times
+    (0 for points never revisited reads as ideal), so such a run must not pass unnoticed.
+    """
+    m = result.metrics
+    share = m.get("observing_share")
+    if share is None or share >= threshold:
+        return None
+    c = result.config
+    flown = result.simulated_time
+    return (f"urbansim: warning: {c.planner} drones observed {share:.1%} of their time (below {threshold:.0%}); "
+            f"each spent {m.get('time_above_band_mean', 0.0):.1f} s of {flown:.1f} s above the sensing band")
+
+
+def mode_line(result: MissionResult) -> str | None:
+    """Where the team's time went, by flight mode (largest first), or None if not reported."""
+    shares = result.metrics.get("mode_share") or {}
+    parts = sorted(((v, k) for k, v in shares.items() if v), reverse=True)
+    if not parts:
+        return None
+    return "drone time by mode: " + ", ".join(f"{k} {v:.1%}" for v, k in parts)
 
 
 def _fmt(template: str, value: Any) -> str:
@@ -52,6 +81,12 @@ def summary_table(result: MissionResult) -> str:
     for key, label, unit, template in _ROWS:
         if key in m:
             lines.append(f"{label:<32}{_fmt(template, m[key]):>12}  {unit}")
+    cycle = (m.get("planner_report") or {}).get("cycle_observing_share")
+    if cycle is not None:
+        lines.append(f"{'cycle length in sensing band':<32}{_fmt('{:.1%}', cycle):>12}")
+    modes = mode_line(result)
+    if modes:
+        lines.append(modes)
     failed = m.get("failures") or []
     lines.append(f"{'failed drones':<32}{len(failed):>12}")
     for f in failed:

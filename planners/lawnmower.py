@@ -1,10 +1,19 @@
 """Multi-agent lawnmower (paper Algorithm 1): one boustrophedon cycle, n rotated copies.
 
-* `boustrophedon(extent, radius, overlap, axis)` is the single-agent cycle over the vacant
-  rectangle: straight passes along the longer side (or `axis`), swath = 2 r (1 - overlap)
-  apart, r the camera footprint radius; the outermost passes lie swath / 2 inside the map
-  edge, passes end just far enough in for the footprint to reach the edge, and the pass
-  count is made even so the cycle closes with one leg back along the start side.
+* `boustrophedon(extent, radius, overlap, axis, phase)` is the single-agent cycle over the
+  vacant rectangle: straight passes along x or y, at most swath = 2 r (1 - overlap) apart,
+  r the camera footprint radius; passes end just far enough in for the footprint to reach
+  the edge, and the pass count is made even so the cycle closes with one leg back along
+  the start side. Without `phase` the outermost passes lie swath / 2 inside the map edge;
+  with it the lane grid is shifted by phase x swath (`lane_offsets`).
+* Placement (`placement`): the paper fixes neither the lanes' offset across the sweep nor
+  the sweep axis, and on a regular city the default grid can put every pass on a row of
+  roofs (short-dense: 0 % of the repaired cycle at the sensing altitude). Each of
+  `placement_candidates` phases x both axes (`axis="any"`) is repaired and its share of
+  length in the sensing band measured (`observing_share`); "seeded" (default) draws one
+  from the rng among those keeping at least `placement_floor` (0.6) of the best share,
+  "best" takes the best, "paper" the unshifted grid along the longer side (or `axis`).
+  `LawnmowerCore.report()` (in metrics.json as `planner_report`) gives the cycle's share.
 * `repair_path` (planners/flyover.py) lifts it over the tall buildings; the result is the
   cycle Pi of 3D length L that every drone flies, timed at `schedule_speed` x u_max on the
   level, and 0.8 x the controller's climb and descent limits on the vertical legs.
@@ -48,31 +57,73 @@ class LawnmowerConfig(FlyoverConfig):
                            doc="share of the footprint diameter neighbouring passes overlap")
     schedule_speed: float = param(0.9, "x u_max", low=0.1, high=1.0, high_open=True,
                                   doc="schedule speed on level legs, below u_max so late drones catch up")
-    axis: str = param("auto", choices=("auto", "x", "y"),
-                      doc="pass direction: along x, along y, or along the longer side")
+    axis: str = param("any", choices=("any", "auto", "x", "y"),
+                      doc="pass direction: along x, along y, along the longer side (auto), or either (any: "
+                          "chosen with the lane offset by `placement`; the longer side for placement=paper)")
+    placement: str = param("seeded", choices=("seeded", "best", "paper"),
+                           doc="lanes across the sweep: seeded (offset and axis drawn from the trial seed among "
+                               "the placements whose cycle keeps at least `placement_floor` of the best one's "
+                               "share at the sensing altitude), best (the placement with the largest share), "
+                               "paper (outer passes swath / 2 inside the map, as the map falls)")
+    placement_floor: float = param(0.6, "-", low=0.0, high=1.0,
+                                   doc="seeded placement: least share of the best placement's observing share")
+    placement_candidates: int = param(12, "offsets", low=1, high=256,
+                                      doc="lane offsets tried per axis (evenly over one swath)")
     chase_refresh: int = param(10, "ticks", low=1, high=1000,
                                doc="ticks between intercept recomputations for drones off schedule")
 
 
-def boustrophedon(extent: tuple[float, float], radius: float, overlap: float, axis: str = "auto") -> np.ndarray:
+EDGE_IN = 1.0   # m, no pass lies nearer the map edge than this (the map-bounds margin)
+
+
+def lane_offsets(width: float, swath: float, phase: float | None = None) -> np.ndarray:
+    """Pass positions across a sweep of `width`, ascending, an even count where there are two or more.
+
+    `phase` None: passes evenly spread with the outer ones swath / 2 inside (at most swath
+    apart). `phase` in [0, 1): the grid phase x swath + k x swath, kept within EDGE_IN of
+    the edges, a pass added at EDGE_IN where an edge is further than swath / 2 from the
+    nearest pass, and one in the widest gap if the count is odd, so every point across
+    the sweep is within swath / 2 of a pass and neighbours are at most swath apart.
+    """
+    half = min(swath / 2, width / 2)
+    if width <= swath:
+        return np.array([width / 2])
+    if phase is None:
+        m = int(math.ceil((width - swath) / swath - 1e-9)) + 1
+        m += m % 2
+        return np.linspace(half, width - half, m)
+    edge = min(EDGE_IN, half)
+    start = (phase % 1.0) * swath
+    lanes = [y for y in start + swath * np.arange(int(math.ceil(width / swath)) + 2) if edge <= y <= width - edge]
+    if not lanes or lanes[0] > half:
+        lanes.insert(0, edge)
+    if lanes[-1] < width - half:
+        lanes.append(width - edge)
+    if len(lanes) % 2:
+        walls = [edge] + lanes + [width - edge]
+        gaps = np.diff(walls)
+        k = int(np.argmax(gaps))
+        lanes.append((walls[k] + walls[k + 1]) / 2)
+        lanes.sort()
+    return np.asarray(lanes, dtype=float)
+
+
+def boustrophedon(extent: tuple[float, float], radius: float, overlap: float, axis: str = "auto",
+                  phase: float | None = None) -> np.ndarray:
     """Closed boustrophedon cycle over [0, L1] x [0, L2]: (k, 2) vertices, first == last.
 
-    Passes are swath = 2 radius (1 - overlap) apart, the outer ones swath / 2 inside the
-    map; a pass ends where the footprint disc still reaches the map edge midway between
+    Passes are at most swath = 2 radius (1 - overlap) apart (`lane_offsets`: by default the
+    outer ones swath / 2 inside the map; with `phase`, the lane grid shifted by phase x
+    swath); a pass ends where the footprint disc still reaches the map edge midway between
     it and its unjoined neighbour (radius sqrt(1 - (1 - overlap)^2) from the edge, at
     least 1 m in and at most swath / 2), so the band of the cycle covers the corners.
+    `axis` "any" is read as "auto" (the longer side).
     """
     l1, l2 = float(extent[0]), float(extent[1])
     swath = 2.0 * radius * (1.0 - overlap)
-    along_x = (l1 >= l2) if axis == "auto" else axis == "x"
+    along_x = (l1 >= l2) if axis in ("auto", "any") else axis == "x"
     length, width = (l1, l2) if along_x else (l2, l1)
-    half = min(swath / 2, width / 2)
-    if width <= swath:
-        offsets = np.array([width / 2])
-    else:
-        m = int(math.ceil((width - swath) / swath - 1e-9)) + 1
-        m += m % 2
-        offsets = np.linspace(half, width - half, m)
+    offsets = lane_offsets(width, swath, phase)
     reach = radius * math.sqrt(max(1.0 - (1.0 - overlap) ** 2, 0.0))
     a = min(max(reach, 1.0), swath / 2, length / 2)
     b = length - a
@@ -86,6 +137,20 @@ def boustrophedon(extent: tuple[float, float], radius: float, overlap: float, ax
         pts.append((a, offsets[0]))
     arr = np.asarray(pts)
     return arr if along_x else arr[:, ::-1].copy()
+
+
+def observing_share(vertices: np.ndarray, ceiling: float) -> float:
+    """Share of a closed 3D path's length flown at or below `ceiling` (m): the sensing band."""
+    v = np.asarray(vertices, dtype=float)
+    d = np.diff(v, axis=0)
+    length = np.sqrt((d ** 2).sum(axis=1))
+    z0 = np.minimum(v[:-1, 2], v[1:, 2])
+    rise = np.abs(d[:, 2])
+    # the part of each segment below the ceiling (z is linear along a segment)
+    below = np.where(rise > 1e-12, np.clip((ceiling - z0) / np.maximum(rise, 1e-12), 0.0, 1.0),
+                     (z0 <= ceiling + 1e-9).astype(float))
+    total = float(length.sum())
+    return float((length * below).sum() / total) if total > 0 else 0.0
 
 
 class Cycle:
@@ -152,13 +217,37 @@ class LawnmowerCore:
         c = self.config
         self.n = n_agents
         self.swath = 2.0 * c.footprint_radius * (1.0 - c.overlap)
-        self.planar = boustrophedon(city.extent, c.footprint_radius, c.overlap, c.axis)
         level = c.schedule_speed * c.u_max
-        if c.flyover:
-            raster = required_altitude_raster(city, c)
-            vertices = repair_path(self.planar, raster, c.altitude, ahead=lead_distance(c, level))
+        raster = required_altitude_raster(city, c) if c.flyover else None
+        ceiling = c.altitude + SENSING_BAND
+
+        def repaired(axis: str, phase: float | None) -> tuple[np.ndarray, np.ndarray]:
+            planar = boustrophedon(city.extent, c.footprint_radius, c.overlap, axis, phase)
+            if raster is None:
+                return planar, np.column_stack([planar, np.full(len(planar), c.altitude)])
+            return planar, repair_path(planar, raster, c.altitude, ahead=lead_distance(c, level))
+
+        # the placement: the lanes' offset across the sweep (and the axis) must not be an
+        # accident of the map; a dense grid of buildings can put every pass on a roof row
+        if c.placement == "paper":
+            candidates = [(c.axis, None)]
         else:
-            vertices = np.column_stack([self.planar, np.full(len(self.planar), c.altitude)])
+            axes = ("x", "y") if c.axis == "any" else (c.axis,)
+            phases = np.arange(c.placement_candidates) / c.placement_candidates
+            candidates = [(a, float(p)) for a in axes for p in phases]
+        built = [repaired(a, p) for a, p in candidates]
+        shares = np.array([observing_share(v, ceiling) for _, v in built])
+        best = float(shares.max())
+        if c.placement == "seeded":
+            fit = np.flatnonzero(shares >= c.placement_floor * best - 1e-12)
+            pick = int(fit[rng.integers(len(fit))])
+        else:
+            pick = int(np.argmax(shares))
+        self.planar, vertices = built[pick]
+        self.placement = {"axis": candidates[pick][0] if candidates[pick][0] not in ("auto", "any") else
+                          ("x" if city.extent[0] >= city.extent[1] else "y"),
+                          "phase": candidates[pick][1], "observing_share": float(shares[pick]),
+                          "best_observing_share": best}
         self.cycle = Cycle(vertices, level, VERTICAL_SHARE * c.climb_rate, VERTICAL_SHARE * c.descent_rate)
         if self.cycle.length <= 0:
             raise ConfigError("extent", "the map is too small for a lawnmower cycle")
@@ -179,6 +268,13 @@ class LawnmowerCore:
     @property
     def cycle_length(self) -> float:
         return self.cycle.length
+
+    def report(self) -> dict:
+        """The cycle flown, for metrics.json: length, placement and its share at the sensing altitude."""
+        return {"cycle_length_m": self.cycle.length, "cycle_period_s": self.cycle.period,
+                "sweep_axis": self.placement["axis"], "lane_phase": self.placement["phase"],
+                "cycle_observing_share": self.placement["observing_share"],
+                "best_placement_observing_share": self.placement["best_observing_share"]}
 
     def schedule(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Every drone's scheduled position and velocity at time t."""

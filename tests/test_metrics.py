@@ -354,3 +354,49 @@ def test_metrics_follow_a_simulated_mission():
     assert out["energy_proxy_total"] == pytest.approx(float(world.rotors.impulse.sum()))
     assert out["energy_proxy_total"] == pytest.approx(4 * world.vehicle.weight * 20 * DT, rel=1e-6)
     assert len(metrics.timeseries) == 4
+
+
+# -- flight modes, observing share, slowest windows ------------------------------------
+
+def test_mode_shares_observing_share_and_slowest_window():
+    from urbansim.protocols import MODES
+
+    n, ticks = 2, 1500            # 150 s at 0.1 s
+    metrics = CoverageMetrics(np.zeros((1, 2)), tick=DT, n_agents=n, log_every=100, window=60.0, settle=60.0,
+                              start_positions=np.zeros((n, 3)))
+    x = np.zeros(n)
+    for k in range(1, ticks + 1):
+        # drone 0 flies at 1.5 m/s throughout; drone 1 at 2 m/s, except at rest from 80 to 110 s
+        resting = 800 < k <= 1100
+        x += np.array([1.5, 0.0 if resting else 2.0]) * DT
+        pos = np.column_stack([x, np.zeros(n), np.full(n, 4.0)])
+        state = tick_state(k, np.zeros(1, dtype=bool), n=n, positions=pos, observing=[k % 4 == 0, True])
+        # drone 0 alternates free / crossing tick by tick; drone 1 is holding while at rest
+        state.targets.mode = np.array([0 if k % 2 else 2, 5 if resting else 0])
+        metrics.on_tick(state)
+    out = metrics.final()
+    assert out["mode_names"] == list(MODES)
+    agent = out["mode_share_by_agent"]
+    assert agent[0][MODES.index("free")] == pytest.approx(0.5) and agent[0][MODES.index("crossing")] == pytest.approx(0.5)
+    assert agent[1][MODES.index("holding")] == pytest.approx(300 / ticks)
+    assert sum(agent[1]) == pytest.approx(1.0)
+    assert out["mode_share"]["holding"] == pytest.approx(300 / (2 * ticks))
+    assert out["observing_share"] == pytest.approx((ticks // 4 + ticks) / (2 * ticks))
+    assert out["observing_share_by_agent"] == pytest.approx([0.25, 1.0])
+    # drone 0's every 60 s window: 1.5 m/s; drone 1's slowest holds the 30 s rest: 30 s x 2 m/s / 60 s
+    slow = out["slowest_window_speed"]
+    assert slow[0] == pytest.approx(1.5)
+    assert slow[1] == pytest.approx(1.0)
+    assert out["slowest_window_speed_min"]["agent"] == 1
+    rows = metrics.timeseries
+    assert rows[-1]["mode_crossing"] == pytest.approx(0.25) and rows[-1]["observing_share"] == pytest.approx(
+        out["observing_share"])
+
+
+def test_slowest_window_waits_for_the_first_minute():
+    metrics = CoverageMetrics(np.zeros((1, 2)), tick=DT, n_agents=1, window=60.0, settle=60.0)
+    for k in range(1, 1200):   # still at rest, but no window starts after 60 s and ends by 119.9 s
+        metrics.on_tick(tick_state(k, np.zeros(1, dtype=bool), positions=[[0.0, 0.0, 4.0]]))
+    assert metrics.final()["slowest_window_speed"] == [None]
+    metrics.on_tick(tick_state(1200, np.zeros(1, dtype=bool), positions=[[0.0, 0.0, 4.0]]))
+    assert metrics.final()["slowest_window_speed"] == [0.0]

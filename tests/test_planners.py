@@ -491,3 +491,129 @@ def test_separation_is_a_layer_that_can_be_switched_off():
     assert on.layer(Separation) is not None and off.layer(Separation) is None
     assert make_planner("avoiding-ergodic").layer(FlyOver) is None
     assert all(make_planner(n).layer(FlyOver) is not None for n in FLYOVER_NAMES)
+
+
+# -- lawnmower placement -----------------------------------------------------------------------
+@pytest.mark.parametrize("width", [39.33, 53.8, 20.0, 9.0])
+@pytest.mark.parametrize("phase", [0.0, 0.13, 0.5, 0.77, 0.999])
+def test_shifted_lanes_cover_the_sweep(width, phase):
+    from planners.lawnmower import lane_offsets
+
+    swath = 7.2
+    lanes = lane_offsets(width, swath, phase)
+    assert len(lanes) % 2 == 0 and (np.diff(lanes) > 0).all() and (np.diff(lanes) <= swath + 1e-9).all()
+    assert lanes[0] >= 1.0 - 1e-9 and lanes[-1] <= width - 1.0 + 1e-9
+    ys = np.linspace(0.0, width, 2001)
+    assert (np.abs(ys[:, None] - lanes[None, :]).min(axis=1) <= swath / 2 + 1e-9).all()
+    cycle = boustrophedon((60.0, width), 4.0, 0.1, "x", phase)
+    rect = shapely.box(0, 0, 60.0, width)
+    assert shapely.LineString(cycle).buffer(4.0).intersection(rect).area >= 0.99 * rect.area
+
+
+def _share_by_sampling(path: np.ndarray, ceiling: float) -> float:
+    """Share of a 3D polyline's length at or below `ceiling`, from 5 cm samples."""
+    low = total = 0.0
+    for a, b in zip(path[:-1], path[1:]):
+        length = float(np.linalg.norm(b - a))
+        if length == 0:
+            continue
+        k = max(int(length / 0.05), 1)
+        z = a[2] + (np.arange(k) + 0.5) / k * (b[2] - a[2])
+        low += length * float((z <= ceiling + 1e-9).mean())
+        total += length
+    return low / total
+
+
+@pytest.mark.parametrize("preset", ["tall-dense", "tall-sparse", "short-dense", "short-sparse", "mixed"])
+def test_default_lawnmower_cycle_keeps_half_the_best_placements_share_in_the_band(preset):
+    from planners.flyover import lead_distance
+
+    city = preset_city(preset, 0)
+    config = planner_config("lawnmower")
+    raster = required_altitude_raster(city, config)
+    ahead = lead_distance(config, config.schedule_speed * config.u_max)
+    ceiling = config.altitude + 0.5
+    best = max(_share_by_sampling(repair_path(boustrophedon(city.extent, config.footprint_radius, config.overlap,
+                                                            axis, phase), raster, config.altitude, ahead=ahead),
+                                  ceiling)
+               for axis in ("x", "y") for phase in np.arange(24) / 24)
+    assert best > 0.2   # there is something to keep
+    for seed in range(4):
+        planner = make_planner("lawnmower")
+        planner.reset(city, 4, starts(city, 4, seed), np.random.default_rng(seed))
+        flown = _share_by_sampling(planner.core.cycle.vertices, ceiling)
+        assert flown >= 0.5 * best, f"{preset} seed {seed}: {flown:.3f} of a best {best:.3f}"
+        assert planner.core.report()["cycle_observing_share"] == pytest.approx(flown, abs=0.01)
+
+
+def test_lawnmower_placement_is_drawn_from_the_seed_and_best_is_best():
+    city = preset_city("short-dense", 0)
+    picks = set()
+    for seed in range(6):
+        planner = make_planner("lawnmower")
+        planner.reset(city, 3, starts(city, 3, seed), np.random.default_rng(seed))
+        r = planner.core.report()
+        picks.add((r["sweep_axis"], r["lane_phase"]))
+    assert len(picks) > 1
+    best = make_planner("lawnmower", placement="best")
+    best.reset(city, 3, starts(city, 3), np.random.default_rng(0))
+    paper = make_planner("lawnmower", placement="paper")
+    paper.reset(city, 3, starts(city, 3), np.random.default_rng(0))
+    r_best, r_paper = best.core.report(), paper.core.report()
+    assert r_best["cycle_observing_share"] == r_best["best_placement_observing_share"]
+    assert r_paper["lane_phase"] is None and r_paper["cycle_observing_share"] < 0.05   # every pass on a roof row
+
+
+# -- avoiding-ergodic: the local minima of the blend ----------------------------------------------
+def _blend(city: City, xy, law, paper: bool, vel=None, side=1.0, stuck=0.0, escape=0.0, dt=0.1):
+    from planners.ergodic import ErgodicCore, _avoid_blend
+
+    config = planner_config("avoiding-ergodic", paper_blend=paper)
+    core = ErgodicCore(config, "free", avoid=True)
+    core.reset(city, 1, np.array([[*xy, 4.0]]), np.random.default_rng(0))
+    o = core.obstacles
+    out = np.zeros((1, 2))
+    v = np.zeros((1, 3)) if vel is None else np.asarray(vel, dtype=float).reshape(1, 3)
+    law = np.asarray(law, dtype=float).reshape(1, 2) / np.linalg.norm(law)
+    st_, es = np.array([stuck]), np.array([escape])
+    _avoid_blend(np.array([xy], dtype=float), v, law, o.vertices, o.counts, o.bounds, core.d_wall, config.influence,
+                 core.extent, core._edge, core._vanish, dt, 0.3, core._stuck_time, config.escape_time,
+                 np.array([side]), st_, es, out)
+    return out[0], st_[0], es[0]
+
+
+def test_map_edge_is_part_of_the_field():
+    # a drone 1 m from the west edge and 1 m from a wall to its east, the law pointing along x:
+    # the paper's blend points out of the map (which the map bounds cancel: pinned); with the
+    # edge in the field, the two pushes cancel and the law's direction is kept
+    city = City("edge", (40.0, 30.0), (box(2.2, 5.0, 20.0, 25.0, 20.0),))
+    paper, _, _ = _blend(city, (1.2, 15.0), (0.3, 1.0), paper=True)
+    fixed, _, _ = _blend(city, (1.2, 15.0), (0.3, 1.0), paper=False)
+    assert paper[0] < -0.9                     # straight out of the map
+    assert abs(fixed[0]) < 0.5 and fixed[1] > 0.8
+    # far from every wall and edge the law is untouched
+    alone, _, _ = _blend(city, (30.0, 15.0), (0.6, 0.8), paper=False)
+    np.testing.assert_allclose(alone, [0.6, 0.8], atol=1e-12)
+
+
+def test_blend_never_vanishes_in_front_of_a_wall():
+    # law straight at a wall, at the distance where alpha = 1/2: the paper's blend is zero
+    city = City("wall", (40.0, 30.0), (box(20.0, 5.0, 30.0, 25.0, 20.0),))
+    config = planner_config("avoiding-ergodic")
+    d_half = 0.5 * (config.influence + 0.5 + config.wall_margin)
+    out, _, _ = _blend(city, (20.0 - d_half, 15.0), (1.0, 0.0), paper=False)
+    assert np.linalg.norm(out) == pytest.approx(1.0) and abs(out[1]) > 0.9   # slides along the wall
+    # a law leaning to one side slides that way
+    lean, _, _ = _blend(city, (20.0 - d_half, 15.0), (1.0, -0.05), paper=False)
+    assert lean[1] < -0.5
+
+
+def test_a_stuck_drone_escapes_along_the_nearest_wall():
+    city = City("wall", (40.0, 30.0), (box(20.0, 5.0, 30.0, 25.0, 20.0),))
+    out, stuck, escape = _blend(city, (18.5, 15.0), (1.0, 0.0), paper=False, stuck=1.95, side=1.0)
+    assert escape > 0 and stuck == 0.0
+    assert out[0] <= 0.0 and out[1] > 0.2                # off the wall and along it, on its side
+    plain, _, _ = _blend(city, (18.5, 15.0), (1.0, 0.0), paper=False)
+    assert abs(plain[1]) < 1e-9                          # not stuck: the blend is straight off the wall
+    _, stuck_paper, escape_paper = _blend(city, (18.5, 15.0), (1.0, 0.0), paper=True, stuck=1.95)
+    assert escape_paper == 0.0

@@ -79,3 +79,35 @@ def test_avoiding_ergodic_flown_positions_stay_out_of_every_footprint(preset):
         assert not [c for c in state.new_contacts if c.other == "building"]
     half_width = world.vehicle.half_size[0]
     assert closest > half_width, f"a drone centre came {closest:.2f} m from a wall"
+
+
+# -- pinned drones -------------------------------------------------------------------------
+PIN_TICKS = 2400      # 240 s: every 60 s window starting after the first minute
+WINDOW = 600          # ticks, 60 s
+PINNED = 0.3          # m/s
+DYNAMIC = ("lawnmower", "ergodic", "biased-ergodic", "avoiding-ergodic")
+
+
+@pytest.mark.parametrize("preset", ["tall-dense", "short-dense"])
+@pytest.mark.parametrize("name", DYNAMIC)
+def test_no_dynamic_planner_leaves_a_drone_pinned(preset, name):
+    """No drone of a dynamic planner averages under 0.3 m/s (path length / 60 s) over any
+    60 s window after the first minute: the dense maps are where a wall, a map edge or a
+    corner between them used to hold drones still (none of these planners' laws asks a
+    drone to hold)."""
+    city = preset_city(preset, 0)
+    world = build_world(city, WorldConfig(n_agents=AGENTS, seed=0))
+    sim = Simulation(world, make_planner(name, **CAPABILITIES), CascadeController(GAINS),
+                     rng=np.random.default_rng(0))
+    positions = np.empty((PIN_TICKS + 1, AGENTS, 3))
+    positions[0] = world.positions
+    for k in range(PIN_TICKS):
+        positions[k + 1] = sim.step().positions
+    step = np.linalg.norm(np.diff(positions, axis=0), axis=2)          # (ticks, n) m per tick
+    path = np.vstack([np.zeros(AGENTS), np.cumsum(step, axis=0)])      # after tick k
+    speed = (path[WINDOW + WINDOW:] - path[WINDOW:-WINDOW]) / (WINDOW * 0.1)   # windows from 60 s
+    worst = speed.min(axis=0)
+    drone = int(np.argmin(worst))
+    end = int(np.argmin(speed[:, drone])) + 2 * WINDOW
+    assert worst.min() >= PINNED, (f"{name} on {preset}: drone {drone} averaged {worst.min():.2f} m/s over the "
+                                   f"60 s to {end * 0.1:.0f} s, ending at {positions[end, drone].round(2)}")
