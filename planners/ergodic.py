@@ -34,6 +34,12 @@ commanded speed toward every obstacle to v_lim = sqrt(2 a_brake (d - d_wall - 0.
 v the drone's own speed toward it (and asks for v_lim - (v - v_lim) when the drone is
 already faster), and projects any target inside a footprint inflated by d_wall back
 onto its boundary; the altitude stays h~.
+
+Departures from the paper's blend (all off with `paper_blend=True`; planners/README.md
+says why): the map edge is a wall of the field (alpha reaches 0 on the line the map bounds
+hold targets to), the field's tangent is filled in where the blend is shorter than
+`vanish`, and a drone slower than 0.3 m/s for `stuck_time` near an obstacle follows the
+nearest wall's tangent in place of the law for `escape_time`.
 """
 
 from __future__ import annotations

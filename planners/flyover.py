@@ -42,7 +42,11 @@ footprint where z_req is raised is the *keep-out* (for a drone below the roof).
     building comes up.
   - descend: it then descends in place to the core's altitude, and is free again.
   A drone whose target altitude or own altitude is out of the sensing band (h~ +- 0.5 m)
-  is marked not observing. Committing to the climb and the crossing keeps a planner
+  is marked not observing. Around the kernel (`FlyOver.apply`): a drone slower than
+  `REST_SPEED` is handed to it at rest, a crossing latched toward the map edge at the
+  bounds line keeps only its direction along the edge (`_crossing_in_map`), a descent in
+  place stalled for 3 s (held above a drone beneath it) flies on free (`_descent_watch`), and each
+  drone's flight mode (urbansim.protocols.MODES) is written into the targets (`_classify`). Committing to the climb and the crossing keeps a planner
   whose direction wanders (ergodic) from dithering between climbing and descending.
 """
 
@@ -234,6 +238,8 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
 
 
 EDGE_NEAR = 0.5      # m, a crossing this close to the map-bounds line stops pushing out of the map
+STALL_RATE = 0.1     # m/s, a descent slower than this has stalled ...
+STALL_TIME = 3.0     # s, ... and after this long the drone flies on instead
 REST_SPEED = 0.1     # m/s, slower drones are read as at rest by the kernel (see `FlyOver.apply`)
 HOLD_RADIUS = 0.5    # m, a drone seeking a fixed goal this close to it, ...
 HOLD_SPEED = 0.5     # m/s, ... and this slow, is holding it
@@ -275,6 +281,21 @@ def _crossing_in_map(pos, mode, latch_dir, lo_x, lo_y, hi_x, hi_y, near):  # pra
         else:
             latch_dir[i, 0] = ex / norm
             latch_dir[i, 1] = ey / norm
+
+
+@numba.njit(cache=True)
+def _descent_watch(mode, vel, dt, stall, limit):  # pragma: no cover - jitted
+    """A drone descending in place whose descent has stalled for `limit` s (the separation
+    layer holds it above a drone climbing in place beneath it, which in turn may not climb
+    under it: a deadlock) is made free, so it descends while flying on toward its target."""
+    for i in range(mode.shape[0]):
+        if mode[i] == DESCEND and abs(vel[i, 2]) < STALL_RATE:
+            stall[i] += dt
+            if stall[i] >= limit:
+                mode[i] = FREE
+                stall[i] = 0.0
+        else:
+            stall[i] = 0.0
 
 
 @numba.njit(cache=True)
@@ -331,6 +352,7 @@ class FlyOver:
         self._goal = np.zeros((n_agents, 3))
         self._goal_vel = np.zeros((n_agents, 3))
         self._vel = np.zeros((n_agents, 3))
+        self._stall = np.zeros(n_agents)
         l1, l2 = city.extent
         m = min(EDGE_MARGIN, l1 / 2, l2 / 2)
         self._inside = (m, m, l1 - m, l2 - m)   # the line MapBounds holds targets to
@@ -356,6 +378,7 @@ class FlyOver:
         # keep-out would otherwise hold it braking for ever (seen pinned in map corners)
         _at_rest(velocities, REST_SPEED, self._vel)
         _crossing_in_map(positions, self.mode, self.latch_dir, *self._inside, EDGE_NEAR)
+        _descent_watch(self.mode, velocities, c.tick, self._stall, STALL_TIME)
         _flyover(positions, self._vel, targets.position, targets.velocity, targets.observing, r.z, r.res,
                  c.altitude, defaults.SENSING_BAND, TOLERANCE, c.climb_lead, c.brake_accel, LATENCY,
                  STOP_MARGIN, SAMPLES, MAX_CROSS, self.clear, c.tick, self.mode, self.latch_xy, self.latch_dir, self.z_commit,
