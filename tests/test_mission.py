@@ -84,3 +84,23 @@ def test_planners_plan_with_the_controllers_limits(tmp_path):
     mission = build_mission(MissionConfig(agents=2, steps=1, points=100, gains=str(path),
                                           planner_options=(("u_max", 2.0),)))
     assert mission.simulation.planner.config.u_max == 2.0
+
+
+def test_rectangular_on_an_open_map_holds_and_observes_and_is_not_flagged(tmp_path):
+    """Four drones holding their centres on an empty map: the modes say holding, the camera
+    observes nearly all the time, no warning; a run with the share forced low is flagged."""
+    from eval.mission import MissionResult
+    from eval.report import observing_warning
+
+    city = City("open", (40.0, 40.0), ())
+    path = tmp_path / "open.json"
+    path.write_text(city.to_json())
+    result = run_mission(MissionConfig(city=str(path), planner="rectangular", agents=4, steps=400, points=500))
+    m = result.metrics
+    assert m["mode_share"]["holding"] > 0.5 and m["mode_share"]["crossing"] == 0.0
+    assert sum(v for v in m["mode_share"].values()) == pytest.approx(1.0)
+    assert m["observing_share"] > 0.8 and observing_warning(result) is None
+    low = MissionResult(result.config, {**m, "observing_share": 0.02, "time_above_band_mean": 39.0},
+                        result.timeseries, result.wall_time)
+    line = observing_warning(low)
+    assert line is not None and "rectangular" in line and "2.0%" in line and "39.0 s" in line
