@@ -299,6 +299,21 @@ def _descent_watch(mode, vel, dt, stall, limit):  # pragma: no cover - jitted
 
 
 @numba.njit(cache=True)
+def _prepare(pos, vel, tpos, tvel, mode, latch_dir, stall, inside, dt, goal, goal_vel,
+             vel_out):  # pragma: no cover - jitted
+    """Everything before the kernel, in one call (the layer's cost is per call): the core's
+    goal kept for `_classify`, slow drones at rest, crossings kept in the map, stalled
+    descents freed."""
+    for i in range(pos.shape[0]):
+        for a in range(3):
+            goal[i, a] = tpos[i, a]
+            goal_vel[i, a] = tvel[i, a]
+    _at_rest(vel, REST_SPEED, vel_out)
+    _crossing_in_map(pos, mode, latch_dir, inside[0], inside[1], inside[2], inside[3], EDGE_NEAR)
+    _descent_watch(mode, vel, dt, stall, STALL_TIME)
+
+
+@numba.njit(cache=True)
 def _classify(pos, vel, goal, goal_vel, tpos, state, ceiling, out):  # pragma: no cover - jitted
     """Each drone's flight mode (urbansim.protocols.MODES) from the kernel's state after a
     tick: the four non-free states as they are; a free drone seeking a fixed goal (no
@@ -355,7 +370,7 @@ class FlyOver:
         self._stall = np.zeros(n_agents)
         l1, l2 = city.extent
         m = min(EDGE_MARGIN, l1 / 2, l2 / 2)
-        self._inside = (m, m, l1 - m, l2 - m)   # the line MapBounds holds targets to
+        self._inside = np.array([m, m, l1 - m, l2 - m])   # the line MapBounds holds targets to
 
     @property
     def holding(self) -> np.ndarray:
@@ -369,22 +384,20 @@ class FlyOver:
         c = self.config
         r = self.raster
         assert r is not None, "reset() first"
-        np.copyto(self._goal, targets.position)   # the core's own goal, before the kernel edits it
         if targets.velocity is None:
             targets.velocity = np.zeros_like(targets.position)
-        np.copyto(self._goal_vel, targets.velocity)
-        # a drone holding still has no momentum: the kernel's brake state probes along the
-        # velocity's direction, and a hover's millimetre-per-second drift pointing at a
-        # keep-out would otherwise hold it braking for ever (seen pinned in map corners)
-        _at_rest(velocities, REST_SPEED, self._vel)
-        _crossing_in_map(positions, self.mode, self.latch_dir, *self._inside, EDGE_NEAR)
-        _descent_watch(self.mode, velocities, c.tick, self._stall, STALL_TIME)
+        if targets.mode is None:
+            targets.mode = np.zeros(self.mode.shape, dtype=np.int64)
+        # before the kernel (`_prepare`): a drone holding still has no momentum (the brake
+        # state probes along the velocity's direction, and a hover's millimetre-per-second
+        # drift pointing at a keep-out held drones braking for ever in map corners), and
+        # crossings and stalled descents are kept from pinning drones; after it the modes
+        _prepare(positions, velocities, targets.position, targets.velocity, self.mode, self.latch_dir, self._stall,
+                 self._inside, c.tick, self._goal, self._goal_vel, self._vel)
         _flyover(positions, self._vel, targets.position, targets.velocity, targets.observing, r.z, r.res,
                  c.altitude, defaults.SENSING_BAND, TOLERANCE, c.climb_lead, c.brake_accel, LATENCY,
                  STOP_MARGIN, SAMPLES, MAX_CROSS, self.clear, c.tick, self.mode, self.latch_xy, self.latch_dir, self.z_commit,
                  self.travelled)
-        if targets.mode is None or targets.mode.shape != self.mode.shape:
-            targets.mode = np.zeros(self.mode.shape, dtype=np.int64)
         _classify(positions, velocities, self._goal, self._goal_vel, targets.position, self.mode,
                   c.altitude + defaults.SENSING_BAND, targets.mode)
         return targets
