@@ -161,7 +161,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     from eval.mission import MissionConfig, parse_planner_options, run_mission
-    from eval.report import summary_table
+    from eval.report import observing_warning, summary_table
 
     values = {name: getattr(args, name) for name in args.config_fields}
     config = MissionConfig(**values, planner_options=parse_planner_options(args.planner_option)).validate()
@@ -173,6 +173,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         if progress is not None:
             progress.close()  # type: ignore[attr-defined]
     print(summary_table(result))
+    if (warning := observing_warning(result)) is not None:
+        print(warning, file=sys.stderr)
     print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'} and {out / 'mission.png'}")
     return 0
 

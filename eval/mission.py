@@ -34,6 +34,7 @@ from urbansim.world import MAX_AGENTS, World, WorldConfig, build_world
 if TYPE_CHECKING:
     from controllers import ControllerGains, TargetGuard
     from eval.metrics import CoverageMetrics
+    from planners import LayeredPlanner
 
 METRICS_FILE = "metrics.json"
 TIMESERIES_FILE = "timeseries.csv"
@@ -207,6 +208,7 @@ class Mission:
     config: MissionConfig
     spec: MissionSpec
     world: World
+    planner: LayeredPlanner
     simulation: Simulation
     metrics: CoverageMetrics
     guard: TargetGuard
@@ -243,7 +245,7 @@ def build_mission(config: MissionConfig, observers: Sequence[Any] = (), profile:
     controller = CascadeController(gains=gains, guard=guard)
     simulation = Simulation(world, planner, controller, rng=np.random.default_rng(planner_seed),
                             sensor=camera, observers=[metrics, *observers], profile=profile)
-    return Mission(config, spec, world, simulation, metrics, guard)
+    return Mission(config, spec, world, planner, simulation, metrics, guard)
 
 
 def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
@@ -270,6 +272,10 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
     wall = time.perf_counter() - start
     metrics = mission.metrics.final()
     metrics["failures"] = [asdict(f) for f in sim.failures]
+    # what the planner planned, e.g. the lawnmower cycle's share in the band
+    planner_report = mission.planner.report()
+    if planner_report:
+        metrics["planner_report"] = planner_report
     # targets the controller had to move: never silent
     metrics["target_clips"] = int(mission.guard.clipped.sum())
     result = MissionResult(config=config, metrics=metrics, timeseries=list(mission.metrics.timeseries),

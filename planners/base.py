@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -137,6 +137,13 @@ class Core(Protocol):
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets: ...
 
 
+@runtime_checkable
+class ReportsPlan(Protocol):
+    """A core that can say what it planned (e.g. the lawnmower cycle's share in the band)."""
+
+    def report(self) -> dict[str, Any]: ...
+
+
 class MapBounds:
     """Keeps targets inside the mission's map box (`urbansim.bounds`, the controller guard's
     rule too), and limits the feed-forward toward an edge to what the drone can brake
@@ -160,6 +167,10 @@ class LayeredPlanner:
         self.core = core
         self.layers = layers
         self.n_agents = 0
+
+    def report(self) -> dict[str, Any]:
+        """What the core planned, for metrics.json; empty for a core that does not say."""
+        return self.core.report() if isinstance(self.core, ReportsPlan) else {}
 
     def layer(self, kind: type) -> Any:
         """The first layer of type `kind`, or None."""

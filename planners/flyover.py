@@ -42,7 +42,11 @@ footprint where z_req is raised is the *keep-out* (for a drone below the roof).
     building comes up.
   - descend: it then descends in place to the core's altitude, and is free again.
   A drone whose target altitude or own altitude is out of the sensing band (h~ +- 0.5 m)
-  is marked not observing. Committing to the climb and the crossing keeps a planner
+  is marked not observing. Around the kernel (`FlyOver.apply`): a drone slower than
+  `REST_SPEED` is handed to it at rest, a crossing latched toward the map edge at the
+  bounds line keeps only its direction along the edge (`_crossing_in_map`), a descent in
+  place stalled for 3 s (held above a drone beneath it) flies on free (`_descent_watch`), and each
+  drone's flight mode (urbansim.protocols.MODES) is written into the targets (`_classify`). Committing to the climb and the crossing keeps a planner
   whose direction wanders (ergodic) from dithering between climbing and descending.
 """
 
@@ -55,7 +59,8 @@ import numpy as np
 
 from planners.base import Core, FlyoverConfig, LayeredPlanner, standard_layers
 from planners.geometry import AltitudeRaster, raster_lookup
-from urbansim.protocols import Targets
+from urbansim.bounds import map_box
+from urbansim.protocols import FREE_MODE, HOLDING_MODE, RAISED_MODE, ROOF_MODE, Targets
 from urbansim.spec import LATENCY, STOP_MARGIN, MissionSpec
 
 TOLERANCE = 0.5     # m, a drone may enter a raised cell this far below its required altitude
@@ -276,8 +281,111 @@ def _flyover(pos, vel, tpos, tvel, obs, z, res, altitude, band, tol, lead, brake
             obs[i] = False
 
 
+EDGE_NEAR = 0.5      # m, a crossing this close to the map-bounds line stops pushing out of the map
+STALL_RATE = 0.1     # m/s, a descent slower than this has stalled ...
+STALL_TIME = 3.0     # s, ... and after this long the drone flies on instead
+REST_SPEED = 0.1     # m/s, slower drones are read as at rest by the kernel (see `FlyOver.apply`)
+HOLD_RADIUS = 0.5    # m, a drone seeking a fixed goal this close to it, ...
+HOLD_SPEED = 0.5     # m/s, ... and this slow, is holding it
+
+
+@numba.njit(cache=True)
+def _at_rest(vel, rest, out):  # pragma: no cover - jitted
+    """`vel` with the horizontal velocity of drones slower than `rest` zeroed."""
+    for i in range(vel.shape[0]):
+        out[i, 0] = vel[i, 0]
+        out[i, 1] = vel[i, 1]
+        out[i, 2] = vel[i, 2]
+        if vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] < rest * rest:
+            out[i, 0] = 0.0
+            out[i, 1] = 0.0
+
+
+@numba.njit(cache=True)
+def _crossing_in_map(pos, mode, latch_dir, lo_x, lo_y, hi_x, hi_y, near):  # pragma: no cover - jitted
+    """A crossing latched toward the map edge, with the drone within `near` of the line the
+    map bounds hold it to, keeps only its direction along the edge (and ends, through the
+    kernel's own rule for a zero direction, when little of it is left): the bounds would
+    otherwise hold it at the edge, crossing for ever at a crawl."""
+    for i in range(pos.shape[0]):
+        if mode[i] != CROSS:
+            continue
+        ex = latch_dir[i, 0]
+        ey = latch_dir[i, 1]
+        if (ex < 0.0 and pos[i, 0] < lo_x + near) or (ex > 0.0 and pos[i, 0] > hi_x - near):
+            ex = 0.0
+        if (ey < 0.0 and pos[i, 1] < lo_y + near) or (ey > 0.0 and pos[i, 1] > hi_y - near):
+            ey = 0.0
+        if ex == latch_dir[i, 0] and ey == latch_dir[i, 1]:
+            continue
+        norm = math.sqrt(ex * ex + ey * ey)
+        if norm < 0.3:
+            latch_dir[i, 0] = 0.0
+            latch_dir[i, 1] = 0.0
+        else:
+            latch_dir[i, 0] = ex / norm
+            latch_dir[i, 1] = ey / norm
+
+
+@numba.njit(cache=True)
+def _descent_watch(mode, vel, dt, stall, limit):  # pragma: no cover - jitted
+    """A drone descending in place whose descent has stalled for `limit` s (the separation
+    layer holds it above a drone climbing in place beneath it, which in turn may not climb
+    under it: a deadlock) is made free, so it descends while flying on toward its target."""
+    for i in range(mode.shape[0]):
+        if mode[i] == DESCEND and abs(vel[i, 2]) < STALL_RATE:
+            stall[i] += dt
+            if stall[i] >= limit:
+                mode[i] = FREE
+                stall[i] = 0.0
+        else:
+            stall[i] = 0.0
+
+
+@numba.njit(cache=True)
+def _prepare(pos, vel, tpos, tvel, mode, latch_dir, stall, inside, dt, goal, goal_vel,
+             vel_out):  # pragma: no cover - jitted
+    """Everything before the kernel, in one call (the layer's cost is per call): the core's
+    goal kept for `_classify`, slow drones at rest, crossings kept in the map, stalled
+    descents freed."""
+    for i in range(pos.shape[0]):
+        for a in range(3):
+            goal[i, a] = tpos[i, a]
+            goal_vel[i, a] = tvel[i, a]
+    _at_rest(vel, REST_SPEED, vel_out)
+    _crossing_in_map(pos, mode, latch_dir, inside[0], inside[1], inside[2], inside[3], EDGE_NEAR)
+    _descent_watch(mode, vel, dt, stall, STALL_TIME)
+
+
+@numba.njit(cache=True)
+def _classify(pos, vel, goal, goal_vel, tpos, state, ceiling, out):  # pragma: no cover - jitted
+    """Each drone's flight mode (urbansim.protocols.MODES) from the kernel's state after a
+    tick: the four non-free states as they are; a free drone seeking a fixed goal (no
+    feed-forward) and resting on it is holding (over a roof when that needs it above the
+    band); any other free drone above the band follows a raised path."""
+    for i in range(pos.shape[0]):
+        m = state[i]
+        if m != FREE:
+            out[i] = m
+            continue
+        high = tpos[i, 2] > ceiling or pos[i, 2] > ceiling
+        seeking = abs(goal_vel[i, 0]) < 1e-6 and abs(goal_vel[i, 1]) < 1e-6
+        if seeking:
+            dx = goal[i, 0] - pos[i, 0]
+            dy = goal[i, 1] - pos[i, 1]
+            sp2 = vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] + vel[i, 2] * vel[i, 2]
+            if dx * dx + dy * dy < HOLD_RADIUS * HOLD_RADIUS and sp2 < HOLD_SPEED * HOLD_SPEED:
+                out[i] = ROOF_MODE if high else HOLDING_MODE
+                continue
+        out[i] = RAISED_MODE if high else FREE_MODE
+
+
 class FlyOver:
-    """The online flyOverBuildings layer (see the module docstring)."""
+    """The online flyOverBuildings layer (see the module docstring).
+
+    After each tick `mode` holds every drone's state (FREE, HOLD, CROSS, DESCEND, BRAKE),
+    and the targets carry the drones' flight modes (`urbansim.protocols.MODES`).
+    """
 
     def __init__(self, config: FlyoverConfig) -> None:
         self.config = config
@@ -298,6 +406,11 @@ class FlyOver:
         self.latch_dir = np.zeros((n_agents, 2))
         self.z_commit = np.zeros(n_agents)
         self.travelled = np.zeros(n_agents)
+        self._goal = np.zeros((n_agents, 3))
+        self._goal_vel = np.zeros((n_agents, 3))
+        self._vel = np.zeros((n_agents, 3))
+        self._stall = np.zeros(n_agents)
+        self._inside = map_box(spec)   # the line MapBounds holds targets to
 
     def required_altitude(self, xy: np.ndarray) -> np.ndarray:
         return self.raster.lookup(xy)
@@ -306,10 +419,22 @@ class FlyOver:
         c = self.config
         s = self.spec
         r = self.raster
-        _flyover(positions, velocities, targets.position, targets.velocity, targets.observing, r.z, r.res,
+        if targets.velocity is None:
+            targets.velocity = np.zeros_like(targets.position)
+        if targets.mode is None:
+            targets.mode = np.zeros(self.mode.shape, dtype=np.int64)
+        # before the kernel (`_prepare`): a drone holding still has no momentum (the brake
+        # state probes along the velocity's direction, and a hover's millimetre-per-second
+        # drift pointing at a keep-out held drones braking for ever in map corners), and
+        # crossings and stalled descents are kept from pinning drones; after it the modes
+        _prepare(positions, velocities, targets.position, targets.velocity, self.mode, self.latch_dir, self._stall,
+                 self._inside, s.tick, self._goal, self._goal_vel, self._vel)
+        _flyover(positions, self._vel, targets.position, targets.velocity, targets.observing, r.z, r.res,
                  s.altitude, s.band, TOLERANCE, c.climb_lead, s.brake_accel, LATENCY,
                  STOP_MARGIN, SAMPLES, MAX_CROSS, self.clear, s.tick, self.mode, self.latch_xy, self.latch_dir, self.z_commit,
                  self.travelled)
+        _classify(positions, velocities, self._goal, self._goal_vel, targets.position, self.mode,
+                  s.above_band, targets.mode)
         return targets
 
 

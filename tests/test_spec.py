@@ -76,7 +76,8 @@ def test_altitude_moves_the_drones_the_camera_the_metrics_and_the_lanes(open_cit
     assert abs(final["coverage_percent"] / 100 - expected) < 4 * sigma + 0.01
     # the lawnmower spaces its lanes by that same radius
     lawnmower = build_mission(MissionConfig(city=open_city, planner="lawnmower", agents=2, points=100,
-                                            altitude=altitude, planner_options=(("overlap", 0.0),)))
+                                            altitude=altitude,
+                                            planner_options=(("overlap", 0.0), ("placement", "paper"))))
     lawnmower.simulation.reset()
     core = lawnmower.simulation.planner.core
     assert core.swath == pytest.approx(2 * radius)
@@ -110,7 +111,7 @@ def test_field_of_view_sets_the_footprint_and_the_lanes(open_city):
     sigma = math.sqrt(expected * (1 - expected) / 4000)
     assert abs(mission.metrics.final()["coverage_percent"] / 100 - expected) < 4 * sigma + 0.01
     lawnmower = build_mission(MissionConfig(city=open_city, planner="lawnmower", agents=2, points=100,
-                                            fov_deg=fov, planner_options=(("overlap", 0.0),)))
+                                            fov_deg=fov, planner_options=(("overlap", 0.0), ("placement", "paper"))))
     lawnmower.simulation.reset()
     assert lawnmower.simulation.planner.core.swath == pytest.approx(2 * radius)
 
