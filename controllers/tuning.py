@@ -154,16 +154,27 @@ def tuning_world(motor_lag_factor: float = 1.0):
     the robustness check (the controller does not know the motor lag, so this is a model
     error it must tolerate).
     """
+    return build_tuning_world(motor_lag_factor)
+
+
+def build_tuning_world(motor_lag_factor: float = 1.0, n_agents: int = 1, tick: float | None = None):
+    """A new world like `tuning_world`'s (an empty 100 m x 100 m city, sensing altitude
+    ALTITUDE) with `n_agents` drones and a planner tick of `tick` s (default: the mission
+    default)."""
+    from urbansim import defaults
     from urbansim.city import City
     from urbansim.spec import MissionSpec, SensingSpec
     from urbansim.vehicle import QUADROTOR_XML
     from urbansim.world import WorldConfig, build_world
 
+    tick = defaults.TICK if tick is None else tick
+
     def open_world(vehicle_xml: str) -> MissionSpec:
         # the manoeuvres start hovering at ALTITUDE: that is this open world's sensing altitude
         return MissionSpec(city=City("open", (100.0, 100.0), ()), sensing=SensingSpec(altitude=ALTITUDE),
-                           vehicle_xml=vehicle_xml)
+                           tick=tick, vehicle_xml=vehicle_xml)
 
+    config = WorldConfig(n_agents=n_agents, seed=0)
     xml = str(QUADROTOR_XML)
     if motor_lag_factor != 1.0:
         import tempfile
@@ -174,8 +185,8 @@ def tuning_world(motor_lag_factor: float = 1.0):
         with tempfile.TemporaryDirectory(prefix="urbansim-tune-") as tmp:
             path = Path(tmp) / f"quadrotor_lag{motor_lag_factor:g}.xml"
             path.write_text(vehicle.to_xml())
-            return build_world(open_world(str(path)), WorldConfig(n_agents=1, seed=0), keep_spec=False)
-    return build_world(open_world(xml), WorldConfig(n_agents=1, seed=0), keep_spec=False)
+            return build_world(open_world(str(path)), config, keep_spec=False)
+    return build_world(open_world(xml), config, keep_spec=False)
 
 
 def _reference(name: str, start: np.ndarray) -> Callable[[np.ndarray], tuple[np.ndarray, ...]] | None:
@@ -212,20 +223,75 @@ def _fixed_target(name: str, start: np.ndarray, yaw0: float) -> tuple[np.ndarray
     return start.copy(), yaw0
 
 
-def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Trace:
-    """Fly one manoeuvre with `gains` and record it (on a drone with scaled motor lag if asked)."""
+def check_manoeuvre(name: str) -> str:
+    """`name` if it is a manoeuvre; a ConfigError naming the known ones otherwise."""
     if name not in MANOEUVRES:
         from urbansim.errors import ConfigError
         raise ConfigError("manoeuvres", f"unknown manoeuvre {name!r}; known: {', '.join(MANOEUVRES)}")
+    return name
+
+
+def manoeuvre_start(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Where manoeuvre `name` starts: body position (3,) m and quaternion (4,) (w, x, y, z), at rest."""
+    check_manoeuvre(name)
+    if name == "tilt_recovery":
+        half = math.radians(TILT_DEG) / 2
+        return np.array([*START_XY, TILT_ALTITUDE]), np.array([math.cos(half), math.sin(half), 0.0, 0.0])
+    return np.array([*START_XY, ALTITUDE]), np.array([1.0, 0.0, 0.0, 0.0])
+
+
+def manoeuvre_reference(name: str, start: np.ndarray,
+                        times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The reference of manoeuvre `name` flown from `start` (3,) at `times` (m,) s after its start:
+    position, velocity, acceleration (m, 3) and yaw (m,), the targets `fly` hands the controller."""
+    check_manoeuvre(name)
+    times = np.asarray(times, dtype=float)
+    traj = _reference(name, np.asarray(start, dtype=float))
+    if traj is None:
+        target, target_yaw = _fixed_target(name, np.asarray(start, dtype=float), 0.0)
+        zeros = np.zeros((len(times), 3))
+        return np.broadcast_to(target, (len(times), 3)).copy(), zeros, zeros.copy(), np.full(len(times), target_yaw)
+    p, v, a = traj(times)
+    return p, v, a, np.zeros(len(times))
+
+
+def manoeuvre_steps(name: str, timestep: float) -> int:
+    """Physics steps of `timestep` s in manoeuvre `name`."""
+    return int(round(DURATIONS[check_manoeuvre(name)] / timestep))
+
+
+def make_trace(name: str, timestep: float, pos: np.ndarray, quat: np.ndarray, vel: np.ndarray,
+               command: np.ndarray, start: np.ndarray, max_rotor: float, ground_contact: bool) -> Trace:
+    """The `Trace` of manoeuvre `name` from its per-physics-step records (after each step):
+    positions (m, 3), quaternions (m, 4), velocities (m, 3) and rotor commands (m, 4)."""
+    steps = len(pos)
+    t = (np.arange(steps) + 1) * timestep
+    if _reference(name, start) is None:
+        target, target_yaw = _fixed_target(name, start, 0.0)
+        ref = np.broadcast_to(target, (steps, 3))
+    else:
+        target_yaw = 0.0
+        ref = _reference(name, start)(t)[0]  # type: ignore[misc]
+    w, x, y, z = quat.T
+    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    tilt = np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0)))
+    lap = 0.0
+    if name == "circle":
+        lap = 2 * math.pi * RADIUS / SPEED
+    elif name == "figure_eight":
+        lap = 2 * math.pi * EIGHT_A * math.sqrt(2) / SPEED
+    return Trace(name=name, t=t, pos=pos, ref=ref, yaw=yaw, ref_yaw=np.full(steps, target_yaw),
+                 tilt=tilt, vel=vel, command=command, max_rotor=max_rotor, ground_contact=ground_contact,
+                 lap=lap, start=start)
+
+
+def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Trace:
+    """Fly one manoeuvre with `gains` and record it (on a drone with scaled motor lag if asked)."""
     world = tuning_world(motor_lag_factor)
     model, data = world.model, world.data
     world.reset()
-    if name == "tilt_recovery":
-        start = np.array([*START_XY, TILT_ALTITUDE])
-        half = math.radians(TILT_DEG) / 2
-        world.qpos[0, 3:7] = (math.cos(half), math.sin(half), 0.0, 0.0)
-    else:
-        start = np.array([*START_XY, ALTITUDE])
+    start, quat0 = manoeuvre_start(name)
+    world.qpos[0, 3:7] = quat0
     world.qpos[0, :3] = start
     mujoco.mj_forward(model, data)
     yaw0 = 0.0
@@ -233,20 +299,17 @@ def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Tra
     controller.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
     dt = world.timestep
     substeps = world.spec.steps_per_tick  # physics steps per planner tick
-    steps = int(round(DURATIONS[name] / dt))
+    steps = manoeuvre_steps(name, dt)
     traj = _reference(name, start)
     pos = np.empty((steps, 3))
     quat = np.empty((steps, 4))
     vel = np.empty((steps, 3))
     cmd = np.empty((steps, 4))
     target, target_yaw = _fixed_target(name, start, yaw0)
-    ref_yaw = np.full(steps, target_yaw)
     if traj is None:
-        ref = np.broadcast_to(target, (steps, 3))
         controller.set_targets(Targets(position=target[None], yaw=np.array([target_yaw])))
     else:
         # sampled at the planner tick, as in a mission; recorded after every physics step
-        ref = traj((np.arange(steps) + 1) * dt)[0]
         tick_times = np.arange(0, steps, substeps) * dt
         tick_p, tick_v, tick_a = traj(tick_times)
     qpos, qvel = world.qpos, world.qvel
@@ -269,17 +332,7 @@ def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Tra
         pos[k] = qpos[0, :3]
         quat[k] = qpos[0, 3:7]
         vel[k] = qvel[0, :3]
-    w, x, y, z = quat.T
-    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-    tilt = np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0)))
-    lap = 0.0
-    if name == "circle":
-        lap = 2 * math.pi * RADIUS / SPEED
-    elif name == "figure_eight":
-        lap = 2 * math.pi * EIGHT_A * math.sqrt(2) / SPEED
-    return Trace(name=name, t=(np.arange(steps) + 1) * dt, pos=pos, ref=ref, yaw=yaw, ref_yaw=ref_yaw,
-                 tilt=tilt, vel=vel, command=cmd,
-                 max_rotor=world.vehicle.max_rotor_thrust, ground_contact=contact, lap=lap, start=start)
+    return make_trace(name, dt, pos, quat, vel, cmd, start, world.vehicle.max_rotor_thrust, contact)
 
 
 # -- metrics ------------------------------------------------------------------------------
@@ -380,18 +433,26 @@ ROBUSTNESS_LAG = 2.0  # motor time constant multiple of the robustness check
 ROBUSTNESS_MANOEUVRES = ("lateral_step", "circle", "tilt_recovery")
 
 
-def evaluate(gains: ControllerGains, names: Sequence[str] = MANOEUVRES, robustness: bool = False) -> Evaluation:
+#: flies one manoeuvre: (name, gains, motor_lag_factor) -> Trace; `fly` is the default
+Flyer = Callable[[str, ControllerGains, float], Trace]
+
+
+def evaluate(gains: ControllerGains, names: Sequence[str] = MANOEUVRES, robustness: bool = False,
+             flyer: Flyer | None = None) -> Evaluation:
     """Fly `names`, measure them, check the requirements.
 
     With `robustness`, also fly ROBUSTNESS_MANOEUVRES on a drone whose motors are
     ROBUSTNESS_LAG times slower and check the same requirements there (`.robustness`).
+    `flyer` flies each manoeuvre (default `fly`; `eval.tasks.fly_in_task` flies it through
+    the flight task's dm_env interface instead).
     """
-    traces = {name: fly(name, gains) for name in names}
+    flyer = fly if flyer is None else flyer
+    traces = {name: flyer(name, gains, 1.0) for name in names}
     metrics = {name: measure(tr) for name, tr in traces.items()}
     robust: list[Requirement] = []
     slow: dict[str, ManoeuvreMetrics] = {}
     if robustness:
-        slow = {name: measure(fly(name, gains, ROBUSTNESS_LAG)) for name in ROBUSTNESS_MANOEUVRES}
+        slow = {name: measure(flyer(name, gains, ROBUSTNESS_LAG)) for name in ROBUSTNESS_MANOEUVRES}
         robust = [Requirement(f"{r.name} (motor lag x{ROBUSTNESS_LAG:g})", r.value, r.limit, r.unit, r.passed)
                   for r in requirements(slow)]
     return Evaluation(gains, traces, metrics, requirements(metrics), robust, slow)
@@ -500,11 +561,12 @@ class SearchResult:
 
 
 def optimize(start: ControllerGains, iterations: int = 200,
-             progress: Callable[[str], None] | None = print) -> SearchResult:
+             progress: Callable[[str], None] | None = print, flyer: Flyer | None = None) -> SearchResult:
     """Bounded Nelder-Mead over SEARCH_SPACE (log-scaled to [0, 1]) minimising `cost`.
 
     `iterations` caps the number of cost evaluations (each flies OPTIMIZE_MANOEUVRES,
-    about 60 s simulated). One progress line per evaluation.
+    about 60 s simulated). One progress line per evaluation. `flyer` flies each manoeuvre
+    (see `evaluate`).
     """
     from scipy.optimize import minimize
 
@@ -513,7 +575,7 @@ def optimize(start: ControllerGains, iterations: int = 200,
 
     def objective(u: np.ndarray) -> float:
         gains = _from_unit(start, u)
-        ev = evaluate(gains, OPTIMIZE_MANOEUVRES, robustness=True)
+        ev = evaluate(gains, OPTIMIZE_MANOEUVRES, robustness=True, flyer=flyer)
         j = cost(ev)
         count[0] += 1
         if j < best["cost"]:  # type: ignore[operator]
@@ -540,7 +602,8 @@ def optimize(start: ControllerGains, iterations: int = 200,
     if iterations > 1:
         minimize(objective, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * d,
                  options={"maxfev": iterations - 1, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-4})
-    ev = best["eval"] if best["eval"] is not None else evaluate(start, OPTIMIZE_MANOEUVRES, robustness=True)
+    ev = best["eval"] if best["eval"] is not None else evaluate(start, OPTIMIZE_MANOEUVRES, robustness=True,
+                                                                flyer=flyer)
     return SearchResult(gains=best["gains"], cost=float(best["cost"]), start_cost=start_cost,  # type: ignore[arg-type]
                         evaluations=count[0], evaluation=ev)  # type: ignore[arg-type]
 
