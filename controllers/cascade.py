@@ -668,6 +668,25 @@ def cascade_step(step_index, qpos, qvel, params, state, out):  # pragma: no cove
         _inner(p, s, qpos, qvel, i, out)
 
 
+@numba.njit(cache=True)
+def attitude_step(step_index, qpos, qvel, params, state, out):  # pragma: no cover - jitted
+    """The inner loops alone (attitude P, body-rate PID, mixer), if due, toward each drone's
+    `q_sp` and `thrust_sp` as set by the caller: an attitude + collective thrust command.
+
+    Arguments as `cascade_step`'s; the outer loops never run, so nothing overwrites the setpoints.
+    """
+    p = params.view(PARAMS)[0]
+    S = state.view(STATE)
+    if step_index % p.div_in != 0:
+        return
+    for i in range(qpos.shape[0]):
+        if not _row_finite(qpos, qvel, i):
+            for r in range(4):
+                out[i, r] = np.nan
+            continue
+        _inner(p, S[i], qpos, qvel, i, out)
+
+
 # -- the controller --------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -769,6 +788,12 @@ class CascadeController:
     def step(self, step_index: int, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """(n, 4) rotor thrust commands, N; the returned array is reused on every call."""
         cascade_step(step_index, qpos, qvel, self._params_words, self._state_words, self._out)
+        return self._out
+
+    def step_attitude(self, step_index: int, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """`step` with the inner loops only, toward `state["q_sp"]` and `state["thrust_sp"]` as
+        the caller set them (an attitude + collective thrust command); (n, 4) N, reused."""
+        attitude_step(step_index, qpos, qvel, self._params_words, self._state_words, self._out)
         return self._out
 
     @property
