@@ -17,6 +17,7 @@ from urbansim.errors import ConfigError
 
 DEFAULT_OUT = "out/tune"
 DEFAULT_ITERATIONS = 200
+OBJECTIVES = ("manoeuvres", "flight-task")
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -48,6 +49,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument("--save", default=None, metavar="PATH",
                    help="with --optimize: where to write the tuned gains TOML (written atomically); "
                         "default: DIR/gains.toml under --out")
+    p.add_argument("--objective", default="manoeuvres", choices=OBJECTIVES, metavar="NAME",
+                   help="with --optimize: how the search flies each manoeuvre: 'manoeuvres' (the tuner's own "
+                        "loop) or 'flight-task' (through the dm-control flight task, eval/tasks/flight.py; "
+                        "the same flights and cost); default: manoeuvres")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots; default: plots on")
     p.set_defaults(func=run)
     return p
@@ -112,9 +117,15 @@ def _run(args: argparse.Namespace) -> int:
     if args.optimize:
         t0 = time.perf_counter()
         print(f"searching gains from {args.gains}: at most {args.iterations} evaluations", flush=True)
-        result = optimize(gains, args.iterations, progress=lambda line: print(line, flush=True))
+        flyer = None
+        if getattr(args, "objective", "manoeuvres") == "flight-task":
+            from eval.tasks import fly_in_task
+            flyer = fly_in_task
+        result = optimize(gains, args.iterations, progress=lambda line: print(line, flush=True), flyer=flyer)
         wall = time.perf_counter() - t0
         command = f"urbansim tune --optimize --iterations {args.iterations} --gains {args.gains} --save {save}"
+        if flyer is not None:
+            command += " --objective flight-task"
         header = (f"Cascade controller gains (controllers/cascade.py), SI units; see controllers/gains.py.\n"
                   f"Produced by: {command}\n"
                   f"Search: bounded Nelder-Mead on controllers.tuning.cost, {result.evaluations} evaluations, "

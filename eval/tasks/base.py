@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Sequence
 
+import mujoco
 import numpy as np
 from dm_control import mujoco as dm_mujoco
 from dm_control.mujoco import wrapper
@@ -56,6 +57,10 @@ class SimulationPhysics(dm_mujoco.Physics):
             raise ValueError(f"this physics advances whole ticks of {self.simulation.substeps} physics steps, "
                              f"asked for {nstep}")
         self.tick_state = self.simulation.step()
+        # mj_step leaves the derived quantities (xpos, xquat, geom poses) one physics step
+        # behind qpos; bring them level so named indexing and rendering show the state now.
+        # Nothing the next step computes reads them, so the flight stays the same.
+        mujoco.mj_kinematics(self.simulation.world.model, self.simulation.world.data)
 
     def copy(self, share_model: bool = False) -> "SimulationPhysics":
         raise NotImplementedError("a SimulationPhysics is bound to its Simulation's world and cannot be copied; "
