@@ -159,13 +159,13 @@ def state_specs(n: int) -> dict[str, specs.Array]:
 
 def state_observation(physics: SimulationPhysics) -> dict[str, np.ndarray]:
     """Copies of the drone states: time (s, ticks x tick), position (m), velocity (m/s, world),
-    quaternion (w, x, y, z, normalised), body rates (rad/s, body frame)."""
+    quaternion (w, x, y, z), body rates (rad/s, body frame)."""
     sim = physics.simulation
     w = sim.world
-    q = np.array(w.quaternions, dtype=np.float64)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    # MuJoCo normalises free-joint quaternions every step; the clip only absorbs rounding
     return {"time": np.float64(sim.time), "position": np.array(w.positions, dtype=np.float64),
-            "velocity": np.array(w.velocities, dtype=np.float64), "quaternion": np.clip(q, -1.0, 1.0),
+            "velocity": np.array(w.velocities, dtype=np.float64),
+            "quaternion": np.minimum(np.maximum(w.quaternions, -1.0), 1.0),
             "body_rates": np.array(w.body_rates, dtype=np.float64)}
 
 

@@ -65,14 +65,15 @@ class CoverageTracker:
         self.padded_shape = padded
         self.count = np.bincount(self.cell, minlength=padded[0] * padded[1]).astype(np.float64)
         self._has = self.count > 0
-        self._rows = np.arange(shape[0])[:, None]
-        self._cols = np.arange(shape[1])[None, :]
         self.reset()
 
     def reset(self) -> None:
         self.covered = np.zeros(len(self.cell), dtype=bool)
         self.covered_per_cell = np.zeros_like(self.count)
         self.new_points = 0
+        # the map itself, kept up to date cell by cell as points are first seen
+        self.share = np.where(self._has, 0.0, NO_GROUND).astype(np.float32).reshape(self.padded_shape)
+        self._windows = np.lib.stride_tricks.sliding_window_view(self.share, self.shape)
 
     def on_tick(self, state: TickState) -> None:
         if state.seen is None:
@@ -83,20 +84,19 @@ class CoverageTracker:
         self.new_points = len(idx)
         if len(idx):
             self.covered[idx] = True
-            np.add.at(self.covered_per_cell, self.cell[idx], 1.0)
+            cells = self.cell[idx]
+            np.add.at(self.covered_per_cell, cells, 1.0)
+            cells = np.unique(cells)
+            self.share.reshape(-1)[cells] = self.covered_per_cell[cells] / self.count[cells]
 
     def local_maps(self, positions: np.ndarray) -> np.ndarray:
         """(n, H, W) float32: covered share per cell around each drone, NO_GROUND where no point."""
-        share = np.full(self.count.shape, NO_GROUND)
-        np.divide(self.covered_per_cell, self.count, out=share, where=self._has)
-        share = share.reshape(self.padded_shape)
         ny, nx = self.grid_shape
-        ix = np.clip(np.floor(positions[:, 0] / self.resolution).astype(np.int64), 0, nx - 1)
-        iy = np.clip(np.floor(positions[:, 1] / self.resolution).astype(np.int64), 0, ny - 1)
+        # np.minimum / np.maximum: np.clip costs several microseconds a call here
+        cell = np.minimum(np.maximum((positions[:, :2] // self.resolution).astype(np.int64), 0), (nx - 1, ny - 1))
+        ix, iy = cell[:, 0], cell[:, 1]
         # the window of drone i starts half a window before its cell: in padded indices, at its cell
-        rows = iy[:, None, None] + self._rows
-        cols = ix[:, None, None] + self._cols
-        return share[rows, cols].astype(np.float32)
+        return self._windows[iy, ix]
 
 
 class CoverageTask(UrbanTask):
@@ -235,5 +235,6 @@ class PlannerPolicy:
         obs = timestep.observation
         if timestep.first():
             self.planner.reset(self.task.spec, obs["position"].copy(), self.task.planner_rng())
-        targets = self.planner.plan(float(obs["time"]), obs["position"].copy(), obs["velocity"].copy())
+        # the observation's arrays are fresh copies already: the planner may keep them
+        targets = self.planner.plan(float(obs["time"]), obs["position"], obs["velocity"])
         return self.task.action_from_targets(targets, obs["quaternion"])
