@@ -248,6 +248,19 @@ def build_mission(config: MissionConfig, observers: Sequence[Any] = (), profile:
     return Mission(config, spec, world, planner, simulation, metrics, guard)
 
 
+def final_metrics(mission: Mission, planner_report: bool = True) -> dict[str, Any]:
+    """The mission's metrics so far, as metrics.json holds them: the metrics' final values,
+    every failure, what the planner planned (when it says) and the targets the controller's
+    guard had to move (never silent)."""
+    metrics = mission.metrics.final()
+    metrics["failures"] = [asdict(f) for f in mission.simulation.failures]
+    report = mission.planner.report() if planner_report else {}
+    if report:  # e.g. the lawnmower cycle's share in the band
+        metrics["planner_report"] = report
+    metrics["target_clips"] = int(mission.guard.clipped.sum())
+    return metrics
+
+
 def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
                 progress: Callable[[int, float], None] | None = None,
                 observers: Sequence[Any] = (), profile: bool = False) -> MissionResult:
@@ -270,14 +283,7 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
         if progress is not None:
             progress(sim.ticks, time.perf_counter() - start)
     wall = time.perf_counter() - start
-    metrics = mission.metrics.final()
-    metrics["failures"] = [asdict(f) for f in sim.failures]
-    # what the planner planned, e.g. the lawnmower cycle's share in the band
-    planner_report = mission.planner.report()
-    if planner_report:
-        metrics["planner_report"] = planner_report
-    # targets the controller had to move: never silent
-    metrics["target_clips"] = int(mission.guard.clipped.sum())
+    metrics = final_metrics(mission)
     result = MissionResult(config=config, metrics=metrics, timeseries=list(mission.metrics.timeseries),
                            wall_time=wall,
                            stage_times=None if sim.times is None else sim.times.as_dict())

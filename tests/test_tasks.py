@@ -309,7 +309,11 @@ def test_coverage_task_with_each_planner_equals_urbansim_run():
     assert len(results) == 6
     for planner, r in results.items():
         ref = run_mission(MissionConfig(planner=planner, **TINY)).metrics
-        assert r["metrics"] == ref, planner
+        # flight modes are the planner's own annotation of its targets, not part of the
+        # trajectory an action carries: everything else must be equal
+        annotations = ("mode_share", "mode_share_by_agent", "planner_report")
+        assert {k: v for k, v in r["metrics"].items() if k not in annotations} == \
+            {k: v for k, v in ref.items() if k not in annotations}, planner
         # the rewards add up to the free ground covered
         assert r["reward"] / r["area_per_point"] == pytest.approx(ref["points_covered"], abs=1e-6)
     assert any(r["metrics"]["points_covered"] > 0 for r in results.values())

@@ -24,14 +24,13 @@ The episode ends (discount 1) after `steps` ticks; `final_metrics()` is then wha
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from typing import Any
 
 import numpy as np
 from dm_control.rl import control
 from dm_env import specs
 
-from eval.mission import Mission, MissionConfig, build_mission
+from eval.mission import Mission, MissionConfig, build_mission, final_metrics
 from eval.tasks.base import (ActionPlanner, SimulationPhysics, UrbanTask, action_layout, state_observation,
                              state_specs, step_limit_reached)
 from urbansim.actuation import MAX_SPEED
@@ -181,11 +180,12 @@ class CoverageTask(UrbanTask):
         return step_limit_reached(physics, self.steps)
 
     def final_metrics(self) -> dict[str, Any]:
-        """The mission's metrics so far, as `urbansim run` writes them into metrics.json."""
-        metrics = self.mission.metrics.final()
-        metrics["failures"] = [asdict(f) for f in self.mission.simulation.failures]
-        metrics["target_clips"] = int(self.mission.guard.clipped.sum())
-        return metrics
+        """The mission's metrics so far, as `urbansim run` writes them into metrics.json.
+
+        The agent is the planner here, and an action carries no flight mode: the mode
+        shares stay empty and there is no planner report.
+        """
+        return final_metrics(self.mission, planner_report=False)
 
 
 def coverage(action: str = "position", map_shape: tuple[int, int] = DEFAULT_MAP_SHAPE,

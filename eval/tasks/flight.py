@@ -33,7 +33,6 @@ the task keeps every physics step, and `trace()` gives the tuner's `Trace` of it
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import mujoco
 import numpy as np
