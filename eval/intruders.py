@@ -329,7 +329,7 @@ def evaluate(history: VisitHistory, points: np.ndarray, tick: float, config: Int
                 walk_ticks = np.where(reachable, np.ceil(np.where(reachable, dist, 0.0) /
                                                           (config.walk_speed * tick)), 0).astype(np.int64)
             earliest = test_first + walk_ticks
-            latest = test_last - d + 1
+            latest = np.full(config.count, test_last - d + 1, dtype=np.int64)
             feasible = reachable & (earliest <= latest)
             start = earliest + np.floor(rng.random(config.count) * np.maximum(latest - earliest + 1, 1)).astype(np.int64)
             if strategy == "timing":
@@ -372,13 +372,27 @@ def _after_departures(history: VisitHistory, chosen: np.ndarray, earliest: np.nd
                       fallback: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Start right after a visit of the chosen point ends, at a random such moment in the window."""
     out = fallback.copy()
-    draws = rng.random(len(chosen))
-    for i, j in enumerate(chosen):
-        ends = history.ends[history.ptr[j]:history.ptr[j + 1]]
-        ok = ends[(ends >= earliest[i]) & (ends <= latest[i])]
-        if len(ok):
-            out[i] = ok[int(draws[i] * len(ok))]
+    _departures(history.ptr, history.ends, chosen, earliest, latest, rng.random(len(chosen)), out)
     return out
+
+
+@numba.njit(cache=True)
+def _departures(ptr, ends, chosen, earliest, latest, draws, out):  # pragma: no cover - jitted
+    for i in range(chosen.shape[0]):
+        j = chosen[i]
+        count = 0
+        for v in range(ptr[j], ptr[j + 1]):
+            if earliest[i] <= ends[v] <= latest[i]:
+                count += 1
+        if count == 0:
+            continue
+        pick = int(draws[i] * count)
+        for v in range(ptr[j], ptr[j + 1]):
+            if earliest[i] <= ends[v] <= latest[i]:
+                if pick == 0:
+                    out[i] = ends[v]
+                    break
+                pick -= 1
 
 
 def _grid(points: np.ndarray, cell: float) -> tuple[np.ndarray, float, np.ndarray, int, int, np.ndarray, np.ndarray]:
@@ -397,12 +411,25 @@ def _grid(points: np.ndarray, cell: float) -> tuple[np.ndarray, float, np.ndarra
 
 def summary_lines(intruders: dict[str, Any]) -> list[str]:
     """A few lines for the run summary: capture probability per strategy at each dwell."""
-    lines = ["intruders (capture probability, 95 % interval):"]
+    lines = ["intruders caught (share of sampled intruders, 95 % interval), in the second half:"]
     for dwell, row in intruders["capture"].items():
         cells = []
         for strategy, r in row.items():
             p = r["capture_probability"]
-            cells.append(f"{strategy} {'-' if p is None else f'{p:.2f}'} "
-                         f"[{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]" if p is not None else f"{strategy} -")
+            cells.append(f"{strategy} -" if p is None else
+                         f"{strategy} {p:.2f} [{r['ci95'][0]:.2f}, {r['ci95'][1]:.2f}]")
         lines.append(f"  dwell {dwell} s: " + ", ".join(cells))
+    cov = intruders.get("gap_cov_mean")
+    if cov is not None:
+        lines.append(f"  revisit gaps' coefficient of variation (mean over points): {cov:.2f}")
     return lines
+
+
+def flat_columns(intruders: dict[str, Any]) -> dict[str, float | None]:
+    """One scalar per strategy and dwell (capture_STRATEGY_DWELLs), for the sweep tables."""
+    out: dict[str, float | None] = {}
+    for dwell, row in intruders["capture"].items():
+        for strategy, r in row.items():
+            out[f"capture_{strategy}_{dwell}s"] = r["capture_probability"]
+    out["gap_cov_mean"] = intruders.get("gap_cov_mean")
+    return out

@@ -24,6 +24,8 @@ import urbansim
 from urbansim import defaults
 from urbansim.atomic import write_atomic
 from urbansim.city import City
+from eval.intruders import IntruderConfig, VisitRecorder
+from eval.intruders import evaluate as evaluate_intruders
 from urbansim.config import Config, param
 from urbansim.errors import ConfigError
 from urbansim.sensing import MAX_POINTS
@@ -78,6 +80,14 @@ class MissionConfig(Config):
                                                           doc="extra planner options, (key, value) pairs")
     gains: str | None = param(None, optional=True, kind="str",
                               doc="controller gains TOML; none: the shipped assets/gains.toml")
+    intruders: bool = param(False, doc="sample intruders against the run's visit history (eval/intruders.py)")
+    intruder_count: int = param(10000, low=1, high=1_000_000, doc="intruders sampled per strategy and dwell")
+    intruder_dwells: str = param("10,30,60", "s", doc="intruder dwell times, comma separated, each > 0")
+    intruder_strategies: str = param("random,informed,timing",
+                                     doc="intruder strategies, comma separated: random, informed, timing")
+    intruder_walk_speed: float | None = param(None, "m/s", low=0.0, low_open=True, high=20.0, optional=True,
+                                              kind="float",
+                                              doc="none: an intruder appears at its point; else it walks there")
 
     def check(self) -> None:
         if not isinstance(self.planner_options, tuple) or not all(
@@ -87,7 +97,13 @@ class MissionConfig(Config):
             raise ConfigError("planner_options.separation", "is set by MissionConfig.separation (--no-separation); "
                                                             "give it there, once")
         self.sensing()  # the sensing rules check each other (band below the altitude, ...)
+        self.intruder_config()
         steps_per_tick(self.tick, self.timestep)
+
+    def intruder_config(self) -> IntruderConfig:
+        return IntruderConfig(count=self.intruder_count, dwells=self.intruder_dwells,
+                              strategies=self.intruder_strategies, walk_speed=self.intruder_walk_speed,
+                              seed=self.seed).validate()
 
     def sensing(self) -> SensingSpec:
         return SensingSpec(altitude=self.altitude, band=self.band, max_tilt_deg=self.max_tilt_deg,
@@ -273,6 +289,9 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
 
     recorder = TrajectoryRecorder(every=max(1, config.steps // MAX_TRAJECTORY_SAMPLES))
     extra = [*observers, recorder] if out_dir is not None else list(observers)
+    visits = VisitRecorder(config.points) if config.intruders else None
+    if visits is not None:
+        extra.append(visits)
     mission = build_mission(config, extra, profile=profile)
     out = prepare_out_dir(out_dir) if out_dir is not None else None
     sim = mission.simulation
@@ -284,6 +303,9 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
             progress(sim.ticks, time.perf_counter() - start)
     wall = time.perf_counter() - start
     metrics = final_metrics(mission)
+    if visits is not None:
+        metrics["intruders"] = evaluate_intruders(visits.history(), mission.metrics.points, config.tick,
+                                                  config.intruder_config(), mission.world.city)
     result = MissionResult(config=config, metrics=metrics, timeseries=list(mission.metrics.timeseries),
                            wall_time=wall,
                            stage_times=None if sim.times is None else sim.times.as_dict())

@@ -84,4 +84,8 @@ def summary_table(result: MissionResult) -> str:
     lines.append(f"{'failed drones':<32}{len(failed):>12}")
     for f in failed:
         lines.append(f"  drone {f['agent']} at {f['time']:.1f} s: {f['reason']}")
+    if m.get("intruders"):
+        from eval.intruders import summary_lines
+
+        lines += ["", *summary_lines(m["intruders"])]
     return "\n".join(lines)

@@ -20,6 +20,7 @@ from typing import Any, Iterable
 import numpy as np
 
 from eval.experiments.sweep import MANIFEST_FILE, RUN_FILE, RUNS_DIR
+from eval.intruders import flat_columns
 from eval.mission import METRICS_FILE, TIMESERIES_FILE
 from urbansim.atomic import write_atomic
 from urbansim.errors import ConfigError
@@ -69,6 +70,8 @@ def run_row(labels: dict[str, Any], doc: dict[str, Any]) -> dict[str, Any]:
     for key, value in metrics.items():
         if isinstance(value, (int, float, bool)) or value is None:
             row[key] = value
+    if metrics.get("intruders"):
+        row.update(flat_columns(metrics["intruders"]))
     duration = config["steps"] * config["tick"]
     row["duration_s"] = duration
     row["observing_share"] = metrics["time_observing_mean"] / duration

@@ -10,6 +10,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from eval.experiments import adversarial
 from eval.experiments.findings import TEAM_FOR_TIME, Cells, Finding, evaluate
 from urbansim.atomic import write_atomic
 
@@ -168,7 +169,8 @@ def write_report(out: Path, runs: Sequence[dict[str, Any]], overtime: Sequence[d
               "## Cities as generated, beside the paper's Table III", "", *cities_table(runs), "",
               "## Final metrics per city", "",
               "Mean ± spread (population std) over trials at the last tick.", "",
-              *final_tables(runs, planners, axis)]
+              *final_tables(runs, planners, axis), "",
+              *adversarial.section(runs, planners, axis)]
     path = out / REPORT_FILE
     write_atomic(path, "\n".join(lines) + "\n")
     return path, findings
