@@ -21,12 +21,11 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 import numpy as np
 
 import urbansim
-from urbansim import defaults
 from urbansim.atomic import write_atomic
 from urbansim.city import City
 from eval.intruders import IntruderConfig, VisitRecorder
 from eval.intruders import evaluate as evaluate_intruders
-from urbansim.config import Config, param
+from urbansim.config import Config, param, same_as
 from urbansim.errors import ConfigError
 from urbansim.sensing import MAX_POINTS
 from urbansim.sim import Simulation
@@ -60,19 +59,14 @@ class MissionConfig(Config):
     agents: int = param(10, low=1, high=MAX_AGENTS, doc="team size")
     steps: int = param(600, "ticks", low=1, high=MAX_STEPS, doc="mission length in ticks (one paper time step each)")
     seed: int = param(0, low=0, doc="trial seed: start poses, sampled points, planner randomness")
-    tick: float = param(defaults.TICK, "s", low=0.0, low_open=True, high=60.0,
-                        doc="planner, sensor and metric period (a whole number of physics steps)")
-    timestep: float = param(defaults.PHYSICS_TIMESTEP, "s", low=1e-5, high=0.1, doc="physics timestep")
-    altitude: float = param(defaults.SENSING_ALTITUDE, "m", low=1.0, high=100.0,
-                            doc="sensing altitude: the drones fly, hover and observe at this height")
-    band: float = param(defaults.SENSING_BAND, "m", low=0.0, high=5.0,
-                        doc="a drone observes while within this of the sensing altitude")
-    max_tilt_deg: float = param(defaults.SENSING_MAX_TILT_DEG, "deg", low=0.0, high=90.0,
-                                doc="a drone observes while its camera is at most this far from level")
-    fov_deg: float = param(defaults.CAMERA_FOV_DEG, "deg", low=0.0, low_open=True, high=170.0,
-                           doc="camera field of view; footprint radius = camera height x tan(fov/2)")
-    clearance: float = param(defaults.ROOF_CLEARANCE, "m", low=0.5, high=50.0,
-                             doc="height kept above a roof while crossing it")
+    # the quantities the mission's parts share are declared once, where their owner keeps them
+    tick: float = same_as(MissionSpec, "tick")
+    timestep: float = same_as(MissionSpec, "timestep")
+    altitude: float = same_as(SensingSpec, "altitude")
+    band: float = same_as(SensingSpec, "band")
+    max_tilt_deg: float = same_as(SensingSpec, "max_tilt_deg")
+    fov_deg: float = same_as(SensingSpec, "fov_deg")
+    clearance: float = same_as(MissionSpec, "clearance")
     points: int = param(10000, low=1, high=MAX_POINTS, doc="ground points sampled over the free ground")
     log_every: int = param(10, "ticks", low=1, doc="ticks between rows of timeseries.csv")
     separation: bool = param(True, doc="the planners' drone-drone separation layer")

@@ -245,6 +245,16 @@ def _bbox_distance(px, py, bounds):  # pragma: no cover - jitted
     return math.sqrt(dx * dx + dy * dy)
 
 
+@numba.njit(cache=True, inline="always")
+def _add_wall(fx, fy, near, nx_c, ny_c, sd, nx, ny, d_inf, d_wall):  # pragma: no cover - jitted
+    """One wall's share of the repulsive field (beta linear from 0 at `d_inf` to 1 at
+    `d_wall`, along its outward normal), and the nearest wall so far."""
+    beta = min(max((d_inf - sd) / (d_inf - d_wall), 0.0), 1.0)
+    if sd < near:
+        return fx + beta * nx, fy + beta * ny, sd, nx, ny
+    return fx + beta * nx, fy + beta * ny, near, nx_c, ny_c
+
+
 @numba.njit(cache=True)
 def _avoid_blend(pos, vel, V, verts, counts, bounds, d_wall, d_inf, extent, edge_wall, vanish, dt, stuck_speed,
                  stuck_time, escape_time, side, stuck, escape, out):  # pragma: no cover - jitted
@@ -263,13 +273,7 @@ def _avoid_blend(pos, vel, V, verts, counts, bounds, d_wall, d_inf, extent, edge
             if sd >= d_inf:
                 continue
             nx, ny = _outward(px, py, sd, qx, qy, verts[b], counts[b])
-            beta = min(max((d_inf - sd) / (d_inf - d_wall), 0.0), 1.0)
-            fx += beta * nx
-            fy += beta * ny
-            if sd < near:
-                near = sd
-                nx_c = nx
-                ny_c = ny
+            fx, fy, near, nx_c, ny_c = _add_wall(fx, fy, near, nx_c, ny_c, sd, nx, ny, d_inf, d_wall)
         # the map edge is a wall of the field too, placed so that alpha reaches 0 on the
         # line the map-bounds layer holds targets to: its push and the edge never cancel
         for e in range(4):
@@ -283,13 +287,7 @@ def _avoid_blend(pos, vel, V, verts, counts, bounds, d_wall, d_inf, extent, edge
                 sd, nx, ny = extent[1] - edge_wall - py, 0.0, -1.0
             if sd >= d_inf:
                 continue
-            beta = min(max((d_inf - sd) / (d_inf - d_wall), 0.0), 1.0)
-            fx += beta * nx
-            fy += beta * ny
-            if sd < near:
-                near = sd
-                nx_c = nx
-                ny_c = ny
+            fx, fy, near, nx_c, ny_c = _add_wall(fx, fy, near, nx_c, ny_c, sd, nx, ny, d_inf, d_wall)
         vx = V[i, 0]
         vy = V[i, 1]
         # escape: a drone that has stayed slower than `stuck_speed` for `stuck_time` although

@@ -52,6 +52,17 @@ def param(default: Any = MISSING, unit: str = "", *, low: float | None = None, h
     return field(default=default, metadata=meta)
 
 
+def same_as(config_type: type, name: str) -> Any:
+    """A field declared like `config_type`'s field `name` (same default, unit, range and
+    meaning): a config that exposes another's field declares it once, where it lives."""
+    for f in fields(config_type):
+        if f.name == name:
+            if f.default_factory is not MISSING:
+                return field(default_factory=f.default_factory, metadata=f.metadata)
+            return field(default=f.default, metadata=f.metadata)
+    raise KeyError(f"{config_type.__name__} has no field {name!r}")
+
+
 @dataclass(frozen=True)
 class FieldInfo:
     """What `describe()` says of one field."""
