@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -36,11 +37,11 @@ def _add_city(sub: argparse._SubParsersAction) -> None:
                        description="Generate a procedural city (a preset, or explicit parameters) and write "
                                    "city.json (the data), city.xml (the MuJoCo world with its drones), "
                                    "city.glb (a mesh) and city.png (a top-down map) into --out.")
-    p.add_argument("--preset", default="tall-dense",
+    p.add_argument("--preset", default=None,
                    help="city preset name (tall-dense, tall-sparse, short-dense, short-sparse, mixed); "
-                        "ignored when --extent is given")
+                        "tall-dense when neither this nor --extent is given; not with --extent")
     p.add_argument("--seed", type=int, default=0, help="generator seed (integer >= 0)")
-    p.add_argument("--out", default="out/city", help="output directory (created if missing)")
+    p.add_argument("--out", default="out/city", type=_folder, help="output directory (created if missing)")
     p.add_argument("--agents", type=int, default=10, help="drones placed in city.xml (>= 1)")
     p.add_argument("--extent", type=float, nargs=2, metavar=("L1", "L2"),
                    help="explicit city: map size in metres (x, y); with --buildings and --heights")
@@ -64,12 +65,20 @@ def cmd_city(args: argparse.Namespace) -> int:
 
     if args.seed < 0:
         raise ConfigError("--seed", f"must be a whole number >= 0, got {args.seed}")
+    explicit = [flag for flag, value, default in (("--buildings", args.buildings, None), ("--density", args.density, None),
+                                                  ("--heights", tuple(args.heights), (3.0, 15.0)),
+                                                  ("--street-width", args.street_width, 6.0)) if value != default]
+    if args.extent is None and explicit:
+        raise ConfigError(explicit[0], "describes an explicit city: give --extent L1 L2 too (or drop it for a preset)")
+    if args.extent is not None and args.preset is not None:
+        raise ConfigError("--preset", "a preset or an explicit city (--extent), not both")
     if args.extent is not None:
-        count = {"density": args.density} if args.density is not None else {"n_buildings": args.buildings or 20}
+        count = {"density": args.density} if args.density is not None else {
+            "n_buildings": 20 if args.buildings is None else args.buildings}
         city = custom_city(tuple(args.extent), seed=args.seed, height_range=tuple(args.heights),
                            street_width=args.street_width, **count)
     else:
-        city = preset_city(args.preset, args.seed)
+        city = preset_city(args.preset or "tall-dense", args.seed)
     world = build_world(MissionSpec(city=city), WorldConfig(n_agents=args.agents, seed=args.seed))
     out = _prepare_out(args.out)
     # write everything into a staging folder first: DIR gets all four files or none
@@ -125,6 +134,13 @@ def add_config_flags(parser: argparse.ArgumentParser, config_type: type, skip: S
     return added
 
 
+def _folder(text: str) -> str:
+    """argparse type of an output folder: an empty path would write into the current folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must name a folder, got an empty path")
+    return text
+
+
 def _typed(kind: type, flag: str) -> Callable[[str], object]:
     """argparse type that names the flag and the expected kind when a value does not parse."""
     def parse(text: str) -> object:
@@ -154,7 +170,7 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--planner-option", action="append", default=[], metavar="KEY=VALUE",
                    help="override one option of the planner's config (repeatable), e.g. overlap=0.2 "
                         "or K=12; see planners/README.md for the fields, units and ranges")
-    p.add_argument("--out", default="out/run", help="output directory (created if missing)")
+    p.add_argument("--out", default="out/run", type=_folder, help="output directory (created if missing)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run, config_fields=fields_)
 
@@ -236,6 +252,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_BAD_INPUT
+    previous = signal.signal(signal.SIGTERM, _terminated)
     try:
         return int(args.func(args) or 0)
     except ConfigError as exc:
@@ -247,6 +264,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("urbansim: interrupted; no partial results were written", file=sys.stderr)
         return 130
+    except Terminated:
+        print("urbansim: terminated; no partial results were written", file=sys.stderr)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived: unwinds like Ctrl-C, so atomic writes clean up after themselves."""
+
+
+def _terminated(signum: int, frame: object) -> None:
+    raise Terminated()
 
 
 if __name__ == "__main__":

@@ -93,6 +93,11 @@ class MissionConfig(Config):
         self.sensing()  # the sensing rules check each other (band below the altitude, ...)
         self.intruder_config()
         steps_per_tick(self.tick, self.timestep)
+        from urbansim.citygen import PRESETS
+
+        if self.city not in PRESETS and self.city_seed != 0:
+            raise ConfigError("city_seed", f"seeds a preset's map; {self.city!r} is a city file, whose map is "
+                                           f"fixed: leave city_seed at 0")
 
     def intruder_config(self) -> IntruderConfig:
         return IntruderConfig(count=self.intruder_count, dwells=self.intruder_dwells,
@@ -296,6 +301,9 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
         if progress is not None:
             progress(sim.ticks, time.perf_counter() - start)
     wall = time.perf_counter() - start
+    series = mission.metrics.timeseries
+    if not series or series[-1]["ticks"] != sim.ticks:  # the series always ends at the last tick
+        series.append(mission.metrics.row())
     metrics = final_metrics(mission)
     if visits is not None:
         metrics["intruders"] = evaluate_intruders(visits.history(), mission.metrics.points, config.tick,
@@ -317,6 +325,8 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
 
 def prepare_out_dir(out_dir: str | Path) -> Path:
     """Create `out_dir` and prove it is writable before any work is done."""
+    if not str(out_dir).strip():
+        raise ConfigError("out", "must name a folder, got an empty path")
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -15,6 +15,7 @@ _ROWS = [
     ("time_spent_mean", "time in view per point", "s", "{:.2f}"),
     ("building_contacts", "building contacts", "", "{}"),
     ("agent_contacts", "drone-drone contacts", "", "{}"),
+    ("ground_contacts", "ground contacts", "", "{}"),
     ("time_above_band_mean", "time above sensing band", "s", "{:.1f}"),
     ("observing_share", "drone time observing", "", "{:.1%}"),
     ("distance_flown_mean", "distance flown per drone", "m", "{:.0f}"),

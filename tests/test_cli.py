@@ -193,3 +193,67 @@ def test_city_from_explicit_parameters(tmp_path):
     assert len(city["buildings"]) == round(25 * 80 * 60 / 1e4)
     heights = [b["height"] for b in city["buildings"]]
     assert max(heights) == 18.0 and min(heights) >= 5.0
+
+
+@pytest.mark.parametrize("sig, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
+def test_a_signal_stops_a_run_with_one_line_and_no_results(tmp_path, sig, code, word):
+    out = tmp_path / "stopped"
+    proc = subprocess.Popen([sys.executable, "-m", "eval.cli", "run", "--steps", "100000", "--out", str(out)],
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and not (out.exists() and proc.poll() is None):
+            time.sleep(0.2)
+        time.sleep(2.0)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    lines = [line for line in err.splitlines() if line.strip() and "sim/wall" not in line and "tick/s" not in line]
+    assert proc.returncode == code and lines[-1] == f"urbansim: {word}; no partial results were written", err
+    assert "Traceback" not in err and sorted(os.listdir(out)) == []
+
+
+@pytest.mark.parametrize("args, field", [
+    (["city", "--extent", "50", "50", "--buildings", "0"], "n_buildings"),
+    (["city", "--buildings", "12"], "--buildings"),
+    (["city", "--density", "30"], "--density"),
+    (["city", "--preset", "mixed", "--extent", "60", "60"], "--preset"),
+    (["city", "--preset", "no-such-city", "--extent", "60", "60"], "--preset"),
+    (["run", "--out", ""], "--out"),
+    (["city", "--out", " "], "--out"),
+])
+def test_city_and_run_refuse_what_they_used_to_ignore(tmp_path, args, field):
+    result = run_cli(*args) if "--out" in args else run_cli(*args, "--out", str(tmp_path / "o"))
+    lines = [l for l in result.stderr.strip().splitlines() if l.strip()]
+    assert result.returncode == 2 and len(lines) == 1 and field in lines[0], result.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_city_file_takes_no_map_seed_and_huge_cities_are_refused_before_any_work(tmp_path):
+    from urbansim.city import Building, City
+
+    small = tmp_path / "small.json"
+    small.write_text(City("small", (30.0, 30.0), (Building(((5.0, 5.0), (9.0, 5.0), (9.0, 9.0), (5.0, 9.0)), 8.0),))
+                     .to_json())
+    result = run_cli("run", "--city", str(small), "--city-seed", "3", "--out", str(tmp_path / "o"))
+    assert result.returncode == 2 and "city_seed" in result.stderr
+    huge = tmp_path / "huge.json"
+    huge.write_text(json.dumps({"extent": [1e5, 1e5], "buildings": []}))
+    start = time.time()
+    result = run_cli("run", "--city", str(huge), "--out", str(tmp_path / "o"))
+    assert result.returncode == 2 and "(0, 2000] m" in result.stderr and not (tmp_path / "o").exists()
+
+
+def test_results_respect_the_umask_and_one_tick_still_has_a_header(tmp_path):
+    out = tmp_path / "one"
+    old = os.umask(0o022)
+    try:
+        assert main(["run", "--steps", "1", "--agents", "2", "--points", "200", "--quiet", "--out", str(out)]) == 0
+    finally:
+        os.umask(old)
+    for name in ("metrics.json", "timeseries.csv", "mission.png"):
+        assert (out / name).stat().st_mode & 0o777 == 0o644, name
+    rows = (out / "timeseries.csv").read_text().splitlines()
+    assert rows[0].startswith("ticks,") and rows[1].startswith("1,")

@@ -7,11 +7,22 @@ import tempfile
 from pathlib import Path
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def write_atomic(path: str | Path, content: str | bytes) -> None:
-    """Write `content` to a temporary sibling of `path`, fsync it, then rename it over."""
+    """Write `content` to a temporary sibling of `path`, fsync it, then rename it over.
+
+    The file gets the mode an ordinary write would (0666 less the umask), not the
+    temporary file's private 0600.
+    """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as handle:
             handle.write(content.encode() if isinstance(content, str) else content)
             handle.flush()

@@ -26,6 +26,8 @@ from urbansim.config import reject_unknown
 from urbansim.errors import ConfigError
 
 JSON_FORMAT = "urbansim.city/1"
+MAX_CITY_EXTENT = 2000.0    # m, the longest map side a city may have (the sensing grid scales with it)
+MAX_CITY_BUILDINGS = 10000  # buildings in one city
 
 
 @dataclass(frozen=True)
@@ -239,8 +241,12 @@ class City:
         complex (same `complex_id`), which may touch but not overlap.
         """
         l1, l2 = self.extent
-        if not all(math.isfinite(v) and v > 0 for v in (l1, l2)):
-            raise ConfigError(f"{where}.extent", f"must be two finite lengths > 0 m, got {list(self.extent)}")
+        # the bounds come before any geometry: a huge map or building list would exhaust memory
+        if not all(math.isfinite(v) and 0 < v <= MAX_CITY_EXTENT for v in (l1, l2)):
+            raise ConfigError(f"{where}.extent", f"must be two lengths in (0, {MAX_CITY_EXTENT:g}] m, "
+                                                 f"got {list(self.extent)}")
+        if len(self.buildings) > MAX_CITY_BUILDINGS:
+            raise ConfigError(f"{where}.buildings", f"at most {MAX_CITY_BUILDINGS} buildings, got {len(self.buildings)}")
         map_poly = self.map_polygon
         for i, b in enumerate(self.buildings):
             name = f"{where}.buildings[{i}]"

@@ -40,12 +40,12 @@ from typing import Any
 import numpy as np
 
 from urbansim import defaults
-from urbansim.city import Building, City, CityParams
+from urbansim.city import MAX_CITY_EXTENT, Building, City, CityParams
 from urbansim.errors import ConfigError
 from urbansim.registry import Registry
 
 MIN_BUILDING_SIDE = 2.0        # m, the narrowest building (or courtyard wing) generated
-MAX_EXTENT = 2000.0            # m, largest map side accepted
+MAX_EXTENT = MAX_CITY_EXTENT   # m, largest map side accepted
 MAX_STREET_WIDTH = 100.0       # m
 MAX_HEIGHT = 1000.0            # m, tallest building accepted
 LAYOUTS = ("grid", "mixed")
