@@ -94,10 +94,11 @@ class RectangularCore:
         self.assignment = np.empty(n_agents, dtype=np.int64)
         self.assignment[rows] = cols
         self.goals = centres[self.assignment]
+        # the goals never change: build the targets once, hand out copies (the layers edit them)
+        self.held = hold_goals(self.goals, spec.altitude, c.yaw)
 
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
-        c = self.config
-        return hold_goals(self.goals, self.spec.altitude, c.yaw)
+        return self.held.copy()
 
 
 def build(config: RectangularConfig) -> LayeredPlanner:

@@ -193,13 +193,14 @@ class VoronoiCore:
             self.goals = free_space_goals(voronoi_cells(xy, self.extent), self.city, self.region)
         else:
             self.goals = cell_centroids(xy, self.extent)
+        # goals hold until the next refresh: targets built once, copies handed out
+        self.held = hold_goals(self.goals, self.spec.altitude, self.config.yaw)
 
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
-        c = self.config
-        if self.tick_index % c.refresh_ticks == 0:
+        if self.tick_index % self.config.refresh_ticks == 0:
             self.refresh(positions[:, :2])
         self.tick_index += 1
-        return hold_goals(self.goals, self.spec.altitude, c.yaw)
+        return self.held.copy()
 
 
 def build(config: VoronoiConfig) -> LayeredPlanner:
