@@ -94,8 +94,18 @@ class RectangularCore:
         self.assignment = np.empty(n_agents, dtype=np.int64)
         self.assignment[rows] = cols
         self.goals = centres[self.assignment]
-        # the goals never change: build the targets once, hand out copies (the layers edit them)
-        self.held = hold_goals(self.goals, spec.altitude, c.yaw)
+
+
+    @property
+    def goals(self) -> np.ndarray:
+        """(n, 2) m, where each drone holds; setting them rebuilds the targets handed out."""
+        return self._goals
+
+    @goals.setter
+    def goals(self, value: np.ndarray) -> None:
+        # the goals hold until they are set again: targets built once, copies handed out
+        self._goals = np.asarray(value, dtype=float)
+        self.held = hold_goals(self._goals, self.spec.altitude, self.config.yaw)
 
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
         return self.held.copy()

@@ -193,8 +193,18 @@ class VoronoiCore:
             self.goals = free_space_goals(voronoi_cells(xy, self.extent), self.city, self.region)
         else:
             self.goals = cell_centroids(xy, self.extent)
-        # goals hold until the next refresh: targets built once, copies handed out
-        self.held = hold_goals(self.goals, self.spec.altitude, self.config.yaw)
+
+
+    @property
+    def goals(self) -> np.ndarray:
+        """(n, 2) m, where each drone holds; setting them rebuilds the targets handed out."""
+        return self._goals
+
+    @goals.setter
+    def goals(self, value: np.ndarray) -> None:
+        # the goals hold until they are set again: targets built once, copies handed out
+        self._goals = np.asarray(value, dtype=float)
+        self.held = hold_goals(self._goals, self.spec.altitude, self.config.yaw)
 
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
         if self.tick_index % self.config.refresh_ticks == 0:
