@@ -45,6 +45,8 @@ CHASE_SPEED = 0.95   # x u_max, the speed an intercept is planned for
 ON_TOLERANCE = 1.5   # m, a drone this close to its schedule point is on schedule
 OFF_TOLERANCE = 4.0  # m, an on-schedule drone further off than this starts chasing again
 TABLE_STEP = 0.2     # s, schedule sampling for the intercept search
+RETURN_LIFT = 6.0    # m the return leg flies above the turns it runs along (the stacked-pair band is 5 m)
+INTERCEPT_APART = 4.0  # m, intercepts drones wait at stay this far apart (beyond the 3 m separation radius)
 VERTICAL_SHARE = 0.8  # of the controller's climb / descent limit, on the cycle's vertical legs
 
 
@@ -186,24 +188,70 @@ class Cycle:
 
 
 @numba.njit(cache=True)
-def _intercepts(pos, base, table, step, speed, slack, out_index, out_wait):  # pragma: no cover - jitted
+def _intercepts(pos, base, table, step, speed, slack, taken, n_taken, apart, out_index,
+                out_wait):  # pragma: no cover - jitted
     """For each drone: the first table index j ahead of `base` whose point it can reach in
-    j * step seconds at `speed` (horizontal distance, minus `slack`)."""
+    j * step seconds at `speed` (horizontal distance, minus `slack`) and that lies at least
+    `apart` (horizontally) from every point in `taken[:n_taken]`, the intercepts other
+    drones wait at; each choice is added to `taken`. Drones that wait for their schedule
+    at one point would stack up over it, each keeping the one below from climbing."""
     m = table.shape[0]
     for i in range(pos.shape[0]):
         b = int(math.floor(base[i]))
         found = -1
+        first = -1
         for j in range(m):
             k = (b + j) % m
             dx = table[k, 0] - pos[i, 0]
             dy = table[k, 1] - pos[i, 1]
-            if math.sqrt(dx * dx + dy * dy) - slack <= speed * j * step:
+            if math.sqrt(dx * dx + dy * dy) - slack > speed * j * step:
+                continue
+            if first < 0:
+                first = j
+            clear = True
+            for q in range(n_taken):
+                ex = table[k, 0] - taken[q, 0]
+                ey = table[k, 1] - taken[q, 1]
+                if ex * ex + ey * ey < apart * apart:
+                    clear = False
+                    break
+            if clear:
                 found = j
                 break
         if found < 0:
-            found = m - 1
-        out_index[i] = (b + found) % m
+            found = first if first >= 0 else m - 1
+        k = (b + found) % m
+        out_index[i] = k
         out_wait[i] = found * step
+        taken[n_taken, 0] = table[k, 0]
+        taken[n_taken, 1] = table[k, 1]
+        n_taken += 1
+
+
+def lift_return_leg(vertices: np.ndarray, planar: np.ndarray, lift: float) -> np.ndarray:
+    """The closed 3D cycle with its return leg (from the last pass back to the first) flown
+    `lift` m higher, with a vertical climb onto it and a descent off it.
+
+    The return leg runs along the lane ends the turns between passes already use, in the
+    other direction: flown at the same height, drones scheduled on the two meet head-on
+    there, and with many drones the separation layer stacks them and throws them off
+    their schedule. `lift` above the stacked-pair band of the separation layer they pass
+    over one another.
+    """
+    v = np.asarray(vertices, dtype=float)
+    end = np.asarray(planar[-2], dtype=float)     # where the last pass ends
+    at_end = np.flatnonzero(np.all(np.isclose(v[:, :2], end, atol=1e-9), axis=1))
+    if lift <= 0 or len(at_end) == 0:
+        return v
+    i = int(at_end[-1])
+    if i >= len(v) - 1:
+        return v
+    head = v[:i + 1]
+    leg = v[i:-1].copy()                          # from the last pass's end to the closing vertex
+    leg[:, 2] += lift
+    close_high = v[-1].copy()
+    close_high[2] += lift
+    return np.vstack([head, leg, close_high[None], v[-1:]])
 
 
 class LawnmowerCore:
@@ -226,8 +274,10 @@ class LawnmowerCore:
         def repaired(axis: str, phase: float | None) -> tuple[np.ndarray, np.ndarray]:
             planar = boustrophedon(city.extent, radius, c.overlap, axis, phase)
             if raster is None:
-                return planar, np.column_stack([planar, np.full(len(planar), spec.altitude)])
-            return planar, repair_path(planar, raster, spec.altitude, ahead=lead_distance(spec, level))
+                flat = np.column_stack([planar, np.full(len(planar), spec.altitude)])
+                return planar, lift_return_leg(flat, planar, RETURN_LIFT)
+            path = repair_path(planar, raster, spec.altitude, ahead=lead_distance(spec, level))
+            return planar, lift_return_leg(path, planar, RETURN_LIFT)
 
         # the placement: the lanes' offset across the sweep (and the axis) must not be an
         # accident of the map; a dense grid of buildings can put every pass on a roof row
@@ -294,8 +344,12 @@ class LawnmowerCore:
             base = np.mod(self.time_offsets[due] + t, self.cycle.period) / self.table_step
             idx = self._idx[:due.sum()]
             wait = self._wait[:due.sum()]
+            # intercepts still ahead of the other chasing drones: no two wait at one point
+            waiting = chasing & ~due & (self.intercept_time >= t)
+            taken = np.empty((self.n, 2))
+            taken[:waiting.sum()] = self.intercept[waiting, :2]
             _intercepts(positions[due], base, self.table, self.table_step, CHASE_SPEED * self.spec.u_max, 0.5,
-                        idx, wait)
+                        taken, int(waiting.sum()), INTERCEPT_APART, idx, wait)
             self.intercept[due] = self.table[idx]
             self.intercept_time[due] = t + wait
             self.last_refresh[due] = self.tick_index

@@ -648,3 +648,30 @@ def test_a_stuck_drone_escapes_along_the_nearest_wall():
     assert abs(plain[1]) < 1e-9                          # not stuck: the blend is straight off the wall
     _, stuck_paper, escape_paper = _blend(city, (18.5, 15.0), (1.0, 0.0), paper=True, stuck=1.95)
     assert escape_paper == 0.0
+
+
+def test_the_lawnmower_return_leg_flies_above_the_turns_it_runs_along():
+    from planners.lawnmower import RETURN_LIFT
+
+    city = empty_city((50.0, 40.0))
+    planner = make_planner("lawnmower", placement="paper")
+    planner.reset(MissionSpec(city=city), starts(city, 2), np.random.default_rng(0))
+    v = planner.core.cycle.vertices
+    planar = planner.core.planar
+    lanes = v[:-3]
+    assert np.allclose(lanes[:, 2], 4.0)                       # every pass and turn at h~
+    assert np.allclose(v[-3:-1, 2], 4.0 + RETURN_LIFT)         # the return leg above them
+    assert np.allclose(v[-4, :2], planar[-2]) and np.allclose(v[-1], v[0])
+    assert RETURN_LIFT > 5.0                                   # beyond the separation layer's stacked band
+
+
+def test_lawnmower_drones_waiting_for_their_schedule_wait_apart():
+    city = empty_city((50.0, 40.0))
+    planner = make_planner("lawnmower", separation=False)
+    spot = np.array([[25.0, 20.0, 4.0]])
+    starts_ = np.repeat(spot, 5, axis=0) + np.array([[0.0, 0.0, 0.0], [0.3, 0, 0], [0, 0.3, 0], [0.3, 0.3, 0], [0.1, 0.2, 0]])
+    planner.reset(MissionSpec(city=city), starts_, np.random.default_rng(0))
+    planner.plan(0.0, starts_, np.zeros_like(starts_))
+    intercepts = planner.core.intercept[:, :2]
+    d = np.linalg.norm(intercepts[:, None] - intercepts[None], axis=2) + np.eye(5) * 99
+    assert d.min() >= 4.0   # five drones off schedule at one spot: five separate waiting points
