@@ -156,24 +156,29 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
                         "or K=12; see planners/README.md for the fields, units and ranges")
     p.add_argument("--out", default="out/run", help="output directory (created if missing)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from eval.logs import cli as logs_cli
+    logs_cli.add_run_flags(p, add_config_flags)
     p.set_defaults(func=cmd_run, config_fields=fields_)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from eval.logs import cli as logs_cli
     from eval.mission import MissionConfig, run_mission
     from eval.report import summary_table
 
     values = {name: getattr(args, name) for name in args.config_fields}
     config = MissionConfig(**values, planner_options=_planner_options(args.planner_option)).validate()
+    log = logs_cli.log_config(args)
     out = Path(args.out)
     progress = None if args.quiet else _progress_bar(config.steps, config.tick)
     try:
-        result = run_mission(config, out_dir=out, progress=progress)
+        result = run_mission(config, out_dir=out, progress=progress, log=log)
     finally:
         if progress is not None:
             progress.close()  # type: ignore[attr-defined]
     print(summary_table(result))
-    print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'} and {out / 'mission.png'}")
+    print(f"wrote {out / 'metrics.json'}, {out / 'timeseries.csv'}, {out / 'mission.png'}"
+          + (f" and {out / 'run.mcap'}" if log.log else ""))
     return 0
 
 
@@ -240,6 +245,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bench(sub)
     from eval.experiments import cli as experiments_cli
     experiments_cli.add_parsers(sub, _formatter)
+    from eval.logs import cli as logs_cli
+    logs_cli.add_parsers(sub, _formatter)
     return parser
 
 

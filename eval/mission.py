@@ -33,6 +33,7 @@ from urbansim.world import MAX_AGENTS, World, WorldConfig, build_world
 
 if TYPE_CHECKING:
     from controllers import ControllerGains, TargetGuard
+    from eval.logs import LogConfig
     from eval.metrics import CoverageMetrics
 
 METRICS_FILE = "metrics.json"
@@ -233,30 +234,47 @@ def build_mission(config: MissionConfig, observers: Sequence[Any] = (), profile:
 
 def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
                 progress: Callable[[int, float], None] | None = None,
-                observers: Sequence[Any] = (), profile: bool = False) -> MissionResult:
+                observers: Sequence[Any] = (), profile: bool = False,
+                log: LogConfig | None = None, log_path: str | Path | None = None) -> MissionResult:
     """Fly `config` to the end; write metrics.json and timeseries.csv into `out_dir` if given.
 
     `progress(ticks_done, wall_seconds)` is called after every tick. With `out_dir`, the
-    mission figure (map, paths, coverage over time) is written beside the metrics.
+    mission figure (map, paths, coverage over time) is written beside the metrics, and the
+    flight is streamed into `out_dir/run.mcap` (`eval.logs`) unless `log.log` is off;
+    `log_path` names the log file instead (a sweep's staging folder, say).
     """
+    from eval.logs import LOG_FILE, LogConfig, MissionLog
     from eval.plots import TrajectoryRecorder
 
+    log = LogConfig() if log is None else log.validate()
     recorder = TrajectoryRecorder(every=max(1, config.steps // MAX_TRAJECTORY_SAMPLES))
     extra = [*observers, recorder] if out_dir is not None else list(observers)
-    mission = build_mission(config, extra, profile=profile)
+    if log_path is None and out_dir is not None and log.log:
+        log_path = Path(out_dir) / LOG_FILE
+    logger = MissionLog(log_path, log) if log_path is not None else None
+    mission = build_mission(config, extra + ([logger] if logger is not None else []), profile=profile)
     out = prepare_out_dir(out_dir) if out_dir is not None else None
     sim = mission.simulation
     sim.reset()
-    start = time.perf_counter()
-    for _ in range(config.steps):
-        sim.step()
-        if progress is not None:
-            progress(sim.ticks, time.perf_counter() - start)
-    wall = time.perf_counter() - start
-    metrics = mission.metrics.final()
-    metrics["failures"] = [asdict(f) for f in sim.failures]
-    # targets the controller had to move: never silent
-    metrics["target_clips"] = int(mission.guard.clipped.sum())
+    if logger is not None:
+        logger.start(mission, {"versions": json.dumps(versions())})
+    try:
+        start = time.perf_counter()
+        for _ in range(config.steps):
+            sim.step()
+            if progress is not None:
+                progress(sim.ticks, time.perf_counter() - start)
+        wall = time.perf_counter() - start
+        metrics = mission.metrics.final()
+        metrics["failures"] = [asdict(f) for f in sim.failures]
+        # targets the controller had to move: never silent
+        metrics["target_clips"] = int(mission.guard.clipped.sum())
+    except BaseException:
+        if logger is not None:
+            logger.close()  # what was flown stays readable, with its summary
+        raise
+    if logger is not None:
+        logger.close(metrics)
     result = MissionResult(config=config, metrics=metrics, timeseries=list(mission.metrics.timeseries),
                            wall_time=wall,
                            stage_times=None if sim.times is None else sim.times.as_dict())

@@ -178,7 +178,11 @@ def test_killed_run_leaves_no_partial_files(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert sorted(os.listdir(out)) == []
+    # only the flight log, streamed as the run flew, and readable up to its last whole chunk
+    assert sorted(os.listdir(out)) == ["run.mcap"]
+    from eval.logs.reader import read_log
+    log = read_log(out, allow_truncated=True)
+    assert log.truncated and log.config["steps"] == 100000
 
 
 def test_city_from_explicit_parameters(tmp_path):

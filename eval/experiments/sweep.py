@@ -70,6 +70,7 @@ def execute_run(config: dict[str, Any], labels: dict[str, Any], run_dir: str) ->
     Returns {"status": "done" | "exists" | "error", ...}; never raises for a failing mission,
     so the sweep decides about retries. Skips the mission figure: a sweep draws its own.
     """
+    from eval.logs import LOG_FILE
     from eval.mission import run_mission
 
     target = Path(run_dir)
@@ -77,8 +78,9 @@ def execute_run(config: dict[str, Any], labels: dict[str, Any], run_dir: str) ->
         return {"status": "exists", "run_id": labels["run_id"]}
     staging = target.parent / f"{STAGING_PREFIX}{target.name}-{uuid.uuid4().hex[:8]}"
     try:
-        result = run_mission(MissionConfig.from_dict(config))
         staging.mkdir(parents=True)
+        # the flight log streams into the staging folder and moves with it
+        result = run_mission(MissionConfig.from_dict(config), log_path=staging / LOG_FILE)
         write_atomic(staging / RUN_FILE, json.dumps({"labels": labels, "worker_pid": os.getpid()}, indent=2))
         write_result(result, staging)
         try:
@@ -129,6 +131,11 @@ def prepare(experiment: Experiment, out: Path) -> None:
     write_atomic(out / MANIFEST_FILE, _manifest(experiment))
     if experiment.source:
         write_atomic(out / "experiment.toml", experiment.source)
+    clear_staging(out)
+
+
+def clear_staging(out: Path) -> None:
+    """Remove the staging folders of runs whose worker died (each holds a partial flight log)."""
     for stale in (out / RUNS_DIR).glob(f"{STAGING_PREFIX}*"):
         shutil.rmtree(stale, ignore_errors=True)
 
@@ -182,6 +189,7 @@ def run_sweep(experiment: Experiment, out: str | Path, workers: int | None = Non
                 summary.ran += 1
                 (out / ERRORS_DIR / f"{rid}.json").unlink(missing_ok=True)
             bar.update(start)
+        clear_staging(out)  # every run has ended: no staging folder is still in use
         bar.close()
     finally:
         client.close()
