@@ -247,6 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     experiments_cli.add_parsers(sub, _formatter)
     from eval.logs import cli as logs_cli
     logs_cli.add_parsers(sub, _formatter)
+    from eval.media import cli as media_cli
+    media_cli.add_parsers(sub, _formatter, add_config_flags)
     return parser
 
 

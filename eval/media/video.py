@@ -1,0 +1,96 @@
+"""`render_video`: a logged run to an MP4, encoded by imageio-ffmpeg's bundled ffmpeg.
+
+The video is written to a hidden file beside `out` and renamed into place when complete,
+so a failed or interrupted render leaves no partial video.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from eval.media.render import RenderConfig, Replay, frame_count
+from urbansim.errors import ConfigError
+
+# imageio-ffmpeg's quality scale (0..10) per render quality
+VIDEO_QUALITY = {"fast": 6.0, "paper": 9.0}
+
+
+def frame_ticks(last_tick: int, tick: float, fps: float, speed: float) -> np.ndarray:
+    """The tick each frame shows: frame j is simulated time j * speed / fps, rounded to a tick."""
+    count = frame_count(last_tick * tick, fps, speed)
+    times = np.arange(count) * speed / fps
+    return np.minimum(np.rint(times / tick).astype(np.int64), last_tick)
+
+
+def check_output(out: str | Path, suffix: str = ".mp4") -> Path:
+    """`out` as a path whose folder exists (made if need be) and takes files; ConfigError otherwise."""
+    path = Path(out)
+    if path.suffix.lower() != suffix:
+        raise ConfigError("out", f"must end in {suffix}, got {str(path)!r}")
+    if path.is_dir():
+        raise ConfigError("out", f"{str(path)!r} is a folder")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".probe"):
+            pass
+    except OSError as exc:
+        raise ConfigError("out", f"cannot write to {str(path.parent)!r}: {exc.strerror or exc}") from None
+    return path
+
+
+def render_video(log: Any, out: str | Path, config: RenderConfig = RenderConfig(),
+                 progress: Callable[[int, int], None] | None = None) -> int:
+    """Render every frame of `log` (an `eval.logs.reader.RunLog`) into the MP4 `out`; returns the frame count.
+
+    `progress(done, total)` is called after each frame."""
+    import imageio_ffmpeg
+
+    config = config.validate()
+    path = check_output(out)
+    ticks = frame_ticks(log.last_tick, log.tick, config.fps, config.speed)
+    replay = Replay(log, config)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".mp4")
+    os.close(fd)
+    tmp = Path(tmp_name)
+    writer = None
+    try:
+        writer = imageio_ffmpeg.write_frames(str(tmp), (config.width, config.height), fps=config.fps,
+                                             quality=VIDEO_QUALITY[config.quality], macro_block_size=2,
+                                             ffmpeg_log_level="error")
+        writer.send(None)  # start ffmpeg
+        for j, k in enumerate(ticks):
+            writer.send(np.ascontiguousarray(replay.frame(int(k))))
+            if progress is not None:
+                progress(j + 1, len(ticks))
+        writer.close()
+        writer = None
+        tmp.replace(path)
+    finally:
+        if writer is not None:
+            writer.close()
+        replay.close()
+        tmp.unlink(missing_ok=True)
+    return len(ticks)
+
+
+def progress_bar(stream: Any = sys.stderr) -> Callable[[int, int], None]:
+    """A tqdm bar over frames, opened on the first frame."""
+    from tqdm import tqdm
+
+    state: dict[str, Any] = {}
+
+    def update(done: int, total: int) -> None:
+        bar = state.get("bar")
+        if bar is None:
+            bar = state["bar"] = tqdm(total=total, unit="frame", file=stream, dynamic_ncols=True, mininterval=0.5)
+        bar.update(done - bar.n)
+        if done == total:
+            bar.close()
+
+    return update
