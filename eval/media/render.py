@@ -147,8 +147,8 @@ class Replay:
             self.camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
             self.camera.fixedcamid = int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "ortho"))
         else:
-            self.camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
-            self.camera.trackbodyid = int(self.drone_bodies[config.drone])
+            # a free camera whose target is moved to the drone every frame
+            self.camera.type = mujoco.mjtCamera.mjCAMERA_FREE
             self.camera.distance = 14.0
             self.camera.elevation = -35.0
             self.camera.azimuth = 135.0
@@ -159,7 +159,9 @@ class Replay:
         self._change = 0
         self._ever_tick = 0
         self._texel_of_point = self._texels(log.points)
-        self._base = np.broadcast_to(GROUND_RGB, (self.tex_h, self.tex_w, 3)).copy()
+        self._base_u8 = np.broadcast_to(_u8(GROUND_RGB), (self.tex_h, self.tex_w, 3)).copy()
+        self._tinted = _u8((1 - REGION_TINT) * GROUND_RGB + REGION_TINT * self.colours)  # (n, 3)
+        self._seen_u8 = _u8(SEEN_RGB)
         self._regions = self._region_setup()
         self._trails = _Trails(log) if config.trails else None
         self._last_texture: Any = None
@@ -181,16 +183,21 @@ class Replay:
         return v, u
 
     def _region_setup(self) -> Any:
+        """None, or (cell of each texel (tex_h, tex_w), cell centres (c, 2), owner of each cell or None
+        when the owners follow the drones (voronoi))."""
         planner = self.mission.planner
         if not self.config.regions or planner not in ("voronoi", "rectangular"):
             return None
         l1, l2 = self.extent
-        # regions on a coarser grid than the texture, then repeated: a cell is at most 1 m
+        # regions on a coarser grid than the texture: a cell is at most 1 m
         step = max(1, int(math.ceil(TEXELS_PER_METRE / 2)))
         gh, gw = -(-self.tex_h // step), -(-self.tex_w // step)
         ys = (np.arange(gh) + 0.5) * step / self.tex_h * l2
         xs = (np.arange(gw) + 0.5) * step / self.tex_w * l1
         grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+        v, u = np.mgrid[0:self.tex_h, 0:self.tex_w]
+        cell = (v // step) * gw + u // step
+        owner = None
         if planner == "rectangular":
             from planners import make_planner
 
@@ -200,13 +207,7 @@ class Replay:
             inside = ((grid[:, None, 0] >= rects[None, :, 0]) & (grid[:, None, 0] <= rects[None, :, 2])
                       & (grid[:, None, 1] >= rects[None, :, 1]) & (grid[:, None, 1] <= rects[None, :, 3]))
             owner = np.argmax(inside, axis=1)
-            return ("static", self._tint(owner, gh, gw, step))
-        return ("voronoi", grid, gh, gw, step)
-
-    def _tint(self, owner: np.ndarray, gh: int, gw: int, step: int) -> np.ndarray:
-        tint = self.colours[owner].reshape(gh, gw, 3)
-        tint = np.repeat(np.repeat(tint, step, axis=0), step, axis=1)[:self.tex_h, :self.tex_w]
-        return (1 - REGION_TINT) * GROUND_RGB + REGION_TINT * tint
+        return cell, grid, owner
 
     # -- state at a tick ----------------------------------------------------------------------
     def _pose(self, tick: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -231,26 +232,23 @@ class Replay:
     def _texture(self, tick: int, positions: np.ndarray) -> np.ndarray:
         import mujoco
 
-        image = self._base
-        regions = self._regions
-        if regions is not None:
-            if regions[0] == "static":
-                image = regions[1]
-            else:
-                _, grid, gh, gw, step = regions
-                d = ((grid[:, None, :] - positions[None, :, :2]) ** 2).sum(axis=2)
-                image = self._tint(np.argmin(d, axis=1), gh, gw, step)
-        image = image.copy() if image is self._base or regions is not None and regions[0] == "static" else image
+        if self._regions is None:
+            texture = self._base_u8.copy()
+        else:
+            cell, grid, owner = self._regions
+            if owner is None:  # voronoi: each cell goes to the nearest drone now
+                p = positions[:, :2]
+                # |g - p|^2 = |g|^2 - 2 g.p + |p|^2, and |g|^2 is the same for every drone
+                owner = np.argmin((p * p).sum(axis=1)[None, :] - 2.0 * (grid @ p.T), axis=1)
+            texture = self._tinted[owner[cell]]
         if self.config.points:
             v, u = self._texel_of_point
             ever = self.seen_so_far(tick)
-            image[v[ever], u[ever]] = SEEN_RGB
+            vv, uu = v[ever], u[ever]
             # two texels square, so a dot survives the texture's filtering
-            u1, v1 = np.minimum(u[ever] + 1, self.tex_w - 1), np.minimum(v[ever] + 1, self.tex_h - 1)
-            image[v[ever], u1] = SEEN_RGB
-            image[v1, u[ever]] = SEEN_RGB
-            image[v1, u1] = SEEN_RGB
-        texture = (np.clip(image, 0, 1) * 255).astype(np.uint8)
+            u1, v1 = np.minimum(uu + 1, self.tex_w - 1), np.minimum(vv + 1, self.tex_h - 1)
+            for rows, cols in ((vv, uu), (vv, u1), (v1, uu), (v1, u1)):
+                texture[rows, cols] = self._seen_u8
         # images here have row v at y = (v + 0.5) / tex_h * L2; MuJoCo puts texture row 0 at the plane's +y edge
         self.tex_view[..., :3] = texture[::-1]
         mujoco.mjr_uploadTexture(self.model, self.context, self.tex_id)
@@ -269,6 +267,8 @@ class Replay:
         mujoco.mj_kinematics(model, data)
         mujoco.mj_camlight(model, data)
         self._texture(tick, positions)
+        if self.config.camera == "chase":
+            self.camera.lookat[:] = positions[self.config.drone]
         mujoco.mjv_updateScene(model, data, self.option, None, self.camera, mujoco.mjtCatBit.mjCAT_ALL, scene)
         if self.config.footprints:
             self._discs(positions, observing)
@@ -312,6 +312,10 @@ class Replay:
             self.context.free()
             self._gl.free()
             self._gl = None
+
+
+def _u8(rgb: np.ndarray) -> np.ndarray:
+    return (np.clip(np.asarray(rgb, dtype=float), 0.0, 1.0) * 255).round().astype(np.uint8)
 
 
 class _Trails:

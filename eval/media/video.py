@@ -17,8 +17,9 @@ import numpy as np
 from eval.media.render import RenderConfig, Replay, frame_count
 from urbansim.errors import ConfigError
 
-# imageio-ffmpeg's quality scale (0..10) per render quality
+# imageio-ffmpeg's quality scale (0..10) and x264's speed preset, per render quality
 VIDEO_QUALITY = {"fast": 6.0, "paper": 9.0}
+X264_PRESET = {"fast": "veryfast", "paper": "medium"}
 
 
 def frame_ticks(last_tick: int, tick: float, fps: float, speed: float) -> np.ndarray:
@@ -62,7 +63,8 @@ def render_video(log: Any, out: str | Path, config: RenderConfig = RenderConfig(
     try:
         writer = imageio_ffmpeg.write_frames(str(tmp), (config.width, config.height), fps=config.fps,
                                              quality=VIDEO_QUALITY[config.quality], macro_block_size=2,
-                                             ffmpeg_log_level="error")
+                                             ffmpeg_log_level="error",
+                                             output_params=["-preset", X264_PRESET[config.quality]])
         writer.send(None)  # start ffmpeg
         for j, k in enumerate(ticks):
             writer.send(np.ascontiguousarray(replay.frame(int(k))))
