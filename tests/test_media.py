@@ -212,3 +212,38 @@ def test_chase_view_renders_the_followed_drone(flown, tmp_path):
     assert render_video(log, out, RenderConfig(camera="chase", drone=1, width=160, height=90, fps=2.0,
                                                speed=10.0)) == 4
     assert out.stat().st_size > 0
+
+
+def test_figure_has_18_panels_from_real_runs_and_replays_them(tmp_path):
+    from eval.logs.reader import recompute_metrics
+    from eval.media.figure import FigureConfig, make_figure
+    from planners import planner_names
+
+    config = FigureConfig(city="tall-sparse", agents=2, steps=20, points=200, panel_width=96, panel_height=64,
+                          videos=False)
+    result = make_figure(config, tmp_path)
+    panels = result["panels"]
+    assert len(panels) == 18
+    assert [p["planner"] for p in panels[::3]] == planner_names() and len(set(planner_names())) == 6
+    assert all([p["tick"] for p in panels[3 * r:3 * r + 3]] == [1, 10, 20] for r in range(6))
+    for p in panels[::3]:
+        run = Path(p["run"])
+        written = __import__("json").loads((run / "metrics.json").read_text())
+        assert written["config"]["planner"] == p["planner"]
+        assert recompute_metrics(read_log(run)) == written["metrics"]  # a real, logged run
+    from PIL import Image
+
+    with Image.open(result["png"]) as png:
+        assert png.size[0] > 3 * 96 and png.size[1] > 6 * 64
+    assert Path(result["pdf"]).read_bytes()[:4] == b"%PDF"
+    stamps = {p["run"]: (Path(p["run"]) / "metrics.json").stat().st_mtime_ns for p in panels}
+    make_figure(config, tmp_path)  # a second figure replays the logged runs instead of flying them
+    assert stamps == {p["run"]: (Path(p["run"]) / "metrics.json").stat().st_mtime_ns for p in panels}
+
+
+def test_view_without_a_display_says_so_and_exits_2():
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    r = subprocess.run([sys.executable, "-m", "eval.cli", "view", "--steps", "5", "--agents", "1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "no display" in r.stderr

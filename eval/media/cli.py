@@ -24,6 +24,28 @@ def add_parsers(sub: argparse._SubParsersAction, formatter: Callable[[str], argp
     names = add_config_flags(p, RenderConfig, extra_help={"camera": "top or chase", "quality": "fast or paper"})
     p.set_defaults(func=cmd_render, render_fields=names)
 
+    from eval.media.figure import FigureConfig
+
+    q = sub.add_parser("figure", formatter_class=formatter, help="fly the six planners and draw the paper's Fig. 1",
+                       description="Fly (or replay, when DIR/runs/PLANNER holds the same run) every planner in "
+                                   "one city with one trial seed, and write DIR/fig1.png and DIR/fig1.pdf: three "
+                                   "top-down panels per planner (start, middle, end) rendered through MuJoCo "
+                                   "from the flight logs, with DIR/PLANNER.mp4 beside them.")
+    q.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    q.add_argument("--quiet", action="store_true", help="no progress lines")
+    names = add_config_flags(q, FigureConfig)
+    q.set_defaults(func=cmd_figure, figure_fields=names)
+
+    from eval.mission import MissionConfig
+
+    v = sub.add_parser("view", formatter_class=formatter, help="fly a mission in MuJoCo's passive viewer",
+                       description="Fly a mission (the same flags as `urbansim run`) in MuJoCo's passive "
+                                   "viewer; the loop stays urbansim's. Needs a display.")
+    fields_ = add_config_flags(v, MissionConfig, skip=("planner_options",))
+    v.add_argument("--pace", choices=("realtime", "fast"), default="realtime",
+                   help="realtime: one simulated second per second; fast: as fast as the machine flies")
+    v.set_defaults(func=cmd_view, config_fields=fields_)
+
 
 def cmd_render(args: argparse.Namespace) -> int:
     from eval.logs.reader import read_log
@@ -36,4 +58,46 @@ def cmd_render(args: argparse.Namespace) -> int:
     frames = render_video(log, args.out, config, progress=None if args.quiet else progress_bar())
     print(f"wrote {args.out}: {frames} frames, {config.width}x{config.height} at {config.fps:g} fps "
           f"({config.speed:g}x)")
+    return 0
+
+
+def cmd_figure(args: argparse.Namespace) -> int:
+    import sys
+
+    from eval.media.figure import FigureConfig, make_figure
+
+    config = FigureConfig(**{name: getattr(args, name) for name in args.figure_fields}).validate()
+    progress = None if args.quiet else (lambda text: print(f"urbansim figure: {text}", file=sys.stderr))
+    result = make_figure(config, args.out, progress=progress)
+    print(f"wrote {result['png']} and {result['pdf']} ({len(result['panels'])} panels)")
+    return 0
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    import os
+    import time
+
+    from eval.mission import MissionConfig, build_mission
+    from urbansim.errors import ConfigError
+
+    config = MissionConfig(**{name: getattr(args, name) for name in args.config_fields}).validate()
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        raise ConfigError("view", "no display here (DISPLAY is not set): fly it with `urbansim run` and watch "
+                                  "it with `urbansim render RUN_DIR --out FILE.mp4`, or open DIR/run.mcap in "
+                                  "Foxglove")
+    import mujoco.viewer
+
+    mission = build_mission(config)
+    sim = mission.simulation
+    sim.reset()
+    world = mission.world
+    with mujoco.viewer.launch_passive(world.model, world.data) as viewer:
+        start = time.perf_counter()
+        while viewer.is_running() and sim.ticks < config.steps:
+            sim.step()
+            viewer.sync()
+            if args.pace == "realtime":
+                ahead = sim.time - (time.perf_counter() - start)
+                if ahead > 0:
+                    time.sleep(ahead)
     return 0
