@@ -228,3 +228,28 @@ def test_a_sweep_run_keeps_its_log(tmp_path):
     assert outcome["status"] == "done", outcome
     written = json.loads((tmp_path / "r1" / "metrics.json").read_text())["metrics"]
     assert recompute_metrics(read_log(tmp_path / "r1")) == written
+
+
+def test_contacts_and_failures_go_out_as_events_and_come_back(tmp_path):
+    import dataclasses
+
+    from eval.logs import MissionLog
+    from eval.mission import build_mission
+    from urbansim.protocols import ContactEvent, FailureEvent
+
+    mission = build_mission(MissionConfig(planner="rectangular", agents=2, steps=5, points=100, city="tall-sparse"))
+    log = MissionLog(tmp_path / LOG_FILE, LogConfig())
+    sim = mission.simulation
+    sim.reset()
+    log.start(mission)
+    events = {2: ([ContactEvent(0.152, 1, "building", 7)], []),
+              4: ([ContactEvent(0.36, 0, "agent", 1), ContactEvent(0.4, 1, "ground", -1)],
+                  [FailureEvent(1, 0.4, "left the world")])}
+    for _ in range(5):
+        state = sim.step()
+        contacts, failures = events.get(state.ticks, ([], []))
+        log.on_tick(dataclasses.replace(state, new_contacts=contacts, new_failures=failures))
+    log.close()
+    back = read_log(tmp_path)
+    assert back.contacts == [(k, c) for k, (cs, _) in sorted(events.items()) for c in cs]
+    assert back.failures == [(4, FailureEvent(1, 0.4, "left the world"))]

@@ -215,7 +215,8 @@ class Replay:
         if tick <= 0:
             n = log.n_agents
             return log.start_positions, np.tile([1.0, 0, 0, 0], (n, 1)), np.ones(n, dtype=bool)
-        s = min(tick, log.last_tick) - 1
+        # the latest pose sample at or before `tick` (poses may be logged every few ticks)
+        s = max(int(np.searchsorted(log.ticks, tick, side="right")) - 1, 0)
         return log.positions[s], log.quaternions[s], log.observing[s]
 
     def seen_so_far(self, tick: int) -> np.ndarray:
