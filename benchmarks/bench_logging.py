@@ -52,7 +52,7 @@ def end_to_end(config: MissionConfig, repeats: int = 2) -> None:
                 best[on] = min(best[on], time.perf_counter() - start)
     share = best[True] / best[False] - 1.0
     print(f"whole run (wall, best of {repeats}): {best[False]:.2f} s without the log, {best[True]:.2f} s with: "
-          f"+{100 * share:.1f} % (budget {100 * BUDGET_SHARE:.0f} %): {'ok' if share <= BUDGET_SHARE else 'OVER'}")
+          f"{100 * share:+.1f} % (budget {100 * BUDGET_SHARE:.0f} %): {'ok' if share <= BUDGET_SHARE else 'OVER'}")
 
 
 def main() -> None:

@@ -19,7 +19,7 @@ from urbansim.errors import ConfigError
 
 # imageio-ffmpeg's quality scale (0..10) and x264's speed preset, per render quality
 VIDEO_QUALITY = {"fast": 6.0, "paper": 9.0}
-X264_PRESET = {"fast": "veryfast", "paper": "medium"}
+X264_PRESET = {"fast": "ultrafast", "paper": "medium"}
 
 
 def frame_ticks(last_tick: int, tick: float, fps: float, speed: float) -> np.ndarray:
