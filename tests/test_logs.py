@@ -253,3 +253,52 @@ def test_contacts_and_failures_go_out_as_events_and_come_back(tmp_path):
     back = read_log(tmp_path)
     assert back.contacts == [(k, c) for k, (cs, _) in sorted(events.items()) for c in cs]
     assert back.failures == [(4, FailureEvent(1, 0.4, "left the world"))]
+
+
+def test_view_serves_the_log_channels_live_to_foxglove_on_loopback():
+    """A Foxglove WebSocket client is advertised every channel and receives decodable poses."""
+    pytest.importorskip("foxglove")
+    websockets = pytest.importorskip("websockets")
+    import asyncio
+    import re
+    import struct
+
+    from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+
+    proc = subprocess.Popen([sys.executable, "-m", "eval.cli", "view", "--foxglove", "--port", "0", "--steps",
+                             "600", "--agents", "2", "--points", "200", "--city", "tall-sparse", "--planner",
+                             "rectangular"], cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+
+    async def client(port: int) -> tuple[dict, FrameTransforms]:
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1",
+                                                                               "foxglove.websocket.v1"]) as ws:
+            channels: dict = {}
+            while "/tf" not in channels:
+                msg = await asyncio.wait_for(ws.recv(), 30)
+                if isinstance(msg, str) and json.loads(msg).get("op") == "advertise":
+                    channels.update({c["topic"]: c for c in json.loads(msg)["channels"]})
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId":
+                                                                             channels["/tf"]["id"]}]}))
+            while True:
+                msg = await asyncio.wait_for(ws.recv(), 30)
+                if isinstance(msg, bytes) and msg[0] == 1:  # message data: op, subscription, log time, payload
+                    assert struct.unpack_from("<I", msg, 1)[0] == 7
+                    return channels, FrameTransforms.FromString(msg[13:])
+
+    try:
+        line = proc.stderr.readline()
+        while line and "serving" not in line:
+            line = proc.stderr.readline()
+        match = re.search(r"ws://127\.0\.0\.1:(\d+)", line)
+        assert match, line
+        channels, poses = asyncio.run(client(int(match.group(1))))
+    finally:
+        proc.kill()
+        proc.wait(timeout=30)
+    assert {t: c["schemaName"] for t, c in channels.items()} == {
+        "/city": "foxglove.SceneUpdate", "/tf": "foxglove.FrameTransforms", "/drones": "foxglove.SceneUpdate",
+        "/drones/state": "foxglove.PointCloud", "/coverage/seen_changes": "foxglove.PointCloud",
+        "/coverage/grid": "foxglove.Grid", "/metrics": "urbansim.Metrics", "/events": "foxglove.Event",
+        "/log": "foxglove.Log"}
+    assert [t.child_frame_id for t in poses.transforms] == ["drone0", "drone1"]
+    assert all(t.translation.z > 0 for t in poses.transforms)

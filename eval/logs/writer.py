@@ -153,8 +153,11 @@ def prism_triangles(building: Building) -> np.ndarray:
 class MissionLog:
     """Streams a mission into an MCAP file. `start(mission)` before the first tick, `close()` at the end."""
 
-    def __init__(self, path: str | Path, config: LogConfig = LogConfig()) -> None:
-        self.path = Path(path)
+    def __init__(self, path: str | Path | None, config: LogConfig = LogConfig(), sink: Any = None) -> None:
+        """`sink`, instead of a file at `path`: anything with the mcap Writer's start,
+        register_schema, register_channel, add_message, add_metadata, add_attachment and finish."""
+        self.path = Path(path) if path is not None else None
+        self._sink = sink
         self.config = config.validate()
         self._writer: Any = None
         self._file: Any = None
@@ -177,13 +180,16 @@ class MissionLog:
         self.tan_half = spec.tan_half_fov
         self.offset = spec.camera_offset
         self.colours = drone_colours(self.n)
-        try:
-            # unbuffered: each finished chunk reaches the OS at once, so a killed run keeps it
-            self._file = _WriteThrough(open(self.path, "wb", buffering=0))
-        except OSError as exc:
-            raise ConfigError("out", f"cannot write {str(self.path)!r}: {exc.strerror or exc}") from None
-        w = self._writer = Writer(self._file, chunk_size=self.config.log_chunk_kib * 1024,
-                                  compression=CompressionType.LZ4)
+        if self._sink is not None:
+            w = self._writer = self._sink  # the same channels, served live (eval.logs.live)
+        else:
+            try:
+                # unbuffered: each finished chunk reaches the OS at once, so a killed run keeps it
+                self._file = _WriteThrough(open(self.path, "wb", buffering=0))
+            except OSError as exc:
+                raise ConfigError("out", f"cannot write {str(self.path)!r}: {exc.strerror or exc}") from None
+            w = self._writer = Writer(self._file, chunk_size=self.config.log_chunk_kib * 1024,
+                                      compression=CompressionType.LZ4)
         w.start(profile="", library=f"urbansim {FORMAT}")
         schema_ids: dict[str, int] = {}
 
@@ -496,5 +502,6 @@ class MissionLog:
                 self._writer.add_metadata("urbansim.result", {k: json.dumps(v) for k, v in final.items()})
             self._writer.finish()
         finally:
-            self._file.close()
+            if self._file is not None:
+                self._file.close()
             self._writer = None

@@ -44,6 +44,10 @@ def add_parsers(sub: argparse._SubParsersAction, formatter: Callable[[str], argp
     fields_ = add_config_flags(v, MissionConfig, skip=("planner_options",))
     v.add_argument("--pace", choices=("realtime", "fast"), default="realtime",
                    help="realtime: one simulated second per second; fast: as fast as the machine flies")
+    v.add_argument("--foxglove", action="store_true",
+                   help="serve the flight log's channels live to Foxglove (ws://HOST:PORT) instead of a window")
+    v.add_argument("--host", default="127.0.0.1", help="--foxglove: the address to listen on (loopback by default)")
+    v.add_argument("--port", type=int, default=8765, help="--foxglove: the port (0: any free one)")
     v.set_defaults(func=cmd_view, config_fields=fields_)
 
 
@@ -81,10 +85,12 @@ def cmd_view(args: argparse.Namespace) -> int:
     from urbansim.errors import ConfigError
 
     config = MissionConfig(**{name: getattr(args, name) for name in args.config_fields}).validate()
+    if args.foxglove:
+        return _serve(config, args)
     if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
         raise ConfigError("view", "no display here (DISPLAY is not set): fly it with `urbansim run` and watch "
                                   "it with `urbansim render RUN_DIR --out FILE.mp4`, or open DIR/run.mcap in "
-                                  "Foxglove")
+                                  "Foxglove, or serve it live with --foxglove")
     import mujoco.viewer
 
     mission = build_mission(config)
@@ -100,4 +106,34 @@ def cmd_view(args: argparse.Namespace) -> int:
                 ahead = sim.time - (time.perf_counter() - start)
                 if ahead > 0:
                     time.sleep(ahead)
+    return 0
+
+
+def _serve(config, args: argparse.Namespace) -> int:
+    import sys
+    import time
+
+    from eval.logs import LogConfig, MissionLog
+    from eval.logs.live import FoxgloveSink
+    from eval.mission import build_mission
+
+    sink = FoxgloveSink(args.host, args.port)
+    log = MissionLog(None, LogConfig(), sink=sink)
+    try:
+        mission = build_mission(config, [log])
+        sim = mission.simulation
+        sim.reset()
+        log.start(mission)
+        print(f"urbansim view: serving on ws://{args.host}:{sink.port} (open it in Foxglove)", file=sys.stderr,
+              flush=True)
+        start = time.perf_counter()
+        while sim.ticks < config.steps:
+            sim.step()
+            if args.pace == "realtime":
+                ahead = sim.time - (time.perf_counter() - start)
+                if ahead > 0:
+                    time.sleep(ahead)
+        log.close()
+    finally:
+        sink.stop()
     return 0
