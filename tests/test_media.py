@@ -247,3 +247,17 @@ def test_view_without_a_display_says_so_and_exits_2():
                        capture_output=True, text=True, timeout=300, env=env)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "no display" in r.stderr
+
+
+def test_view_flies_the_mission_in_the_passive_viewer_where_a_display_exists():
+    import shutil
+
+    if not shutil.which("xvfb-run"):
+        pytest.skip("no xvfb-run to give the viewer a display")
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    r = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1280x720x24", sys.executable, "-m", "eval.cli", "view",
+                        "--steps", "30", "--agents", "2", "--points", "200", "--city", "tall-sparse", "--planner",
+                        "rectangular", "--pace", "fast"], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       env=env)
+    assert r.returncode == 0, r.stderr
+    assert "flew 30 ticks" in r.stdout

@@ -106,6 +106,9 @@ def cmd_view(args: argparse.Namespace) -> int:
                 ahead = sim.time - (time.perf_counter() - start)
                 if ahead > 0:
                     time.sleep(ahead)
+    # the viewer's thread tears its window down after the block; exiting under it crashes GLFW
+    time.sleep(1.0)
+    print(f"flew {sim.ticks} ticks ({sim.time:g} s)")
     return 0
 
 
