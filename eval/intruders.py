@@ -96,13 +96,16 @@ class VisitRecorder:
         self.ticks = 0
 
     def on_tick(self, state: TickState) -> None:
-        seen = np.zeros(self.n_points, dtype=bool) if state.seen is None else state.seen
+        self.update(state.ticks, np.zeros(self.n_points, dtype=bool) if state.seen is None else state.seen)
+
+    def update(self, ticks: int, seen: np.ndarray) -> None:
+        """Tick `ticks` (1, 2, ...) saw the points where `seen` (m,) is True."""
         changed = np.flatnonzero(seen != self._prev)
         if len(changed):
-            self._ticks.append(np.full(len(changed), state.ticks, dtype=np.int64))
+            self._ticks.append(np.full(len(changed), ticks, dtype=np.int64))
             self._points.append(changed.astype(np.int64))
             self._prev[changed] = seen[changed]
-        self.ticks = state.ticks
+        self.ticks = int(ticks)
 
     def history(self) -> "VisitHistory":
         """Every point's visits as [start, end) tick intervals (ticks 1..T; open visits end at T + 1)."""

@@ -221,7 +221,7 @@ class CoverageMetrics:
         self.update(state.ticks, state.time, state.seen, positions=state.positions,
                     observing=state.observing, failed=state.failed, impulse=state.impulse,
                     new_contacts=state.new_contacts, new_failures=state.new_failures,
-                    mode=getattr(state.targets, "mode", None))
+                    mode=state.targets.mode)
 
     def update(self, ticks: int, time: float, seen: np.ndarray | None, positions: np.ndarray | None = None,
                observing: np.ndarray | None = None, failed: np.ndarray | None = None,

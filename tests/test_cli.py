@@ -181,7 +181,11 @@ def test_killed_run_leaves_no_partial_files(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert sorted(os.listdir(out)) == []
+    # only the flight log, streamed as the run flew, and readable up to its last whole chunk
+    assert sorted(os.listdir(out)) == ["run.mcap"]
+    from eval.logs.reader import read_log
+    log = read_log(out, allow_truncated=True)
+    assert log.truncated and log.config["steps"] == 100000
 
 
 def test_city_from_explicit_parameters(tmp_path):
@@ -212,7 +216,8 @@ def test_a_signal_stops_a_run_with_one_line_and_no_results(tmp_path, sig, code, 
             proc.kill()
     lines = [line for line in err.splitlines() if line.strip() and "sim/wall" not in line and "tick/s" not in line]
     assert proc.returncode == code and lines[-1] == f"urbansim: {word}; no partial results were written", err
-    assert "Traceback" not in err and sorted(os.listdir(out)) == []
+    # no result: only the flight log of what was flown stays, readable (eval.logs)
+    assert "Traceback" not in err and set(os.listdir(out)) <= {"run.mcap"}
 
 
 @pytest.mark.parametrize("args, field", [

@@ -195,3 +195,17 @@ def test_the_adversarial_verdict_on_synthetic_tables(lawnmower, verdict):
     text = "\n".join(section(rows, list(capture), None))
     assert f"**verdict:** {verdict}" in text and "| lawnmower | 4 |" in text
     assert section([{k: v for k, v in r.items() if not k.startswith("capture")} for r in rows], list(capture), None) == []
+
+
+def test_intruders_recomputed_from_the_flight_log_equal_metrics_json(tmp_path):
+    import json
+
+    from eval.logs.reader import read_log, recompute_metrics
+    from eval.mission import MissionConfig, run_mission
+
+    out = tmp_path / "run"
+    run_mission(MissionConfig(city="tall-sparse", planner="lawnmower", agents=3, steps=200, points=800,
+                              intruders=True, intruder_count=300, intruder_dwells="1,3"), out_dir=out)
+    written = json.loads((out / "metrics.json").read_text())["metrics"]
+    assert "intruders" in written and "planner_report" in written
+    assert recompute_metrics(read_log(out)) == written
