@@ -320,6 +320,11 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
         if visits is not None:
             metrics["intruders"] = evaluate_intruders(visits.history(), mission.metrics.points, config.tick,
                                                       config.intruder_config(), mission.world.city)
+    except ConfigError:
+        if logger is not None:  # bad input (an outside planner breaking its contract): no flight to keep
+            logger.close()
+            Path(log_path).unlink(missing_ok=True)
+        raise
     except BaseException:
         if logger is not None:
             logger.close()  # what was flown stays readable, with its summary
