@@ -209,3 +209,16 @@ def test_intruders_recomputed_from_the_flight_log_equal_metrics_json(tmp_path):
     written = json.loads((out / "metrics.json").read_text())["metrics"]
     assert "intruders" in written and "planner_report" in written
     assert recompute_metrics(read_log(out)) == written
+
+
+def test_a_sweep_with_intruders_draws_the_adversarial_figure(tmp_path):
+    from eval.experiments.figures import plot_all
+
+    rows = [{"city": c, "planner": p, "agents": n, "trial": 0, "steps": 100, "capture_random_10s": 0.3,
+             "capture_informed_10s": 0.2 + 0.01 * n, "capture_timing_10s": 0.1, "coverage_percent": 50.0,
+             "observing_share": 0.5}
+            for c in ("tall-dense", "short-sparse") for p in ("lawnmower", "ergodic") for n in (2, 4)]
+    written = plot_all(tmp_path, rows, [])
+    names = {w.name for w in written}
+    assert {"adversarial.png", "adversarial.pdf"} <= names
+    assert all(w.stat().st_size > 1000 for w in written)

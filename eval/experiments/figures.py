@@ -142,6 +142,44 @@ def summary_figure(runs: Sequence[dict[str, Any]], planners: Sequence[str], citi
     return _save(fig, stem)
 
 
+def adversarial_figure(runs: Sequence[dict[str, Any]], planners: Sequence[str], cities: Sequence[str],
+                       stem: Path) -> list[Path]:
+    """Capture probability of the informed and timing intruders versus team size, a line per
+    planner, a column per city, at the middle sampled dwell (runs flown with intruders)."""
+    from eval.experiments.adversarial import capture_columns
+
+    columns = capture_columns(runs)
+    dwells = sorted({c.rsplit("_", 1)[1] for c in columns}, key=lambda d: float(d[:-1]))
+    dwell = dwells[len(dwells) // 2]
+    strategies = [s for s in ("informed", "timing") if f"capture_{s}_{dwell}" in columns]
+    fig, axes = plt.subplots(len(strategies), len(cities), figsize=(3.6 * len(cities) + 1, 3.2 * len(strategies) + 1),
+                             squeeze=False, sharey=True)
+    for row, strategy in enumerate(strategies):
+        column = f"capture_{strategy}_{dwell}"
+        for col, city in enumerate(cities):
+            ax = axes[row][col]
+            for i, planner in enumerate(planners):
+                cell: dict[int, list[float]] = defaultdict(list)
+                for r in runs:
+                    if r["city"] == city and r["planner"] == planner and r.get(column) is not None:
+                        cell[int(r["agents"])].append(float(r[column]))
+                if cell:
+                    teams = sorted(cell)
+                    ax.errorbar(teams, [np.mean(cell[n]) for n in teams], yerr=[np.std(cell[n]) for n in teams],
+                                capsize=2.5, elinewidth=0.8, label=planner, **style(planner, i))
+            ax.set_title(f"{city}: {strategy}, dwell {dwell[:-1]} s", fontsize=10)
+            ax.set_ylim(0, 1)
+            ax.grid(alpha=0.3, linewidth=0.6)
+            ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
+            if row == len(strategies) - 1:
+                ax.set_xlabel("Number of agents")
+        axes[row][0].set_ylabel("Capture probability")
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)) or 1, frameon=False, fontsize=9)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    return _save(fig, stem)
+
+
 def plot_all(out: Path, runs: Sequence[dict[str, Any]], overtime: Sequence[dict[str, Any]],
              axis: str | None = None, city_titles: dict[str, str] | None = None) -> list[Path]:
     """Every figure of a sweep into out/figures/; returns the files written."""
@@ -166,6 +204,8 @@ def plot_all(out: Path, runs: Sequence[dict[str, Any]], overtime: Sequence[dict[
                                    folder / name, title, steps)
     if runs:
         written += summary_figure(runs, planners, cities, folder / "summary")
+    if any(k.startswith("capture_") for r in runs for k in r):
+        written += adversarial_figure(runs, planners, cities, folder / "adversarial")
     return written
 
 
