@@ -104,6 +104,28 @@ def hold_goals(goals: np.ndarray, altitude: float, yaw: float) -> Targets:
                    observing=np.ones(n, dtype=bool))
 
 
+class HoldsGoals:
+    """A core whose drones hold goals that change only now and then (Voronoi's refresh,
+    Rectangular's assignment): the targets are built when the goals are set and copies
+    handed out each tick (the layers edit them in place). Needs `spec` and `config` set
+    before the first goals."""
+
+    spec: MissionSpec
+    config: PlannerConfig
+    held: Targets
+
+    @property
+    def goals(self) -> np.ndarray:
+        """(n, 2) m, where each drone holds; setting them rebuilds the targets handed out."""
+        return self._goals
+
+    @goals.setter
+    def goals(self, value: np.ndarray) -> None:
+        # the goals hold until they are set again: targets built once, copies handed out
+        self._goals = np.asarray(value, dtype=float)
+        self.held = hold_goals(self._goals, self.spec.altitude, self.config.yaw)
+
+
 # -- registry ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PlannerEntry:

@@ -25,7 +25,7 @@ import numpy as np
 import shapely
 from scipy.optimize import linear_sum_assignment
 
-from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, hold_goals, param)
+from planners.base import PLANNERS, FlyoverConfig, HoldsGoals, LayeredPlanner, PlannerEntry, param
 from planners.flyover import flying_over
 from planners.voronoi import free_space_goals, reachable_region
 from urbansim.protocols import Targets
@@ -71,7 +71,7 @@ def rectangles(n: int, extent: tuple[float, float]) -> np.ndarray:
     return np.asarray(out)
 
 
-class RectangularCore:
+class RectangularCore(HoldsGoals):
     """Assign rectangles once, then hold their centres."""
 
     def __init__(self, config: RectangularConfig) -> None:
@@ -95,17 +95,6 @@ class RectangularCore:
         self.assignment[rows] = cols
         self.goals = centres[self.assignment]
 
-
-    @property
-    def goals(self) -> np.ndarray:
-        """(n, 2) m, where each drone holds; setting them rebuilds the targets handed out."""
-        return self._goals
-
-    @goals.setter
-    def goals(self, value: np.ndarray) -> None:
-        # the goals hold until they are set again: targets built once, copies handed out
-        self._goals = np.asarray(value, dtype=float)
-        self.held = hold_goals(self._goals, self.spec.altitude, self.config.yaw)
 
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
         return self.held.copy()

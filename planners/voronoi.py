@@ -33,7 +33,7 @@ import numpy as np
 import shapely
 from scipy.spatial import Voronoi
 
-from planners.base import (PLANNERS, FlyoverConfig, LayeredPlanner, PlannerEntry, hold_goals,
+from planners.base import (PLANNERS, FlyoverConfig, HoldsGoals, LayeredPlanner, PlannerEntry,
                            param)
 from planners.flyover import flying_over
 from urbansim.city import City
@@ -173,7 +173,7 @@ def free_space_goals(cells: np.ndarray, city: City, region: shapely.Geometry) ->
     return goals
 
 
-class VoronoiCore:
+class VoronoiCore(HoldsGoals):
     """Lloyd descent on the drones' positions (see the module docstring)."""
 
     def __init__(self, config: VoronoiConfig) -> None:
@@ -194,17 +194,6 @@ class VoronoiCore:
         else:
             self.goals = cell_centroids(xy, self.extent)
 
-
-    @property
-    def goals(self) -> np.ndarray:
-        """(n, 2) m, where each drone holds; setting them rebuilds the targets handed out."""
-        return self._goals
-
-    @goals.setter
-    def goals(self, value: np.ndarray) -> None:
-        # the goals hold until they are set again: targets built once, copies handed out
-        self._goals = np.asarray(value, dtype=float)
-        self.held = hold_goals(self._goals, self.spec.altitude, self.config.yaw)
 
     def plan(self, t: float, positions: np.ndarray, velocities: np.ndarray) -> Targets:
         if self.tick_index % self.config.refresh_ticks == 0:
