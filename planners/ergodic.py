@@ -55,11 +55,13 @@ from planners.base import PLANNERS, FlyoverConfig, LayeredPlanner, PlannerConfig
 from planners.flyover import flying_over
 from planners.geometry import PackedPolygons, convex_sdist, pack_buildings
 from urbansim.city import City
+from urbansim.bounds import map_box
 from urbansim.config import require
 from urbansim.protocols import BRAKING_MODE, Targets
 from urbansim.spec import MissionSpec
 
 GUARD_LATENCY = 0.15   # s, controller reaction assumed by the avoidance guard
+EDGE_REFLECT = 0.5     # m from the map box where the ergodic direction is mirrored back in
 STUCK_SPEED = 0.3      # m/s, below this a drone the law asks to fly at u_max counts as stuck
 BRAKE_SHARE = 0.5      # the guard cutting the commanded speed below this share is braking
 
@@ -397,6 +399,18 @@ def _guard(pos, vel, tpos, tvel, verts, counts, bounds, d_wall, brake, latency, 
             mode[i] = braking
 
 
+@numba.njit(cache=True)
+def _reflect_at_box(xy, direction, box, within):  # pragma: no cover - jitted
+    """Mirror the outward component of each (n, 2) unit direction for drones within
+    `within` m of the (4,) map box's edge."""
+    for i in range(xy.shape[0]):
+        for a in range(2):
+            if xy[i, a] <= box[a] + within and direction[i, a] < 0.0:
+                direction[i, a] = -direction[i, a]
+            elif xy[i, a] >= box[2 + a] - within and direction[i, a] > 0.0:
+                direction[i, a] = -direction[i, a]
+
+
 class ErgodicCore:
     """SMC for the team; `density` "vacant" or "free"; `avoid` adds the repulsive blend."""
 
@@ -422,6 +436,7 @@ class ErgodicCore:
         self.direction = np.column_stack([np.cos(ang), np.sin(ang)])
         self._dir = np.zeros((n_agents, 2))
         self.reference = np.asarray(start_positions, dtype=float)[:, :2].copy()
+        self.box = map_box(spec)
         self.velocity = np.zeros((n_agents, 2))
         self._blend = np.zeros((n_agents, 2))
         self.obstacles: PackedPolygons | None = None
@@ -460,6 +475,11 @@ class ErgodicCore:
                          self.extent, self._edge, self._vanish, dt, STUCK_SPEED, self._stuck_time,
                          c.escape_time, self.side, self.stuck, self.escape, self._blend)
             direction = self._blend
+        else:
+            # at the map box the law can keep pointing out of it (the basis's zero normal
+            # slope lies at the map's edge, the box a metre inside): the map bounds then
+            # leave the drone crawling along the edge; the outward part is mirrored instead
+            _reflect_at_box(xy, direction, self.box, EDGE_REFLECT)
         self.direction = direction.copy()
         n = self.n
         # the command: a reference point moving at a velocity that turns toward u_j with a

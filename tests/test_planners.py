@@ -675,3 +675,16 @@ def test_lawnmower_drones_waiting_for_their_schedule_wait_apart():
     intercepts = planner.core.intercept[:, :2]
     d = np.linalg.norm(intercepts[:, None] - intercepts[None], axis=2) + np.eye(5) * 99
     assert d.min() >= 4.0   # five drones off schedule at one spot: five separate waiting points
+
+
+def test_the_ergodic_law_is_mirrored_back_into_the_map_at_its_edge():
+    from planners.ergodic import EDGE_REFLECT, _reflect_at_box
+
+    box = np.array([1.0, 1.0, 49.0, 39.0])
+    xy = np.array([[1.2, 20.0], [25.0, 38.9], [25.0, 20.0], [48.9, 1.1]])
+    direction = np.array([[-0.8, 0.6], [0.6, 0.8], [-0.6, -0.8], [0.6, -0.8]])
+    out = direction.copy()
+    _reflect_at_box(xy, out, box, EDGE_REFLECT)
+    # at the edge the outward part turns inward, the part along the edge is kept; inside nothing changes
+    assert np.allclose(out, [[0.8, 0.6], [0.6, -0.8], [-0.6, -0.8], [-0.6, 0.8]])
+    assert np.allclose(np.linalg.norm(out, axis=1), 1.0)
