@@ -23,9 +23,13 @@ about 0.16 ms at n = 250):
 
 Stacked pairs (0.35 to 5 m apart vertically) whose columns come within 2 m of each
 other within the horizon get vertical limits: the upper drone's target altitude is
-raised to at least the lower one's altitude + 1.5 m, and the lower one may not climb
-(if its way on needs more height than it has, it waits where it is until the other has
-moved on).
+raised to at least the lower one's altitude + 1.5 m, and the lower one may not climb.
+If the lower one must climb where it may not (its way on needs more height, or it climbs
+in place under the other), it steps sideways out of the upper one's column (to 2.5 m from it, away from it or else to either side, on
+ground it is high enough for and inside the map box) and climbs there; where no such
+step exists it waits where it is until the other has moved on. Without the step, a
+drone waiting under another that waits for it to leave (a lawnmower drone descending
+the vertical leg the lower one must climb) holds both until a schedule moves one on.
 
 For the flyOverBuildings planners this layer runs after flyOverBuildings: a push that
 would move a low drone's target into a keep-out makes it wait where it is instead. For
@@ -43,6 +47,7 @@ import numpy as np
 from typing import Protocol
 
 from planners.geometry import AltitudeRaster, raster_lookup
+from urbansim.bounds import map_box
 from urbansim.protocols import Targets
 from urbansim.spec import MissionSpec
 
@@ -65,6 +70,8 @@ V_LEVEL = 0.35     # m, pairs closer than this vertically are at one level (no v
 V_RADIUS = 2.0     # m, stacked pairs whose columns are this close get vertical limits
 V_GAP = 1.5        # m, vertical gap the upper drone of a stacked pair keeps
 V_REACH = 5.0      # m, stacked pairs further apart vertically are ignored
+V_STEP = 2.5       # m, column distance a blocked lower drone steps out to (> V_RADIUS)
+IN_PLACE = 1.0     # m, a target this close horizontally asks for a climb in place
 KEEP_OUT_TOLERANCE = 0.5  # m, as flyOverBuildings' tolerance
 
 
@@ -185,7 +192,32 @@ def _without_approach(ux, uy, vx, vy, brake, toward, axes):  # pragma: no cover 
 
 
 @numba.njit(cache=True)
-def _apply_changes(pos, tpos, tvel, dm, dv, floor, ceiling, zgrid, roofgrid, res, tol):  # pragma: no cover - jitted
+def _step_aside(pos_x, pos_y, z_max, sx, sy, map_bounds, zgrid, res):  # pragma: no cover - jitted
+    """Where a blocked lower drone at (pos_x, pos_y) that may fly no higher than z_max
+    steps out of the column above it: the offset (sx, sy) away from the other, else that
+    offset turned to either side, whichever first ends inside the map box on ground whose
+    required altitude is at most z_max all the way (checked at the middle and the end).
+    Returns (ok, x, y)."""
+    for turn in range(3):
+        if turn == 0:
+            ox, oy = sx, sy
+        elif turn == 1:
+            ox, oy = -sy, sx
+        else:
+            ox, oy = sy, -sx
+        x = pos_x + ox
+        y = pos_y + oy
+        if not (map_bounds[0] <= x <= map_bounds[2] and map_bounds[1] <= y <= map_bounds[3]):
+            continue
+        if (raster_lookup(zgrid, res, x, y) > z_max
+                or raster_lookup(zgrid, res, pos_x + 0.5 * ox, pos_y + 0.5 * oy) > z_max):
+            continue
+        return True, x, y
+    return False, pos_x, pos_y
+
+
+@numba.njit(cache=True)
+def _apply_changes(pos, tpos, tvel, dm, dv, floor, ceiling, step, map_bounds, zgrid, roofgrid, res, tol):  # pragma: no cover - jitted
     """Applies the summed changes and the vertical limits to every drone's targets, with
     the keep-out checks: a push that would send a drone too low for it into a keep-out
     makes it wait where it is, a target moved over a keep-out keeps its required height,
@@ -209,29 +241,44 @@ def _apply_changes(pos, tpos, tvel, dm, dv, floor, ceiling, zgrid, roofgrid, res
             tpos[i, 2] = floor[i]
             tvel[i, 2] = max(tvel[i, 2], 0.0)
         if tpos[i, 2] > ceiling[i]:
-            if ceiling[i] < raster_lookup(zgrid, res, tpos[i, 0], tpos[i, 1]):
-                # its way on needs the height it may not climb to yet: wait where it is
+            blocked = ceiling[i] < raster_lookup(zgrid, res, tpos[i, 0], tpos[i, 1])
+            in_place = (tpos[i, 0] - pos[i, 0]) ** 2 + (tpos[i, 1] - pos[i, 1]) ** 2 < IN_PLACE ** 2
+            moved = False
+            if (blocked or in_place) and step[i, 0] * step[i, 0] + step[i, 1] * step[i, 1] > 1e-6:
+                # it must climb where it may not: step out of the column above it
+                moved, sx, sy = _step_aside(pos[i, 0], pos[i, 1], ceiling[i], step[i, 0], step[i, 1],
+                                            map_bounds, zgrid, res)
+                if moved:
+                    tpos[i, 0] = sx
+                    tpos[i, 1] = sy
+                    tvel[i, 0] = 0.0
+                    tvel[i, 1] = 0.0
+                    tpos[i, 2] = ceiling[i]
+            if not moved and blocked:
+                # its way on needs the height it may not climb to yet, and there is no room
+                # to step aside: wait where it is
                 tpos[i, 0] = pos[i, 0]
                 tpos[i, 1] = pos[i, 1]
                 tvel[i, 0] = 0.0
                 tvel[i, 1] = 0.0
                 # (over a roof, never below roof + clearance: it is there already, near enough)
                 tpos[i, 2] = max(ceiling[i], raster_lookup(roofgrid, res, pos[i, 0], pos[i, 1]))
-            else:
+            elif not moved:
                 tpos[i, 2] = ceiling[i]
             tvel[i, 2] = min(tvel[i, 2], 0.0)
 
 
 @numba.njit(cache=True)
 def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, side, box_near, box_full,
-              cyaw, syaw, v_level, v_radius, v_gap, v_reach,
-              zgrid, roofgrid, res, tol, dm, dv, floor, ceiling):  # pragma: no cover - jitted
+              cyaw, syaw, v_level, v_radius, v_gap, v_reach, v_step, map_bounds,
+              zgrid, roofgrid, res, tol, dm, dv, floor, ceiling, step):  # pragma: no cover - jitted
     """The layer for the whole team: what every pair asks of its two drones is summed
     into dm (targets) and dv (feed-forward), its vertical limits into floor / ceiling;
     then all of it is applied (`_apply_changes`)."""
     n = pos.shape[0]
     dm[:n] = 0.0
     dv[:n] = 0.0
+    step[:n] = 0.0
     floor[:n] = -np.inf
     ceiling[:n] = np.inf
     box = (box_near, box_full, cyaw, syaw)
@@ -253,6 +300,11 @@ def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, sid
                 lo = j if dz > 0.0 else i
                 floor[up] = max(floor[up], pos[lo, 2] + v_gap)
                 ceiling[lo] = min(ceiling[lo], pos[lo, 2] - 0.3 * max(vel[lo, 2], 0.0))
+                # the step out of the upper one's column, if the lower one must climb
+                sx, sy = _pair_direction(lo, up, pos[lo, 0] - pos[up, 0], pos[lo, 1] - pos[up, 1], d)
+                reach = max(v_step - d, 0.0)
+                step[lo, 0] += reach * sx
+                step[lo, 1] += reach * sy
             if abs(dz) >= dz_band:
                 continue
             w = _pair_weight(dx, dy, d, rvx, rvy, radius, contact, horizon)
@@ -286,7 +338,7 @@ def _separate(pos, vel, tpos, tvel, radius, contact, dz_band, horizon, gain, sid
                 dm[i, 1] += push * ey
                 dm[j, 0] -= push * ex
                 dm[j, 1] -= push * ey
-    _apply_changes(pos, tpos, tvel, dm, dv, floor, ceiling, zgrid, roofgrid, res, tol)
+    _apply_changes(pos, tpos, tvel, dm, dv, floor, ceiling, step, map_bounds, zgrid, roofgrid, res, tol)
 
 
 class Separation:
@@ -311,12 +363,16 @@ class Separation:
         self.side = float(side)
         self._dm = np.zeros((0, 2))
         self._dv = np.zeros((0, 2))
+        self._step = np.zeros((0, 2))
+        self._box = np.array([-np.inf, -np.inf, np.inf, np.inf])
         self.floor = np.zeros(0)     # (n,) m, lowest altitude target allowed this tick
         self.ceiling = np.zeros(0)   # (n,) m, highest altitude target allowed this tick
 
     def reset(self, spec: MissionSpec, n_agents: int) -> None:
         self._dm = np.zeros((n_agents, 2))
         self._dv = np.zeros((n_agents, 2))
+        self._step = np.zeros((n_agents, 2))
+        self._box = map_box(spec)
         self.floor = np.full(n_agents, -np.inf)
         self.ceiling = np.full(n_agents, np.inf)
 
@@ -328,6 +384,6 @@ class Separation:
             zgrid, roofgrid, res = self._open, self._open, 1.0
         _separate(positions, velocities, targets.position, targets.velocity, self.radius, self.contact,
                   self.dz_band, self.horizon, self.gain, self.side, BOX_NEAR, BOX_FULL,
-                  math.cos(self.yaw), math.sin(self.yaw), V_LEVEL, V_RADIUS, V_GAP, V_REACH, zgrid, roofgrid, res, KEEP_OUT_TOLERANCE, self._dm, self._dv,
-                  self.floor, self.ceiling)
+                  math.cos(self.yaw), math.sin(self.yaw), V_LEVEL, V_RADIUS, V_GAP, V_REACH, V_STEP, self._box,
+                  zgrid, roofgrid, res, KEEP_OUT_TOLERANCE, self._dm, self._dv, self.floor, self.ceiling, self._step)
         return targets

@@ -26,7 +26,7 @@ from planners.voronoi import cell_centroids, coverage_energy, lloyd_step, vorono
 from urbansim.city import Building, City
 from urbansim.citygen import preset_city
 from urbansim.errors import ConfigError
-from urbansim.protocols import Planner
+from urbansim.protocols import Planner, Targets
 from urbansim.spec import FlightLimits, MissionSpec
 from urbansim.world import WorldConfig, sample_start_positions
 
@@ -511,6 +511,50 @@ def test_separation_keeps_head_on_drones_apart(separation):
         assert np.allclose(pos[:, :2], [[35.0, 15.0], [5.0, 15.0]], atol=0.1)   # and they still pass
     else:
         assert closest[0] < 1.0
+
+
+def _stacked_pair(city, lower, upper, lower_goal, goal_z=None):
+    """One separation pass over a stacked pair: the lower drone must climb over a building
+    to reach its goal, the upper one descends onto the lower one's column."""
+    from types import SimpleNamespace
+
+    from planners.geometry import AltitudeRaster
+    from planners.separation import Separation
+
+    spec = MissionSpec(city=city)
+    keep_out = SimpleNamespace(raster=AltitudeRaster(city, spec.altitude, 2.0, 1.5),
+                               roofs=AltitudeRaster(city, spec.altitude, 0.0, 0.0))
+    layer = Separation(keep_out=keep_out)
+    layer.reset(spec, 2)
+    pos = np.array([lower, upper], dtype=float)
+    required = float(keep_out.raster.lookup(np.array(lower_goal[:2]))[0]) if goal_z is None else goal_z
+    targets = Targets(position=np.array([[*lower_goal[:2], required], [*upper[:2], lower[2]]], dtype=float),
+                      velocity=np.zeros((2, 3)), acceleration=np.zeros((2, 3)), yaw=np.zeros(2),
+                      observing=np.zeros(2, dtype=bool))
+    layer.apply(0.0, pos, np.zeros((2, 3)), targets)
+    return keep_out, targets
+
+
+@pytest.mark.parametrize("goal, goal_z", [((30.0, 10.0), None),    # its way on is over the east block
+                                          ((12.0, 10.0), 30.0)])   # it climbs in place (a crossing's start)
+def test_a_lower_drone_blocked_under_another_steps_out_of_its_column(goal, goal_z):
+    city = City("street", (40.0, 30.0), (box(22.0, 2.0, 38.0, 28.0, 20.0),))
+    keep_out, tg = _stacked_pair(city, lower=(12.0, 10.0, 4.0), upper=(12.3, 10.0, 6.0), lower_goal=goal,
+                                 goal_z=goal_z)
+    lower = tg.position[0]
+    assert np.hypot(*(lower[:2] - [12.3, 10.0])) >= 2.4                     # out of the upper one's column
+    assert keep_out.raster.lookup(lower[:2])[0] <= 4.0 + 1e-9                # onto ground it is high enough for
+    assert lower[2] <= 4.0 + 1e-9                                           # and not climbing while stacked
+    assert tg.position[1, 2] >= 4.0 + 1.5 - 1e-9                            # the upper one keeps its gap
+
+
+def test_a_lower_drone_with_no_room_to_step_aside_waits_where_it_is():
+    # a 4 x 4 m pocket at the map's east edge: every step of 2.5 m ends on a wall or past the edge
+    city = City("pocket", (40.0, 30.0), (box(0.0, 0.0, 40.0, 8.0, 20.0), box(0.0, 12.0, 40.0, 30.0, 20.0),
+                                         box(0.0, 8.0, 36.0, 12.0, 20.0)))
+    keep_out, tg = _stacked_pair(city, lower=(38.5, 10.0, 4.0), upper=(38.5, 10.2, 6.0), lower_goal=(20.0, 20.0))
+    assert keep_out.raster.lookup(np.array([38.5, 10.0]))[0] <= 4.0     # (the pocket itself is open)
+    assert np.allclose(tg.position[0, :2], [38.5, 10.0])
 
 
 def test_separation_is_a_layer_that_can_be_switched_off():
