@@ -16,6 +16,7 @@ import numpy as np
 
 from urbansim.actuation import (FAULT_COMMAND, FAULT_OUTSIDE, FAULT_SPEED, FAULT_STATE,
                                 MAX_SPEED)
+from urbansim.clearance import ContactGate
 from urbansim.protocols import (ContactEvent, FailureEvent, FlightController, GroundSensor, Planner, TickObserver,
                                 TickState)
 from urbansim.world import World
@@ -100,7 +101,8 @@ class Simulation:
 
     def __init__(self, world: World, planner: Planner, controller: FlightController,
                  rng: np.random.Generator, sensor: GroundSensor | None = None,
-                 observers: Sequence[TickObserver] = (), profile: bool = False) -> None:
+                 observers: Sequence[TickObserver] = (), profile: bool = False,
+                 contact_gate: bool = True) -> None:
         self.world = world
         self.planner = planner
         self.controller = controller
@@ -113,6 +115,10 @@ class Simulation:
         self._reported = np.zeros(world.n_agents, dtype=bool)
         self.rng = rng
         self.contacts = ContactMonitor(world)
+        # drones that cannot touch anything this tick skip the collision pass; the flight is
+        # bit-identical without the gate (urbansim.clearance)
+        self.gate = (ContactGate(world.model, world.city, world.drone_body_ids, world.drone_geom_ids, self.tick)
+                     if contact_gate else None)
         self.failures: list[FailureEvent] = []
         self.ticks = 0  # completed
         self.step_index = 0
@@ -127,6 +133,8 @@ class Simulation:
     def reset(self) -> None:
         w = self.world
         w.reset()
+        if self.gate is not None:
+            self.gate.reset(w.config.contacts)
         self.contacts.reset()
         self.failures = []
         self.ticks = 0  # completed
@@ -147,6 +155,8 @@ class Simulation:
         t0 = clock() if times is not None else 0.0
         targets = self.planner.plan(self.time, w.positions.copy(), w.velocities.copy())
         self.controller.set_targets(targets)
+        if self.gate is not None:
+            self.gate.update(w.positions, w.velocities)
         contacts: list[ContactEvent] = []
         if times is None:
             self._fly_tick(contacts)
@@ -251,6 +261,8 @@ class Simulation:
             # a parked drone: out of every collision and held against gravity
             w.model.geom_contype[w.drone_geom_ids[i]] = 0
             w.model.geom_conaffinity[w.drone_geom_ids[i]] = 0
+            if self.gate is not None:
+                self.gate.release(np.arange(w.n_agents) == i)
             w.model.body_gravcomp[w.drone_body_ids[i]] = 1.0
             w.qvel[i] = 0.0
         self._reported |= newly

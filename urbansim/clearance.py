@@ -1,0 +1,145 @@
+"""Contact gating: leave out of MuJoCo's collision pass the drones that cannot touch anything
+this tick.
+
+Collision detection is about a third of a physics step, and most drones, most of the time,
+are metres from every wall, the ground and each other. Once per tick, before its physics
+steps, `ContactGate.update` finds the drones that provably cannot make contact during the
+tick and switches their hulls out of collision (`geom_contype`/`conaffinity` and the body's
+broadphase filter, `body_contype`/`conaffinity`); all others stay in. Since MuJoCo's
+contacts need penetration (margin 0), a drone left out would have produced no contact
+anyway: the flight, the contacts and every metric are bit-identical with the gate on or
+off (tested), only cheaper.
+
+"Provably" is a bound on how far a drone can move in one tick: its bounding sphere
+(radius `sphere`, from the compiled hull) grows by the reach `|v| T + a_max T^2 / 2 + 5 cm`,
+`a_max` the 2:1 thrust-to-weight vehicle's largest acceleration with gravity (3 g). A drone
+is clear when that grown sphere is off the ground, off every other drone's grown sphere, and
+off every building: either horizontally further from every footprint than the reach, or
+above every roof within `NEAR` metres. Both building tests read precomputed rasters
+(`ClearanceField`), so a tick's test costs O(n^2) for the pairs plus O(n) lookups.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numba
+import numpy as np
+import shapely
+
+from urbansim.city import City
+
+A_MAX = 3.0 * 9.81   # m/s^2, bound on a drone's acceleration (2 g of thrust, gravity)
+SLACK = 0.05         # m, added to every reach
+NEAR = 3.0           # m, horizontal radius of the "above every roof nearby" raster
+MAX_CELLS = 1_000_000
+
+
+class ClearanceField:
+    """Two rasters over the map, cell `res` m: the horizontal distance from each cell's
+    centre to the nearest footprint (less the cell's half diagonal, so it bounds every point
+    of the cell from below), and the tallest roof within `NEAR` m of any point of the cell."""
+
+    def __init__(self, city: City, res: float = 0.5) -> None:
+        l1, l2 = city.extent
+        res = max(float(res), math.sqrt(l1 * l2 / MAX_CELLS))
+        nx, ny = max(int(math.ceil(l1 / res)), 1), max(int(math.ceil(l2 / res)), 1)
+        self.res = res
+        half_diag = res * math.sqrt(0.5)
+        xs = (np.arange(nx) + 0.5) * res
+        ys = (np.arange(ny) + 0.5) * res
+        gx, gy = np.meshgrid(xs, ys, indexing="ij")
+        centres = shapely.points(gx.ravel(), gy.ravel())
+        polygons = [b.polygon for b in city.buildings]
+        if polygons:
+            footprints = shapely.union_all(polygons)
+            distance = shapely.distance(footprints, centres) - half_diag
+            tree = shapely.STRtree(polygons)
+            cell, building = tree.query(centres, predicate="dwithin", distance=NEAR + half_diag)
+            tallest = np.zeros(len(centres))
+            np.maximum.at(tallest, cell, np.array([b.height for b in city.buildings])[building])
+        else:
+            distance = np.full(len(centres), np.inf)
+            tallest = np.zeros(len(centres))
+        self.distance = np.ascontiguousarray(distance.reshape(nx, ny))   # m
+        self.tallest = np.ascontiguousarray(tallest.reshape(nx, ny))     # m
+
+
+@numba.njit(cache=True)
+def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out):  # pragma: no cover - jitted
+    """out[i] = True where drone i cannot touch the ground, a building or another drone
+    within the next `tick` seconds (see the module docstring)."""
+    n = pos.shape[0]
+    nx, ny = distance.shape
+    reach = np.empty(n)
+    for i in range(n):
+        speed = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
+        reach[i] = sphere + speed * tick + 0.5 * A_MAX * tick * tick + SLACK
+    for i in range(n):
+        r = reach[i]
+        ok = pos[i, 2] - r > 0.0 and math.isfinite(r)
+        if ok:
+            cx = int(pos[i, 0] / res) if pos[i, 0] > 0.0 else -1
+            cy = int(pos[i, 1] / res) if pos[i, 1] > 0.0 else -1
+            if 0 <= cx < nx and 0 <= cy < ny:
+                ok = distance[cx, cy] > r or (r <= near and pos[i, 2] - r > tallest[cx, cy])
+            else:
+                ok = False   # off the map: not worth the bookkeeping
+        out[i] = ok
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = pos[i, 0] - pos[j, 0]
+            dy = pos[i, 1] - pos[j, 1]
+            dz = pos[i, 2] - pos[j, 2]
+            if dx * dx + dy * dy + dz * dz <= (reach[i] + reach[j]) ** 2:
+                out[i] = False
+                out[j] = False
+
+
+class ContactGate:
+    """Switches drones out of the collision pass for a tick when they are clear of contact."""
+
+    def __init__(self, model: mujoco.MjModel, city: City, body_ids: np.ndarray, geom_ids: np.ndarray,
+                 tick: float) -> None:
+        self.model = model
+        self.body_ids = np.asarray(body_ids)
+        self.geom_ids = np.asarray(geom_ids)
+        self.tick = float(tick)
+        # the hull's bounding sphere about the body origin
+        self.sphere = float(np.max(model.geom_rbound[self.geom_ids]
+                                   + np.linalg.norm(model.geom_pos[self.geom_ids], axis=1)))
+        self.field = ClearanceField(city)
+        n = len(self.body_ids)
+        self.clear = np.zeros(n, dtype=bool)
+        self.enabled = np.ones(n, dtype=bool)   # drones that take part in contacts at all
+        self._in = np.ones(n, dtype=bool)       # what the model holds now
+
+    def release(self, mask: np.ndarray) -> None:
+        """Drones in `mask` leave contacts for good (a parked drone); the model is updated."""
+        self.enabled &= ~mask
+        self._write(self.enabled & ~self.clear)
+
+    def reset(self, contacts: bool) -> None:
+        self.enabled[:] = contacts
+        self.clear[:] = False
+        self._in = ~self.enabled   # every drone written, whatever the model held before
+        self._write(self.enabled.copy())
+
+    def update(self, positions: np.ndarray, velocities: np.ndarray) -> None:
+        clear_of_contact(positions, velocities, self.tick, self.sphere, self.field.distance,
+                         self.field.tallest, self.field.res, NEAR, self.clear)
+        self._write(self.enabled & ~self.clear)
+
+    def _write(self, collide: np.ndarray) -> None:
+        changed = collide != self._in
+        if not changed.any():
+            return
+        value = collide[changed].astype(self.model.geom_contype.dtype)
+        geoms = self.geom_ids[changed]
+        bodies = self.body_ids[changed]
+        self.model.geom_contype[geoms] = value
+        self.model.geom_conaffinity[geoms] = value
+        self.model.body_contype[bodies] = value
+        self.model.body_conaffinity[bodies] = value
+        self._in = collide.copy()
