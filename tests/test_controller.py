@@ -401,3 +401,106 @@ def test_flies_in_the_simulation_loop():
     sim.run(40)  # 4 s
     assert np.linalg.norm(world.positions - goal, axis=1).max() < 0.05
     assert not sim.failures
+
+
+# -- limits, damping and windup in behaviour (independent of controllers.reference) ------------
+
+def _tilt_deg(quat):
+    """Angle between body z and world z, from (w, x, y, z) quaternions."""
+    q = np.atleast_2d(quat)
+    return np.degrees(np.arccos(np.clip(1 - 2 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)))
+
+
+def test_tilt_and_body_rates_stay_within_their_limits_when_demanded_beyond_them():
+    # a feed-forward of 2.5 g asks for ~68 deg of tilt; reversing it asks the attitude to
+    # swing through 60 deg at once, a rate setpoint far past the limit
+    g = load_gains()
+    world = _world(1, altitude=20.0, city=City("open", (200.0, 200.0), ()))
+    ctrl = CascadeController(g)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+    diag = np.array([1.0, 1.0, 0.0]) / math.sqrt(2.0)
+    tilt, rates, k = [], [], 0
+    for sign in (1.0, -1.0, 1.0):
+        for j in range(int(1.0 / world.timestep)):
+            if j % 25 == 0:  # a planner at 10 Hz, re-anchored where the drone is
+                ctrl.set_targets(Targets(position=world.positions.copy(), acceleration=(sign * 25.0 * diag)[None]))
+            world.rotors.apply(ctrl.step(k, world.qpos, world.qvel))
+            mujoco.mj_step(world.model, world.data)
+            k += 1
+            tilt.append(_tilt_deg(world.qpos[0, 3:7])[0])
+            rates.append(np.abs(world.qvel[0, 3:6]))
+    tilt, rates = np.array(tilt), np.degrees(np.array(rates))
+    roll_pitch_limit = g.max_roll_rate_deg
+    assert tilt.max() >= g.max_tilt_deg - 1.0                  # the manoeuvre does reach the limit...
+    assert tilt.max() <= g.max_tilt_deg + 2.0                  # ...and the tilt limit holds it there
+    assert rates[:, :2].max() >= 0.9 * roll_pitch_limit        # the rate limit is reached...
+    assert rates[:, :2].max() <= 1.15 * roll_pitch_limit       # ...and held, up to the rate loop's overshoot
+
+
+def test_held_drone_winds_up_no_more_than_the_saturation_allows_and_overshoots_little():
+    # held in place for 15 s with its target 10 m away (a snagged line), then let go: the
+    # velocity integrator must stop at the tilt saturation, not run to its clamp, or the
+    # released drone flies far past its target
+    world = _world(1, altitude=20.0, city=City("open", (200.0, 200.0), ()))
+    ctrl = CascadeController()
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+    start = world.positions[0].copy()
+    step = np.array([8.0, 6.0, 0.0])
+    goal = start + step
+    ctrl.set_targets(Targets(position=goal[None]))
+    k = 0
+    for _ in range(int(15.0 / world.timestep)):
+        world.rotors.apply(ctrl.step(k, world.qpos, world.qvel))
+        mujoco.mj_step(world.model, world.data)
+        k += 1
+        world.qpos[0, :3] = start
+        world.qvel[0, :3] = 0.0
+    assert np.linalg.norm(ctrl.state["vel_int"][0, :2]) > 0.1  # it did wind up
+    along = []
+    for _ in range(int(12.0 / world.timestep)):
+        world.rotors.apply(ctrl.step(k, world.qpos, world.qvel))
+        mujoco.mj_step(world.model, world.data)
+        k += 1
+        along.append((world.positions[0] - start) @ step / np.linalg.norm(step))
+    overshoot = max(along) - np.linalg.norm(step)
+    assert overshoot < 0.3
+    assert np.linalg.norm(world.positions[0] - goal) < 0.15  # and it unwinds onto the target
+
+
+def _thrust_vector(ctrl):
+    q = ctrl.state["q_sp"][0]
+    w, x, y, z = q
+    body_z = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+    return ctrl.state["thrust_sp"][0] * body_z
+
+
+def test_derivative_terms_oppose_the_measured_acceleration():
+    # D on the measurement damps: of two otherwise equal drones, the one whose velocity
+    # (body rate) has just risen along an axis is asked for less force (torque) along it
+    gains = ControllerGains(xy_vel_d=0.2, z_vel_d=0.2, rollrate_d=0.05, pitchrate_d=0.05, yawrate_d=0.05)
+    world = _world(1)
+    alloc = world.vehicle.allocation_matrix()
+
+    def outer(vel_prev):
+        ctrl = CascadeController(gains)
+        ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+        ctrl.state["vel_prev"][0] = vel_prev
+        ctrl.step(0, world.qpos, world.qvel)
+        return _thrust_vector(ctrl)
+
+    def inner(rate_prev):
+        ctrl = CascadeController(gains)
+        ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+        ctrl.state["rate_prev"][0] = rate_prev
+        return alloc @ ctrl.step_attitude(0, world.qpos, world.qvel)[0]
+
+    still = outer(np.zeros(3))
+    for axis in range(3):
+        rising = np.zeros(3)
+        rising[axis] = -0.05  # measured now 0: the velocity rose by 0.05 m/s since the last update
+        assert outer(rising)[axis] < still[axis] - 1e-6, axis
+    still = inner(np.zeros(3))
+    for axis in range(3):
+        rising = np.zeros(3)
+        rising[axis] = -0.05
+        assert inner(rising)[1 + axis] < still[1 + axis] - 1e-9, axis
