@@ -125,3 +125,28 @@ def test_no_drag_when_switched_off():
     world.qvel[0, 0] = 5.0
     _fly(world, np.full((1, 4), world.vehicle.hover_rotor_thrust), 500)
     assert world.qvel[0, 0] == pytest.approx(5.0, abs=1e-9)
+
+
+def test_thrust_never_exceeds_the_rotor_limit_whatever_is_commanded():
+    # any controller (or a raw thrust action) may ask for more than the rotors make: the
+    # bank clamps each rotor to [0, max], so the climb is that of four rotors at their limit
+    w = _world(drag=False)
+    v = w.vehicle
+    limit = v.max_rotor_thrust
+    command = np.array([[10 * limit, 1e6, 3 * limit, -5 * limit]])
+    seen = []
+    for _ in range(int(round(0.5 / w.timestep))):
+        w.rotors.apply(command)
+        mujoco.mj_step(w.model, w.data)
+        seen.append(w.rotors.thrust[0].copy())
+    seen = np.array(seen)
+    assert seen.max() <= limit + 1e-12 and seen.min() >= 0.0
+    assert seen[-1, :3] == pytest.approx(limit, rel=1e-3)  # the lag has long settled on the limit
+    # the body feels the clamped thrusts and nothing more: every rotor at the limit climbs at
+    # 4 T_max / m - g, whatever the command above it
+    w = _world(drag=False)
+    w.rotors.reset(limit)
+    for _ in range(10):
+        w.rotors.apply(np.full((1, 4), 50 * limit))
+        mujoco.mj_step(w.model, w.data)
+    assert w.data.qacc[2] == pytest.approx(4 * limit / v.mass - GRAVITY, rel=1e-6)
