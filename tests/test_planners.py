@@ -9,6 +9,7 @@ ergodic metric, exactly along the commanded velocity (`positions += velocity * d
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -284,6 +285,44 @@ def test_free_space_coefficients_match_a_grid_quadrature():
     px, py = gx.ravel()[free], gy.ravel()[free]
     ref = (np.cos(np.outer(k1, px)) @ np.cos(np.outer(py, k2))) / len(px) / h
     np.testing.assert_allclose(mu, ref, atol=2e-4 * abs(ref[0, 0]))
+
+
+def test_sobolev_weights_and_ergodic_metric_are_the_documented_formula_by_hand():
+    # Lambda_k = (1 + |k|^2)^(-(d+1)/2), d = 2: on a 20 x 10 m map with K = 2 the wavenumbers
+    # are k1 in {0, pi/20}, k2 in {0, pi/10}
+    from planners.ergodic import sobolev_weights
+
+    a, b = math.pi / 20, math.pi / 10
+    lam = np.array([[1.0, (1 + b * b) ** -1.5],
+                    [(1 + a * a) ** -1.5, (1 + a * a + b * b) ** -1.5]])
+    np.testing.assert_allclose(sobolev_weights((20.0, 10.0), 2), lam, rtol=1e-12)
+    # the metric sum_k Lambda_k (C_k / (N t) - mu_k)^2 for one drone seen at two points, one
+    # tick each: C_k / (N t) is the mean of f_k over the two, mu uniform over the map is
+    # 1 / h_0 at k = 0 and zero elsewhere; h_k = sqrt(l1 c1 l2 c2), c = 1 at k = 0 and 1/2 else
+    h = np.sqrt(np.outer([20.0, 10.0], [10.0, 5.0]))
+    def f(x, y):
+        return np.outer([1.0, math.cos(a * x)], [1.0, math.cos(b * y)]) / h
+    p1, p2 = (6.0, 3.0), (13.0, 8.0)
+    mean = (f(*p1) + f(*p2)) / 2
+    mu = np.zeros((2, 2))
+    mu[0, 0] = 1.0 / math.sqrt(200.0)
+    expected = float(np.sum(lam * (mean - mu) ** 2))
+    city = empty_city((20.0, 10.0))
+    planner = make_planner("ergodic", K=2, flyover=False, separation=False)
+    spec = MissionSpec(city=city)
+    planner.reset(spec, np.array([[*p1, 4.0]]), np.random.default_rng(0))
+    planner.plan(0.0, np.array([[*p1, 4.0]]), np.zeros((1, 3)))
+    planner.plan(spec.tick, np.array([[*p2, 4.0]]), np.zeros((1, 3)))
+    assert planner.core.metric() == pytest.approx(expected, rel=1e-9)
+    assert expected > 1e-4  # the two points are far from ergodic: the metric is not ~0 by luck
+    # and the law steers along -B, B = sum_k Lambda_k S_k grad f_k at the drone, S_k = C_k - N t mu_k
+    t = 2 * spec.tick
+    S = spec.tick * (f(*p1) + f(*p2)) - t * mu
+    x, y = p2
+    gx = np.outer([0.0, -a * math.sin(a * x)], [1.0, math.cos(b * y)]) / h
+    gy = np.outer([1.0, math.cos(a * x)], [0.0, -b * math.sin(b * y)]) / h
+    B = np.array([np.sum(lam * S * gx), np.sum(lam * S * gy)])
+    np.testing.assert_allclose(planner.core.direction[0], -B / np.linalg.norm(B), atol=1e-9)
 
 
 # -- avoiding-ergodic ------------------------------------------------------------------------
