@@ -204,6 +204,28 @@ def test_boustrophedon_sweeps_the_rectangle(extent, overlap):
     assert band.intersection(rect).area >= 0.99 * rect.area
 
 
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(l1=st.floats(6.0, 160.0), l2=st.floats(6.0, 160.0), overlap=st.floats(0.0, 0.8),
+       axis=st.sampled_from(["auto", "x", "y"]), phase=st.one_of(st.none(), st.floats(0.0, 1.0)))
+def test_every_boustrophedon_leg_runs_along_the_sweep_or_turns_at_a_pass_end(l1, l2, overlap, axis, phase):
+    # the cycle is passes along the sweep axis joined by short turns across it at the pass
+    # ends; an odd pass count would have to close with a diagonal back to the start
+    cycle = boustrophedon((l1, l2), 4.0, overlap, axis=axis, phase=phase)
+    along_x = l1 >= l2 if axis == "auto" else axis == "x"
+    u, v = (cycle[:, 0], cycle[:, 1]) if along_x else (cycle[:, 1], cycle[:, 0])
+    du, dv = np.diff(u), np.diff(v)
+    legs = np.hypot(du, dv) > 1e-9
+    passes = legs & (np.abs(dv) <= 1e-9)
+    turns = legs & (np.abs(du) <= 1e-9)
+    assert (passes | turns)[legs].all(), cycle       # no diagonal leg
+    lanes = np.unique(np.round(v[:-1][passes], 9))
+    if len(lanes) > 1:
+        assert passes.sum() % 2 == 0 and len(lanes) == passes.sum()  # an even count, each lane once
+        ends = np.unique(np.round(u, 9))
+        assert len(ends) == 2                        # turns only at the two pass ends
+    assert np.allclose(cycle[0], cycle[-1])
+
+
 def test_lawnmower_offsets_are_i_over_n_of_the_cycle():
     city = preset_city("tall-dense", 0)
     for n in (1, 3, 10, 25):
