@@ -103,3 +103,37 @@ def test_rectangular_on_an_open_map_holds_and_observes_and_is_not_flagged(tmp_pa
                         result.timeseries, result.wall_time)
     line = observing_warning(low)
     assert line is not None and "rectangular" in line and "2.0%" in line and "39.0 s" in line
+
+
+def _draws(**changes):
+    """What a mission's randomness decided: its map, start poses, ground points and the
+    planner's first draws (the ergodic law's initial headings, drawn at reset from the rng)."""
+    from eval.mission import build_mission
+
+    config = MissionConfig(**{**dict(city="tall-dense", planner="ergodic", agents=5, points=500, steps=10), **changes})
+    m = build_mission(config)
+    m.simulation.reset()
+    city = [(b.footprint, b.height) for b in m.spec.city.buildings]
+    return city, m.world.start_positions.copy(), m.simulation.sensor.points.copy(), m.planner.core.direction.copy()
+
+
+def test_the_trial_seed_reaches_every_draw_and_the_map_seed_only_the_map():
+    city, starts, points, headings = _draws(seed=1, city_seed=0)
+    again = _draws(seed=1, city_seed=0)
+    assert city == again[0]
+    for a, b in zip((starts, points, headings), again[1:]):
+        np.testing.assert_array_equal(a, b)
+    trial = _draws(seed=2, city_seed=0)
+    assert trial[0] == city                                  # same map...
+    assert not np.allclose(trial[1], starts)                 # ...new start poses,
+    assert not np.allclose(trial[2], points)                 # new ground points,
+    assert not np.allclose(trial[3], headings)               # new planner draws
+    mapped = _draws(seed=1, city_seed=1)
+    assert mapped[0] != city                                 # a new map...
+    np.testing.assert_array_equal(mapped[3], headings)       # ...and the planner's draws untouched
+    # the streams are apart: more points, or another planner, leave the other draws as they were
+    more = _draws(seed=1, points=800)
+    np.testing.assert_array_equal(more[1], starts)
+    np.testing.assert_array_equal(more[3], headings)
+    other = _draws(seed=1, planner="biased-ergodic")
+    np.testing.assert_array_equal(other[2], points)
