@@ -110,3 +110,30 @@ def test_more_drones_than_free_space_places():
     with pytest.raises(ConfigError) as err:
         build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=400))
     assert err.value.field == "agents" and "fit" in str(err.value)
+
+
+def _courtyard_city() -> City:
+    # four touching 4 m thick walls around a 24 x 24 m yard, in a 70 x 70 m map: the yard is
+    # a fifth of the free ground, so starts drawn uniformly would land in it at once
+    def b(x0, y0, x1, y1):
+        return Building(((x0, y0), (x1, y0), (x1, y1), (x0, y1)), 15.0)
+    walls = (b(20, 20, 52, 24), b(20, 48, 52, 52), b(20, 24, 24, 48), b(48, 24, 52, 48))
+    return City("yard", (70.0, 70.0), walls)
+
+
+def test_no_start_pose_in_a_courtyard_or_a_keep_out():
+    from urbansim.world import sample_start_positions
+
+    city = _courtyard_city()
+    assert len(city.courtyards) == 1
+    yard = city.courtyards[0]
+    spec = MissionSpec(city=city)
+    config = WorldConfig(n_agents=40, seed=0)
+    keep_out = spec.half_diagonal + config.start_clearance
+    for seed in range(20):
+        p = sample_start_positions(spec, config, np.random.default_rng(seed))
+        pts = shapely.points(p[:, 0], p[:, 1])
+        assert not shapely.contains(yard.buffer(keep_out), pts).any(), seed
+        assert (shapely.distance(pts, city.footprints) >= keep_out - 1e-9).all(), seed
+        # and the map edge is a keep-out too
+        assert (p[:, :2] >= keep_out - 1e-9).all() and (p[:, :2] <= 70.0 - keep_out + 1e-9).all()
