@@ -500,8 +500,10 @@ class ErgodicCore:
         position[:, :2] = self.reference + self.velocity * c.lookahead
         position[:, 2] = s.altitude
         self.reference = self.reference + self.velocity * dt
+        # avoiding-ergodic has no flyOverBuildings layer to say so: out of the band is not observing
+        observing = np.abs(positions[:, 2] - s.altitude) <= s.band
         return Targets(position=position, velocity=velocity, yaw=np.full(n, c.yaw),
-                       observing=np.ones(n, dtype=bool), mode=np.zeros(n, dtype=np.int64))
+                       observing=observing, mode=np.zeros(n, dtype=np.int64))
 
 
 class AvoidanceGuard:

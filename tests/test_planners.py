@@ -179,6 +179,25 @@ def test_contract(name, n):
     np.testing.assert_array_equal(runs[0], runs[1])  # same seed, same targets
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_a_drone_out_of_the_sensing_band_is_never_marked_observing(name):
+    # the camera sees nothing out of the band; the planner's targets must not claim it does
+    city = empty_city()
+    spec = MissionSpec(city=city)
+    start = starts(city, 5)
+    planner = make_planner(name)
+    planner.reset(spec, start.copy(), np.random.default_rng(0))
+    lo, hi = spec.altitude - spec.band, spec.altitude + spec.band
+    z = np.array([lo - 0.05, lo - 1.0, spec.altitude, hi + 0.05, lo + 0.05])
+    pos = start.copy()
+    for k in range(40):
+        pos[:, 2] = z
+        observing = planner.plan(k * DT, pos.copy(), np.zeros_like(pos)).observing
+        assert observing is not None
+        assert not observing[:2].any() and not observing[3], k
+    assert observing[[2, 4]].all()  # in the band, over open ground: observing
+
+
 @pytest.mark.parametrize("name", ["lawnmower"])   # its team phase is drawn from the rng
 def test_seed_changes_randomised_planners(name):
     city = preset_city("tall-sparse", 0)
