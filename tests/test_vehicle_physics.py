@@ -150,3 +150,33 @@ def test_thrust_never_exceeds_the_rotor_limit_whatever_is_commanded():
         w.rotors.apply(np.full((1, 4), 50 * limit))
         mujoco.mj_step(w.model, w.data)
     assert w.data.qacc[2] == pytest.approx(4 * limit / v.mass - GRAVITY, rel=1e-6)
+
+
+def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why():
+    from urbansim import actuation as a
+
+    spec = MissionSpec(city=OPEN, sensing=SensingSpec(altitude=10.0))
+    w = build_world(spec, WorldConfig(n_agents=5))
+    hover = w.vehicle.hover_rotor_thrust
+    command = np.full((5, 4), hover)
+    command[0, 2] = np.nan                      # 0: a non-finite command
+    w.qvel[1, 0] = 1e9                          # 1: a diverged state: parked at rest
+    w.qpos[2, 0] = 1e4                          # 2: outside the world box
+    w.qvel[3, 1] = a.MAX_SPEED + 1.0            # 3: faster than any flight
+    park = w.rotors._state[1, a.STATE_PARK:].copy()
+    w.rotors.apply(command)
+    assert w.rotors.fault.tolist() == [a.FAULT_COMMAND, a.FAULT_STATE, a.FAULT_OUTSIDE, a.FAULT_SPEED, a.FAULT_NONE]
+    assert w.rotors.failed.tolist() == [True, True, True, True, False]
+    assert (w.rotors.thrust[:4] == 0).all() and (w.xfrc[:4] == 0).all()
+    np.testing.assert_array_equal(w.qpos[1, :3], park)
+    np.testing.assert_array_equal(w.qpos[1, 3:], [1, 0, 0, 0])
+    assert (w.qvel[1] == 0).all()
+    # the healthy drone's rotors hold hover, its wrench is its weight, the impulse counts it
+    assert w.rotors.thrust[4] == pytest.approx(hover)
+    assert w.xfrc[4, 2] == pytest.approx(w.vehicle.weight) and np.abs(w.xfrc[4, [0, 1, 3, 4, 5]]).max() < 1e-9
+    assert w.rotors.impulse[4] == pytest.approx(w.vehicle.weight * w.timestep)
+    # a cut drone stays cut, a fixed command changes nothing
+    w.rotors.apply(np.full((5, 4), hover))
+    assert w.rotors.failed[:4].all() and (w.rotors.thrust[:4] == 0).all()
+    w.rotors.reset(hover)
+    assert not w.rotors.failed.any() and (w.rotors.impulse == 0).all()

@@ -1,0 +1,258 @@
+"""Mutation testing of urbansim's core with cosmic-ray (`./dev mutate`, README "Mutation testing").
+
+    python tools/mutate.py [MODULE ...] [--changed BASE] [--out results/mutation]
+
+For each module (default: every one in tools/mutation.toml, smallest first) this copies the
+working tree into a scratch folder, so a killed run can never leave a mutant in the real
+tree, and there runs cosmic-ray: init, the operator selection of tools/mutation.toml,
+optionally only the lines changed since BASE, a baseline run that must pass, then every
+mutant, one at a time, against the module's own tests (`python tools/mutate.py --run-tests
+MODULE`). The report goes to OUT/<module>.md and OUT/<module>.json.
+
+Numba: every kernel is `cache=True`, and numba's cache only checks the stamp of the file
+that defines a cached function, not of the files its callees (inlined or not) come from; a
+mutant of planners/geometry.py would be served a stale ergodic kernel. So each test run
+gets an empty NUMBA_CACHE_DIR of its own and compiles what it touches: seconds per mutant,
+where NUMBA_DISABLE_JIT would make the closed-loop tests minutes each (and would test the
+interpreted code, not the compiled one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PLAN = ROOT / "tools" / "mutation.toml"
+HAND_MARK = "<!-- written by hand below this line; `./dev mutate` keeps it -->"
+
+
+def load_plan() -> dict:
+    with open(PLAN, "rb") as f:
+        return tomllib.load(f)
+
+
+def slug(module: str) -> str:
+    return module.removesuffix(".py").replace("/", ".")
+
+
+def pytest_args(entry: dict) -> list[str]:
+    args = [*entry["tests"], "-x", "-q", "-p", "no:cacheprovider", "-o", "addopts="]
+    if entry.get("select"):
+        args += ["-k", entry["select"]]
+    return args
+
+
+def run_tests(module: str) -> int:
+    """The test command of one mutant: the module's tests in a fresh numba cache."""
+    entry = load_plan()["modules"][module]
+    cache = tempfile.mkdtemp(prefix="urbansim-numba-")
+    try:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(Path.cwd())}
+        return subprocess.call([sys.executable, "-m", "pytest", *pytest_args(entry)], env=env)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+
+
+def scratch_copy() -> Path:
+    """Tracked and untracked-but-not-ignored files of the working tree, in a fresh folder."""
+    listed = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=ROOT,
+                            check=True, capture_output=True).stdout.decode().split("\0")
+    dest = Path(tempfile.mkdtemp(prefix="urbansim-mutate-"))
+    for name in filter(None, listed):
+        src = ROOT / name
+        if src.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / name)
+    return dest
+
+
+def changed_lines(module: str, base: str) -> set[int]:
+    """Lines of `module` added or changed since `base` (git diff -U0)."""
+    diff = subprocess.run(["git", "diff", "-U0", base, "--", module], cwd=ROOT, check=True,
+                          capture_output=True, text=True).stdout
+    lines: set[int] = set()
+    for m in re.finditer(r"^@@ -\S+ \+(\d+)(?:,(\d+))? @@", diff, re.M):
+        start, count = int(m.group(1)), int(m.group(2) or 1)
+        lines.update(range(start, start + count))
+    return lines
+
+
+def cosmic(args: list[str], cwd: Path) -> None:
+    exe = Path(sys.executable).with_name("cosmic-ray")
+    subprocess.run([str(exe), "--verbosity", "ERROR", *args], cwd=cwd, check=True)
+
+
+def filter_session(session: Path, keep: list[str], lines: set[int] | None) -> tuple[int, int]:
+    """Mark as skipped the operators not kept and, with `lines`, the mutants off those lines."""
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult
+
+    kept = re.compile("|".join(f"(?:{k})$" for k in keep))
+    total = selected = 0
+    with use_db(str(session), WorkDB.Mode.open) as db:
+        for item in list(db.work_items):
+            total += 1
+            m = item.mutations[0]
+            if kept.match(m.operator_name) and (lines is None or m.start_pos[0] in lines):
+                selected += 1
+                continue
+            db.set_result(item.job_id, WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
+    return total, selected
+
+
+def collect(session: Path) -> list[dict]:
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import WorkerOutcome
+
+    out = []
+    with use_db(str(session), WorkDB.Mode.open) as db:
+        results = dict(db.results)
+        for item in db.work_items:
+            r = results.get(item.job_id)
+            if r is None or r.worker_outcome == WorkerOutcome.SKIPPED:
+                continue
+            m = item.mutations[0]
+            if r.worker_outcome != WorkerOutcome.NORMAL:
+                status = "error"
+            elif r.output == "timeout":
+                status = "timeout"
+            else:
+                status = r.test_outcome.value.lower()   # killed / survived / incompetent
+            out.append({"id": item.job_id, "operator": m.operator_name.removeprefix("core/"),
+                        "occurrence": m.occurrence, "line": m.start_pos[0], "col": m.start_pos[1],
+                        "status": status, "diff": "\n".join(r.diff.splitlines()[2:]) if r.diff else ""})
+    out.sort(key=lambda d: (d["line"], d["col"], d["operator"], d["occurrence"]))
+    return out
+
+
+def write_report(module: str, mutants: list[dict], seconds: float, out_dir: Path, base: str | None,
+                 pending: int = 0) -> dict:
+    counts = {k: sum(m["status"] == k for m in mutants) for k in ("killed", "survived", "timeout", "incompetent", "error")}
+    summary = {"module": module, "mutants": len(mutants), **counts, "not_yet_run": pending,
+               "seconds": round(seconds), "lines": f"changed since {base}" if base else "all"}
+    out_dir.mkdir(parents=True, exist_ok=True)
+    stem = out_dir / slug(module)
+    (stem.with_suffix(".json")).write_text(json.dumps({"summary": summary, "mutants": mutants}, indent=1) + "\n")
+    md = stem.with_suffix(".md")
+    hand = ""
+    if md.exists() and HAND_MARK in md.read_text():
+        hand = md.read_text().split(HAND_MARK, 1)[1]
+    caught = counts["killed"] + counts["timeout"]
+    lines = [f"# Mutation report: `{module}`", "",
+             f"cosmic-ray, operators and tests of tools/mutation.toml ({', '.join(load_plan()['modules'][module]['tests'])}); "
+             f"lines: {summary['lines']}; {summary['seconds']} s this run"
+             + (f"; **{pending} mutants not yet run** (the run was stopped; `./dev mutate {module}` goes on)" if pending else "")
+             + ".", "",
+             "| mutants | killed | survived | timeout | incompetent | error | caught |",
+             "|---|---|---|---|---|---|---|",
+             f"| {len(mutants)} | {counts['killed']} | {counts['survived']} | {counts['timeout']} | "
+             f"{counts['incompetent']} | {counts['error']} | {100.0 * caught / max(len(mutants), 1):.1f} % |", "",
+             "A timeout (the tests ran past 3x the baseline, a mutant that hangs or diverges) counts as caught.", ""]
+    survivors = [m for m in mutants if m["status"] == "survived"]
+    lines += [f"## Survivors ({len(survivors)})", ""]
+    for m in survivors:
+        lines += [f"### {m['operator']} at line {m['line']}:{m['col']} (job {m['id'][:8]})", "", "```diff", m["diff"], "```", ""]
+    md.write_text("\n".join(lines) + "\n" + HAND_MARK + (hand if hand else "\n"))
+    return summary
+
+
+def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | None,
+           budget: float | None) -> dict:
+    """Run (or go on with) `module`'s session; with `budget` s, stop after that long and report
+    what is done: the session (out/mutation/, ignored by git) resumes where it stopped, as
+    long as the module's source and the lines asked for are unchanged."""
+    import hashlib
+
+    plan = load_plan()
+    state = ROOT / "out" / "mutation" / slug(module)
+    key = hashlib.sha256((ROOT / module).read_bytes() + repr((base and changed_lines(module, base), plan)).encode()).hexdigest()
+    session, stamp = state / "session.sqlite", state / "key"
+    if not (session.exists() and stamp.exists() and stamp.read_text() == key):
+        shutil.rmtree(state, ignore_errors=True)
+    state.mkdir(parents=True, exist_ok=True)
+    work = scratch_copy()
+    started = time.monotonic()
+    try:
+        lines = changed_lines(module, base) if base else None
+        if lines is not None and not lines:
+            print(f"mutate: {module}: no lines changed since {base}", file=sys.stderr)
+            return write_report(module, [], 0.0, out_dir, base)
+        config = state / "cosmic-ray.toml"
+        if not session.exists():
+            t0 = time.monotonic()
+            if subprocess.call([sys.executable, "tools/mutate.py", "--run-tests", module], cwd=work,
+                               stdout=subprocess.DEVNULL) != 0:
+                raise SystemExit(f"mutate: {module}: the unmutated tests fail; fix them first")
+            baseline = time.monotonic() - t0
+            timeout = jobs_timeout or max(3.0 * baseline, baseline + 30.0)
+            config.write_text(
+                "[cosmic-ray]\n"
+                f'module-path = "{module}"\n'
+                f"timeout = {timeout:.0f}\n"
+                "excluded-modules = []\n"
+                f'test-command = "{sys.executable} tools/mutate.py --run-tests {module}"\n'
+                "[cosmic-ray.distributor]\nname = \"local\"\n")
+            cosmic(["init", str(config), str(session)], work)
+            total, selected = filter_session(session, plan["operators"]["keep"], lines)
+            stamp.write_text(key)
+            print(f"mutate: {module}: {selected} of {total} mutants, baseline {baseline:.1f} s, "
+                  f"timeout {timeout:.0f} s", file=sys.stderr, flush=True)
+        exe = Path(sys.executable).with_name("cosmic-ray")
+        proc = subprocess.Popen([str(exe), "--verbosity", "ERROR", "exec", str(config), str(session)],
+                                cwd=work, start_new_session=True)
+        try:
+            proc.wait(timeout=budget)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, 9)   # the mutant under test is lost with the scratch copy; it reruns next time
+            proc.wait()
+            print(f"mutate: {module}: stopped after {budget:.0f} s; run again to go on", file=sys.stderr)
+        mutants = collect(session)
+        pending = pending_count(session)
+        return {**write_report(module, mutants, time.monotonic() - started, out_dir, base, pending), "pending": pending}
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def pending_count(session: Path) -> int:
+    from cosmic_ray.work_db import WorkDB, use_db
+
+    with use_db(str(session), WorkDB.Mode.open) as db:
+        return sum(1 for _ in db.pending_work_items)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="./dev mutate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("modules", nargs="*", help="modules to mutate (default: all of tools/mutation.toml)")
+    ap.add_argument("--changed", metavar="BASE", help="only mutants on lines changed since this git revision")
+    ap.add_argument("--out", default=str(ROOT / "results" / "mutation"), help="report folder")
+    ap.add_argument("--timeout", type=float, help="s per mutant (default: 3x the baseline run, at least +30 s)")
+    ap.add_argument("--budget", type=float, metavar="S", help="stop each module after S seconds (resumable)")
+    ap.add_argument("--run-tests", metavar="MODULE", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.run_tests:
+        return run_tests(args.run_tests)
+    plan = load_plan()["modules"]
+    modules = args.modules or sorted(plan, key=lambda m: (ROOT / m).stat().st_size)
+    unknown = [m for m in modules if m not in plan]
+    if unknown:
+        print(f"mutate: unknown module {unknown[0]!r}; known: {', '.join(plan)}", file=sys.stderr)
+        return 2
+    for module in modules:
+        s = mutate(module, args.changed, Path(args.out), args.timeout, args.budget)
+        print(f"mutate: {module}: {s['mutants']} mutants run, {s['killed']} killed, {s['survived']} survived, "
+              f"{s['timeout']} timeout, {s.get('pending', 0)} not yet run ({s['seconds']} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
