@@ -17,6 +17,8 @@ from urbansim.sim import Simulation
 from urbansim.spec import MissionSpec
 from urbansim.world import WorldConfig, build_world
 
+pytestmark = pytest.mark.slow  # minutes of closed-loop flight: `./dev test -m "not slow"` skips them
+
 TICKS = 1200      # 120 s at the 0.1 s tick
 AGENTS = 10
 SEEDS = (0, 1, 2)

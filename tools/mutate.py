@@ -237,6 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(ROOT / "results" / "mutation"), help="report folder")
     ap.add_argument("--timeout", type=float, help="s per mutant (default: 3x the baseline run, at least +30 s)")
     ap.add_argument("--budget", type=float, metavar="S", help="stop each module after S seconds (resumable)")
+    ap.add_argument("--report", action="store_true", help="only rewrite the reports from the sessions so far")
     ap.add_argument("--run-tests", metavar="MODULE", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.run_tests:
@@ -247,6 +248,14 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"mutate: unknown module {unknown[0]!r}; known: {', '.join(plan)}", file=sys.stderr)
         return 2
+    if args.report:
+        for module in modules:
+            session = ROOT / "out" / "mutation" / slug(module) / "session.sqlite"
+            if session.exists():
+                pending = pending_count(session)
+                s = write_report(module, collect(session), 0.0, Path(args.out), args.changed, pending)
+                print(f"mutate: {module}: {s['mutants']} mutants run, {pending} not yet run", flush=True)
+        return 0
     for module in modules:
         s = mutate(module, args.changed, Path(args.out), args.timeout, args.budget)
         print(f"mutate: {module}: {s['mutants']} mutants run, {s['killed']} killed, {s['survived']} survived, "
