@@ -11,7 +11,7 @@ import pytest
 
 from urbansim.city import City
 from urbansim.vehicle import GRAVITY
-from urbansim.world import WorldConfig, build_world
+from urbansim.world import WorldConfig, build_world, park_positions
 from urbansim.spec import MissionSpec, SensingSpec
 
 OPEN = City("open", (100.0, 100.0), ())
@@ -160,10 +160,12 @@ def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why():
     hover = w.vehicle.hover_rotor_thrust
     command = np.full((5, 4), hover)
     command[0, 2] = np.nan                      # 0: a non-finite command
-    w.qvel[1, 0] = 1e9                          # 1: a diverged state: parked at rest
+    w.qvel[1, 0] = 1e9                          # 1: a diverged state: parked at rest, level
+    w.qpos[1, 3:7] = (0.6, 0.8, 0.0, 0.0)
     w.qpos[2, 0] = 1e4                          # 2: outside the world box
     w.qvel[3, 1] = a.MAX_SPEED + 1.0            # 3: faster than any flight
-    park = w.rotors._state[1, a.STATE_PARK:].copy()
+    park = park_positions(spec, 5)[1]
+    w.xfrc[:] = 7.0                             # whatever was there: a cut drone feels nothing
     w.rotors.apply(command)
     assert w.rotors.fault.tolist() == [a.FAULT_COMMAND, a.FAULT_STATE, a.FAULT_OUTSIDE, a.FAULT_SPEED, a.FAULT_NONE]
     assert w.rotors.failed.tolist() == [True, True, True, True, False]
@@ -180,3 +182,61 @@ def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why():
     assert w.rotors.failed[:4].all() and (w.rotors.thrust[:4] == 0).all()
     w.rotors.reset(hover)
     assert not w.rotors.failed.any() and (w.rotors.impulse == 0).all()
+    assert (w.xfrc == 0).all()
+
+
+@pytest.mark.parametrize("where, value, fault", [
+    (("qpos", 6), 1e9, "FAULT_STATE"),          # the quaternion's last component too
+    (("qvel", 5), -1e9, "FAULT_STATE"),
+    (("qpos", 1), -20.0, "FAULT_OUTSIDE"),      # past each face of the world box
+    (("qpos", 1), 120.0, "FAULT_OUTSIDE"),
+    (("qpos", 0), -20.0, "FAULT_OUTSIDE"),
+    (("qpos", 2), 500.0, "FAULT_OUTSIDE"),
+    (("qpos", 2), -2.0, "FAULT_OUTSIDE"),
+    (("qvel", 1), -61.0, "FAULT_SPEED"),        # too fast along any axis, either way
+    (("qvel", 2), -61.0, "FAULT_SPEED"),
+    (("qvel", 0), 61.0, "FAULT_SPEED"),
+    (("qvel", 1), 59.0, "FAULT_NONE"),
+    (("qpos", 2), -1.0, "FAULT_NONE"),          # on the box's floor is still inside
+    (("qpos", 0), -3.0, "FAULT_NONE"),          # past the map edge but within the box's 5 m margin
+    (("qpos", 1), -3.0, "FAULT_NONE"),
+    (("qpos", 0), 103.0, "FAULT_NONE"),
+    (("qpos", 1), 103.0, "FAULT_NONE"),
+])
+def test_each_fault_is_caught_on_each_axis(where, value, fault):
+    from urbansim import actuation as a
+
+    w = _world()
+    getattr(w, where[0])[0, where[1]] = value
+    w.rotors.apply(np.full((1, 4), w.vehicle.hover_rotor_thrust))
+    assert w.rotors.fault[0] == getattr(a, fault)
+
+
+def test_drag_acts_in_the_body_frame_of_a_turned_tilted_drone():
+    # the wrench the bank writes for a rotated drone, from MuJoCo's own rotation matrix:
+    # F = R (-k_b |v_b| v_b + T e_z), v_b = R^T v; torque = R (-c w_b), w_b the body rates
+    w = _world()
+    v = w.vehicle
+    w.rotors.reset(0.0)
+    q = np.array([0.8, 0.3, -0.4, 0.5])
+    q /= np.linalg.norm(q)
+    w.qpos[0, 3:7] = q
+    w.qvel[0] = (3.0, -2.0, 1.5, 0.4, -0.7, 0.9)
+    R = np.empty(9)
+    mujoco.mju_quat2Mat(R, q)
+    R = R.reshape(3, 3)
+    w.rotors.apply(np.zeros((1, 4)))
+    k = 0.5 * 1.225 * v.drag_coefficient * np.asarray(v.face_areas)
+    vb = R.T @ w.qvel[0, :3]
+    np.testing.assert_allclose(w.xfrc[0, :3], R @ (-k * np.abs(vb) * vb), atol=1e-12)
+    np.testing.assert_allclose(w.xfrc[0, 3:], R @ (-v.rotational_damping * w.qvel[0, 3:]), atol=1e-12)
+
+
+def test_rotor_bank_without_a_world_box_never_calls_a_drone_outside():
+    from urbansim.actuation import RotorBank
+
+    w = _world()
+    w.qpos[0, :3] = (-1e5, 1e5, -50.0)
+    bank = RotorBank(w.vehicle, 1, w.timestep, w.qpos, w.qvel, w.xfrc, np.zeros((1, 3)))
+    bank.apply(np.full((1, 4), w.vehicle.hover_rotor_thrust))
+    assert not bank.failed.any()

@@ -130,7 +130,7 @@ def collect(session: Path) -> list[dict]:
                 status = r.test_outcome.value.lower()   # killed / survived / incompetent
             out.append({"id": item.job_id, "operator": m.operator_name.removeprefix("core/"),
                         "occurrence": m.occurrence, "line": m.start_pos[0], "col": m.start_pos[1],
-                        "status": status, "diff": "\n".join(r.diff.splitlines()[2:]) if r.diff else ""})
+                        "status": status, "diff": "\n".join(x for x in (r.diff or "").splitlines() if not x.startswith(("---", "+++")))})
     out.sort(key=lambda d: (d["line"], d["col"], d["operator"], d["occurrence"]))
     return out
 
@@ -141,9 +141,8 @@ def write_report(module: str, mutants: list[dict], seconds: float, out_dir: Path
     summary = {"module": module, "mutants": len(mutants), **counts, "not_yet_run": pending,
                "seconds": round(seconds), "lines": f"changed since {base}" if base else "all"}
     out_dir.mkdir(parents=True, exist_ok=True)
-    stem = out_dir / slug(module)
-    (stem.with_suffix(".json")).write_text(json.dumps({"summary": summary, "mutants": mutants}, indent=1) + "\n")
-    md = stem.with_suffix(".md")
+    (out_dir / f"{slug(module)}.json").write_text(json.dumps({"summary": summary, "mutants": mutants}, indent=1) + "\n")
+    md = out_dir / f"{slug(module)}.md"
     hand = ""
     if md.exists() and HAND_MARK in md.read_text():
         hand = md.read_text().split(HAND_MARK, 1)[1]
