@@ -32,11 +32,17 @@ def _formatter(prog: str) -> argparse.HelpFormatter:
 
 
 def _add_city(sub: argparse._SubParsersAction) -> None:
+    from urbansim.realcity import ImportConfig
+
     p = sub.add_parser("city", formatter_class=_formatter,
-                       help="generate a city and write city.json, city.xml, city.glb, city.png",
-                       description="Generate a procedural city (a preset, or explicit parameters) and write "
+                       help="generate or import a city and write city.json, city.xml, city.glb, city.png",
+                       description="Generate a procedural city (a preset, or explicit parameters), or import a "
+                                   "real one from building footprints (--from), and write "
                                    "city.json (the data), city.xml (the MuJoCo world with its drones), "
                                    "city.glb (a mesh) and city.png (a top-down map) into --out.")
+    p.add_argument("--from", dest="source", default=None, metavar="FILE",
+                   help="import a real city: OpenStreetMap XML (.osm) or GeoJSON (WGS84 lon/lat) building "
+                        "footprints; shaped by the flags below from --bbox on; not with --preset or --extent")
     p.add_argument("--preset", default=None,
                    help="city preset name (tall-dense, tall-sparse, short-dense, short-sparse, mixed); "
                         "tall-dense when neither this nor --extent is given; not with --extent")
@@ -54,12 +60,14 @@ def _add_city(sub: argparse._SubParsersAction) -> None:
                    help="explicit city: building height range in metres (tallest = MAX)")
     p.add_argument("--street-width", type=float, default=6.0,
                    help=f"explicit city: minimum street width in metres (>= {defaults.MIN_STREET_WIDTH})")
-    p.set_defaults(func=cmd_city)
+    import_fields = add_config_flags(p, ImportConfig, extra_help={"bbox": "with --from"})
+    p.set_defaults(func=cmd_city, import_fields=import_fields)
 
 
 def cmd_city(args: argparse.Namespace) -> int:
     from urbansim.citygen import custom_city, preset_city
     from urbansim.export import city_summary, export_glb, export_map_png
+    from urbansim.realcity import ImportConfig, import_city
     from urbansim.spec import MissionSpec
     from urbansim.world import WorldConfig, build_world
 
@@ -68,11 +76,24 @@ def cmd_city(args: argparse.Namespace) -> int:
     explicit = [flag for flag, value, default in (("--buildings", args.buildings, None), ("--density", args.density, None),
                                                   ("--heights", tuple(args.heights), (3.0, 15.0)),
                                                   ("--street-width", args.street_width, 6.0)) if value != default]
+    import_values = {name: getattr(args, name) for name in args.import_fields}
+    imported = None
+    if args.source is not None:
+        generated = ["--preset"] * (args.preset is not None) + ["--extent"] * (args.extent is not None) + explicit
+        if generated:
+            raise ConfigError(generated[0], "describes a generated city; --from imports one: give one or the other")
+        imported = import_city(args.source, ImportConfig(**import_values))
+    else:
+        shaped = [name for name, value in import_values.items() if value != ImportConfig().to_dict()[name]]
+        if shaped:
+            raise ConfigError("--" + shaped[0].replace("_", "-"), "shapes an imported city: give --from FILE too")
     if args.extent is None and explicit:
         raise ConfigError(explicit[0], "describes an explicit city: give --extent L1 L2 too (or drop it for a preset)")
     if args.extent is not None and args.preset is not None:
         raise ConfigError("--preset", "a preset or an explicit city (--extent), not both")
-    if args.extent is not None:
+    if imported is not None:
+        city = imported.city
+    elif args.extent is not None:
         count = {"density": args.density} if args.density is not None else {
             "n_buildings": 20 if args.buildings is None else args.buildings}
         city = custom_city(tuple(args.extent), seed=args.seed, height_range=tuple(args.heights),
@@ -92,6 +113,8 @@ def cmd_city(args: argparse.Namespace) -> int:
             (staging / name).replace(out / name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+    if imported is not None:
+        print(imported.summary_line())
     print(city_summary(city))
     print(f"drones in city.xml: {args.agents}")
     print(f"wrote {out}/city.json, city.xml, city.glb, city.png")

@@ -54,7 +54,8 @@ class MissionConfig(Config):
     metrics, controller guard and start poses are all built.
     """
 
-    city: str = param("tall-dense", doc="a preset name, or a path to a city JSON file")
+    city: str = param("tall-dense", doc="a preset name, or a path to a city JSON file, or to building footprints "
+                                        "(.osm OpenStreetMap XML, .geojson) imported with default options")
     city_seed: int = param(0, low=0, doc="seed of a preset city's map, kept apart from the trial seed")
     planner: str = param("ergodic", doc="a registered planner name")
     agents: int = param(10, low=1, high=MAX_AGENTS, doc="team size")
@@ -205,16 +206,25 @@ def city_label(config: MissionConfig) -> str:
 
 
 def load_city(city: str, seed: int) -> City:
-    """A preset by name, or a city JSON file by path."""
+    """A preset by name, a city JSON file by path, or a footprint file (`.osm`, `.geojson`)
+    imported with `urbansim.realcity`'s default options."""
     from urbansim.citygen import PRESETS, preset_city
+    from urbansim.realcity import IMPORT_SUFFIXES, import_city, is_geojson
 
     if city in PRESETS:
         return preset_city(city, seed)
     path = Path(city)
+    if path.suffix.lower() in IMPORT_SUFFIXES:
+        return import_city(path).city
     if path.suffix == ".json" or path.exists():
-        return City.load(path)
+        try:
+            return City.load(path)
+        except ConfigError:
+            if is_geojson(path):  # footprints saved as .json (Overpass turbo's export does)
+                return import_city(path).city
+            raise
     known = ", ".join(PRESETS.names())
-    raise ConfigError("city", f"{city!r} is neither a preset ({known}) nor a city JSON file")
+    raise ConfigError("city", f"{city!r} is neither a preset ({known}) nor a city file (.json, .osm, .geojson)")
 
 
 @dataclass

@@ -93,10 +93,14 @@ def export_map_png(city: City, path: str | Path, dpi: int = 150) -> Path:
     ax = fig.add_subplot()
     ax.set_facecolor((0.92, 0.92, 0.90))  # streets and squares
     norm = Normalize(0.0, city.tallest if city.tallest > 0 else 1.0)
+    # an imported city's convex parts are drawn without edges, its true outlines over them
     polys = PolyCollection([b.footprint for b in city.buildings], cmap=COLORMAP, norm=norm,
-                           edgecolors="black", linewidths=0.4)
+                           edgecolors="face" if city.outlines else "black", linewidths=0.4)
     polys.set_array(np.array([b.height for b in city.buildings], dtype=float))
     ax.add_collection(polys)
+    for outline in city.outlines:
+        for ring in (outline.exterior, *outline.holes):
+            ax.fill(*np.asarray(ring + ring[:1]).T, facecolor="none", edgecolor="black", linewidth=0.4)
     yards = city.courtyards
     for yard in yards:
         ax.fill(*yard.exterior.xy, color=COURTYARD_RGBA, hatch="///", edgecolor="darkgreen", linewidth=0)
@@ -109,7 +113,9 @@ def export_map_png(city: City, path: str | Path, dpi: int = 150) -> Path:
     ax.set_xlabel("x, east (m)")
     ax.set_ylabel("y, north (m)")
     seed = "" if city.seed is None else f", seed {city.seed}"
-    ax.set_title(f"{city.name}{seed}: {l1:.2f} x {l2:.2f} m, {len(city.buildings)} buildings")
+    count = (f"{len(city.outlines)} buildings ({len(city.buildings)} convex parts)" if city.outlines
+             else f"{len(city.buildings)} buildings")
+    ax.set_title(f"{city.name}{seed}: {l1:.2f} x {l2:.2f} m, {count}")
     fig.colorbar(polys, ax=ax, label="building height (m)", shrink=0.9)
     fig.tight_layout()
     buffer = io.BytesIO()
@@ -135,4 +141,11 @@ def city_summary(city: City) -> str:
     ]
     if city.params is not None:
         lines.append(f"streets     >= {city.params.street_width:g} m wide, layout {city.params.layout}")
+    if city.outlines:
+        lines[2] = (f"buildings   {len(city.outlines)} as {n} convex parts"
+                    + (f" ({complexes} complexes)" if complexes else ""))
+    if city.source is not None:
+        src = city.source
+        lines.append(f"source      {src.file} ({src.format}), bbox {', '.join(f'{v:.6f}' for v in src.bbox)} lon/lat")
+        lines.append(f"data        {src.attribution}")
     return "\n".join(lines)
