@@ -38,7 +38,8 @@ counts as search space. A length tag that none of the forms above reads is an er
 Cleaning, in this order, each change counted in `ImportResult.summary_line()`: invalid
 rings repaired with `shapely.make_valid`; coordinates snapped to a 1 cm grid (which keeps
 every non-degenerate triangle of a footprint above 5e-5 m^2, so MuJoCo meshes never come
-out flat); buildings outside the map dropped and those across its edge clipped; pieces
+out flat; the map's sides are whole centimetres too, so a clipped wall lands on its edge);
+buildings outside the map dropped and those across its edge clipped; pieces
 under `min_area` dropped; overlapping buildings merged into one (the tallest one's height
 and rule); holes under `min_area` filled. Buildings that only touch (shared walls) stay
 apart, one building complex (`urbansim.city`). Each building's polygon is then split into
@@ -418,7 +419,11 @@ class _Frame:
                               np.full(65, bbox[3]), bbox[3] - t * (bbox[3] - bbox[1])])
         x, y = self._to.transform(lon, lat)
         self.origin = (float(np.min(x)), float(np.min(y)))
-        self.extent = (float(np.max(x) - np.min(x)), float(np.max(y) - np.min(y)))
+        # sides on the grid, rounded up: a clipped wall snapped to the grid (GEOS rounds
+        # x * scale, as here) lands exactly on the map's edge, never past it
+        scale = 1.0 / GRID
+        self.extent = (math.ceil((float(np.max(x)) - self.origin[0]) * scale) / scale,
+                       math.ceil((float(np.max(y)) - self.origin[1]) * scale) / scale)
 
     def project(self, geoms: np.ndarray) -> np.ndarray:
         ox, oy = self.origin
