@@ -40,9 +40,15 @@ def _draw_city(ax: Any, city: City) -> None:
     heights = np.array([b.height for b in city.buildings]) if city.buildings else np.zeros(1)
     norm = matplotlib.colors.Normalize(vmin=0.0, vmax=max(heights.max(), 1.0))
     cmap = matplotlib.colormaps["Greys"]
+    # an imported city's convex parts are filled without edges, its true outlines drawn over them
     for b in city.buildings:
-        ax.add_patch(PolygonPatch(np.asarray(b.footprint), closed=True, facecolor=cmap(0.25 + 0.6 * norm(b.height)),
-                                  edgecolor="0.2", linewidth=0.5, zorder=2))
+        face = cmap(0.25 + 0.6 * norm(b.height))
+        ax.add_patch(PolygonPatch(np.asarray(b.footprint), closed=True, facecolor=face,
+                                  edgecolor=face if city.outlines else "0.2", linewidth=0.5, zorder=2))
+    for outline in city.outlines:
+        for ring in (outline.exterior, *outline.holes):
+            ax.add_patch(PolygonPatch(np.asarray(ring), closed=True, fill=False, edgecolor="0.2", linewidth=0.5,
+                                      zorder=2))
     ax.set_xlim(0, city.extent[0])
     ax.set_ylim(0, city.extent[1])
     ax.set_aspect("equal")

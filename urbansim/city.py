@@ -466,6 +466,8 @@ class City:
             if not poly.is_valid or poly.area <= 1e-9:
                 raise ConfigError(name, "must be a valid polygon (holes inside, no self-intersections) "
                                         "with positive area")
+            if not poly.exterior.is_ccw or any(r.is_ccw for r in poly.interiors):
+                raise ConfigError(name, "the exterior must run counter-clockwise and the holes clockwise")
             if not o.parts:
                 raise ConfigError(f"{name}.parts", "needs at least one convex part")
             for k in o.parts:

@@ -168,15 +168,15 @@ def import_city(path: str | Path, config: ImportConfig = ImportConfig(), name: s
     if max(l1, l2) > limit:
         raise ConfigError("bbox", f"makes a map of {l1:.0f} x {l2:.0f} m; at most {limit:.0f} m a side "
                                   f"(max_bbox_km {config.max_bbox_km:g}): give a smaller --bbox")
+    # repaired where the file has them (a smooth projection keeps a ring valid or invalid)
+    invalid = ~shapely.is_valid(geoms)
+    geoms[invalid] = _polygonal(shapely.make_valid(geoms[invalid]))
     # cheap in degrees, before any projection: what lies wholly outside the box is dropped
     near = shapely.intersects(geoms, shapely.box(*bbox).buffer(1e-6))
     counts["outside"] += int((~near).sum())
+    counts["repaired"] += int((invalid & near).sum())
     raws = [b for b, keep in zip(source.buildings, near) if keep]
-    geoms = frame.project(geoms[near])
-    invalid = ~shapely.is_valid(geoms)
-    counts["repaired"] += int(invalid.sum())
-    geoms[invalid] = shapely.make_valid(geoms[invalid])
-    geoms = shapely.set_precision(_polygonal(geoms), GRID)
+    geoms = shapely.set_precision(frame.project(geoms[near]), GRID)
     clipped = _polygonal(shapely.intersection(geoms, shapely.box(0.0, 0.0, l1, l2)))
     before = shapely.area(geoms)
     after = shapely.area(clipped)
