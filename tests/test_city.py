@@ -92,3 +92,49 @@ def test_params_reject_unknown_keys() -> None:
     with pytest.raises(ConfigError) as err:
         CityParams.from_dict(data | {"bogus": 1})
     assert err.value.field == "params"
+
+
+# -- outlines: true footprints of imported cities ----------------------------------------
+
+def test_from_outlines_splits_non_convex_buildings_and_groups_touching_ones() -> None:
+    from shapely.geometry import Polygon
+
+    ell = Polygon([(2, 2), (12, 2), (12, 5), (5, 5), (5, 12), (2, 12)])       # an L, clockwise-agnostic
+    yard = Polygon([(20, 2), (20, 14), (32, 14), (32, 2)], [[(24, 6), (28, 6), (28, 10), (24, 10)]])
+    left, right = Polygon([(2, 20), (8, 20), (8, 26), (2, 26)]), Polygon([(8, 20), (14, 20), (14, 26), (8, 26)])
+    lone = Polygon([(20, 20), (26, 20), (26, 26), (20, 26)])
+    city = City.from_outlines("t", (40.0, 30.0), [(ell, 10.0, "height", "way/1"), (yard, 8.0, "levels", None),
+                                                  (left, 6.0, "default", None), (right, 7.0, "default", None),
+                                                  (lone, 5.0, "height", None)])
+    o = city.outlines
+    assert [len(x.parts) for x in o] == [2, 4, 1, 1, 1]
+    assert all(x.polygon.exterior.is_ccw and not any(r.is_ccw for r in x.polygon.interiors) for x in o)
+    cid = [{city.buildings[k].complex_id for k in x.parts} for x in o]
+    assert cid[2] == cid[3] and len(cid[2]) == 1 and None not in cid[2]       # shared wall: one complex
+    assert cid[0] != cid[1] and None not in cid[0] | cid[1]                   # parts of one building touch
+    assert cid[4] == {None}
+    assert len(city.courtyards) == 1 and city.courtyards[0].area == pytest.approx(16.0)
+    assert city.footprints.area == pytest.approx(sum(x.polygon.area for x in o))
+    back = City.from_json(city.to_json())
+    assert back == city and back.outlines[0].source_id == "way/1"
+
+
+def test_outline_consistency_is_validated() -> None:
+    from shapely.geometry import Polygon
+
+    ell = Polygon([(2, 2), (12, 2), (12, 5), (5, 5), (5, 12), (2, 12)])
+    data = City.from_outlines("t", (20.0, 20.0), [(ell, 10.0, "height", None)]).to_dict()
+    bad_height = json.loads(json.dumps(data))
+    bad_height["buildings"][0]["height"] = 9.0
+    uncovered = json.loads(json.dumps(data))
+    uncovered["outlines"][0]["parts"] = [0]
+    orphan = json.loads(json.dumps(data))
+    orphan["buildings"].append(rect(15, 15, 18, 18).to_dict())
+    twice = json.loads(json.dumps(data))
+    twice["outlines"][0]["parts"] = [0, 0, 1]
+    rule = json.loads(json.dumps(data))
+    rule["outlines"][0]["height_rule"] = "guess"
+    for broken, match in ((bad_height, "outline's height"), (uncovered, "cover the outline"), (orphan, "no outline"),
+                          (twice, "already a part"), (rule, "height_rule")):
+        with pytest.raises(ConfigError, match=match):
+            City.from_dict(broken)
