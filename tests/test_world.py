@@ -110,3 +110,15 @@ def test_more_drones_than_free_space_places():
     with pytest.raises(ConfigError) as err:
         build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=400))
     assert err.value.field == "agents" and "fit" in str(err.value)
+
+
+def test_a_city_of_thousands_of_buildings_builds_and_steps():
+    # MuJoCo's broadphase keeps every body pair in the arena: 3600 building tiles overflow
+    # its default size unless the world asks for more
+    buildings = tuple(Building(((x, y), (x + 2.0, y), (x + 2.0, y + 2.0), (x, y + 2.0)), 5.0)
+                      for x in np.arange(10.0, 1500.0, 25.0) for y in np.arange(10.0, 1500.0, 25.0))
+    city = City("grid", (1500.0, 1500.0), buildings)
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=2))
+    assert world.model.nbody > 3600
+    mujoco.mj_step(world.model, world.data)
+    assert world.data.ncon == 0

@@ -268,6 +268,12 @@ def build_mjspec(mission: MissionSpec, config: WorldConfig, start_positions: np.
             for geom in body.geoms:
                 geom.contype = 0
                 geom.conaffinity = 0
+    # MuJoCo's broadphase takes an array of every body pair (4 bytes each) from the arena,
+    # whose default size runs out near 3000 bodies: a large imported city needs more
+    bodies = 1 + len(tiles) + len(start_positions)
+    pair_bytes = 4 * bodies * (bodies - 1) // 2
+    if pair_bytes > 4 * 2 ** 20:
+        spec.memory = pair_bytes + 32 * 2 ** 20
     return spec
 
 
