@@ -13,6 +13,11 @@ same solids MuJoCo simulates as box and convex-mesh geoms, so the test is exact:
 segment is clipped (Cyrus-Beck) against the prism's half-spaces, its footprint edges plus
 z <= H and z >= 0, and blocked iff a piece of it lies strictly inside.
 
+A non-convex building of an imported city (`urbansim.realcity`) is the union of its convex
+parts (`City.buildings`, split by `urbansim.convex`), so a segment is blocked by it iff it
+is blocked by one of its parts; only a segment running within EPS of the vertical plane of
+an inner edge between two parts, all the way through, can slip between their shrunk faces.
+
 Epsilon: the prism is shrunk by `EPS` (1e-6 m) on every face before clipping, so a segment
 that only touches a face, an edge or a corner is clear. In particular a ground point is an
 endpoint of its segment on the plane z = 0, and a point on the ground right next to a wall
