@@ -137,3 +137,15 @@ def test_no_start_pose_in_a_courtyard_or_a_keep_out():
         assert (shapely.distance(pts, city.footprints) >= keep_out - 1e-9).all(), seed
         # and the map edge is a keep-out too
         assert (p[:, :2] >= keep_out - 1e-9).all() and (p[:, :2] <= 70.0 - keep_out + 1e-9).all()
+
+
+def test_a_city_of_thousands_of_buildings_builds_and_steps():
+    # MuJoCo's broadphase keeps every body pair in the arena: 3600 building tiles overflow
+    # its default size unless the world asks for more
+    buildings = tuple(Building(((x, y), (x + 2.0, y), (x + 2.0, y + 2.0), (x, y + 2.0)), 5.0)
+                      for x in np.arange(10.0, 1500.0, 25.0) for y in np.arange(10.0, 1500.0, 25.0))
+    city = City("grid", (1500.0, 1500.0), buildings)
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=2))
+    assert world.model.nbody > 3600
+    mujoco.mj_step(world.model, world.data)
+    assert world.data.ncon == 0
