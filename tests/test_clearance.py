@@ -80,6 +80,7 @@ def test_gated_flight_is_bit_identical_and_keeps_every_contact():
     assert np.array_equal(plain, gated)
     assert plain_contacts == gated_contacts
     assert clear.any() and not clear.all()                # the gate did leave drones out, not all
+    assert clear.all(axis=1).any()                        # and switched the whole collision pass off
 
 
 def test_a_drone_marked_clear_is_out_of_reach_of_everything():

@@ -8,7 +8,9 @@ tick and switches their hulls out of collision (`geom_contype`/`conaffinity` and
 broadphase filter, `body_contype`/`conaffinity`); all others stay in. Since MuJoCo's
 contacts need penetration (margin 0), a drone left out would have produced no contact
 anyway: the flight, the contacts and every metric are bit-identical with the gate on or
-off (tested), only cheaper.
+off (tested), only cheaper. When no drone takes part, MuJoCo's whole collision pass is
+switched off for the tick (`mjDSBL_CONTACT`), which also skips sorting the static building
+bodies: on a large imported city that sort is most of a physics step.
 
 "Provably" is a bound on how far a drone can move in one tick: its bounding sphere
 (radius `sphere`, from the compiled hull) grows by the reach `|v| T + a_max T^2 / 2 + 5 cm`,
@@ -114,6 +116,8 @@ class ContactGate:
         self.clear = np.zeros(n, dtype=bool)
         self.enabled = np.ones(n, dtype=bool)   # drones that take part in contacts at all
         self._in = np.ones(n, dtype=bool)       # what the model holds now
+        self._base_flags = int(model.opt.disableflags)
+        self._off_flags = self._base_flags | int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
     def release(self, mask: np.ndarray) -> None:
         """Drones in `mask` leave contacts for good (a parked drone); the model is updated."""
@@ -132,6 +136,7 @@ class ContactGate:
         self._write(self.enabled & ~self.clear)
 
     def _write(self, collide: np.ndarray) -> None:
+        self.model.opt.disableflags = self._base_flags if collide.any() else self._off_flags
         changed = collide != self._in
         if not changed.any():
             return
