@@ -7,14 +7,13 @@ stderr and exit code 2, before anything is written.
 from __future__ import annotations
 
 import argparse
-import shutil
 import signal
 import sys
-import tempfile
 from pathlib import Path
 from typing import Callable, Sequence
 
 from urbansim import defaults
+from urbansim.atomic import write_atomic
 from urbansim.errors import ConfigError
 from urbansim.sim import SimulationDiverged
 
@@ -80,27 +79,30 @@ def cmd_city(args: argparse.Namespace) -> int:
     else:
         city = preset_city(args.preset or "tall-dense", args.seed)
     world = build_world(MissionSpec(city=city), WorldConfig(n_agents=args.agents, seed=args.seed))
-    out = _prepare_out(args.out)
-    # write everything into a staging folder first: DIR gets all four files or none
-    staging = Path(tempfile.mkdtemp(dir=out, prefix=".staging-"))
-    try:
-        (staging / "city.json").write_text(city.to_json())
+    folder = _open_out(args.out, CITY_FILES)
+    staging = folder.staging
+    try:   # DIR gets all four files or none: one commit point (urbansim.atomic.OutputFolder)
+        write_atomic(staging / "city.json", city.to_json())
         world.save_xml(staging / "city.xml")
         export_glb(city, staging / "city.glb")
         export_map_png(city, staging / "city.png")
-        for name in ("city.json", "city.xml", "city.glb", "city.png"):
-            (staging / name).replace(out / name)
+        folder.commit()
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        if not folder.committed:
+            folder.abort()
+    out = Path(args.out)
     print(city_summary(city))
     print(f"drones in city.xml: {args.agents}")
     print(f"wrote {out}/city.json, city.xml, city.glb, city.png")
     return 0
 
 
-def _prepare_out(path: str) -> Path:
-    from eval.mission import prepare_out_dir
-    return prepare_out_dir(path)
+CITY_FILES = ("city.json", "city.xml", "city.glb", "city.png")
+
+
+def _open_out(path: str, owned: tuple[str, ...]):
+    from eval.mission import open_out_dir
+    return open_out_dir(path, owned)
 
 
 def add_config_flags(parser: argparse.ArgumentParser, config_type: type, skip: Sequence[str] = (),

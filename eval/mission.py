@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any, Callable, Sequence
 import numpy as np
 
 import urbansim
-from urbansim.atomic import write_atomic
+from urbansim.atomic import FolderInUse, OutputFolder, write_atomic
 from urbansim.city import City
 from eval.intruders import IntruderConfig, VisitRecorder
 from eval.intruders import evaluate as evaluate_intruders
@@ -287,6 +287,11 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
     mission figure (map, paths, coverage over time) is written beside the metrics, and the
     flight is streamed into `out_dir/run.mcap` (`eval.logs`) unless `log.log` is off;
     `log_path` names the log file instead (a sweep's staging folder, say).
+
+    `out_dir` has one commit point (`open_out_dir`): everything is written into a staging
+    folder beside it, which replaces `out_dir` whole when the run has finished. A run that
+    fails or is stopped leaves nothing; a SIGKILLed one leaves only the hidden staging folder
+    `.NAME.writing` with its flight log so far, which the next run on `out_dir` removes.
     """
     from eval.logs import LOG_FILE, LogConfig, MissionLog
     from eval.plots import TrajectoryRecorder
@@ -297,11 +302,35 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
     visits = VisitRecorder(config.points) if config.intruders else None
     if visits is not None:
         extra.append(visits)
-    if log_path is None and out_dir is not None and log.log:
-        log_path = Path(out_dir) / LOG_FILE
-    logger = MissionLog(log_path, log) if log_path is not None else None
+    in_folder = log_path is None and out_dir is not None and log.log
+    # the log's path is set once the output folder is claimed: it streams into the staging folder
+    logger = MissionLog(log_path, log) if (log_path is not None or in_folder) else None
     mission = build_mission(config, extra + ([logger] if logger is not None else []), profile=profile)
-    out = prepare_out_dir(out_dir) if out_dir is not None else None
+    folder = open_out_dir(out_dir) if out_dir is not None else None   # bad input first, then the folder
+    out = folder.staging if folder is not None else None
+    if in_folder:
+        logger.path = out / LOG_FILE
+    try:
+        result = _fly(mission, config, progress, logger, log_path if not in_folder else out / LOG_FILE, visits)
+        if out is not None:
+            from eval.plots import plot_mission
+
+            c, metrics = config, result.metrics
+            plot_mission(out / FIGURE_FILE, mission.world.city, mission.metrics.points,
+                         mission.metrics.per_point()["visits"], recorder.trajectories(), result.timeseries,
+                         title=f"{c.planner}, {c.agents} drones, {city_label(c)}, "
+                               f"{c.steps * c.tick:.0f} s: {metrics['coverage_percent']:.1f}% covered")
+            write_result(result, out)
+            folder.commit()   # the one commit point: every file appears now, or none did
+    finally:
+        if folder is not None and not folder.committed:
+            folder.abort()
+    return result
+
+
+def _fly(mission: Mission, config: MissionConfig, progress: Callable[[int, float], None] | None,
+         logger: Any, log_path: Path | None, visits: VisitRecorder | None) -> MissionResult:
+    """Fly the built mission to its last tick and collect its result."""
     sim = mission.simulation
     sim.reset()
     if logger is not None:
@@ -327,23 +356,35 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
         raise
     except BaseException:
         if logger is not None:
-            logger.close()  # what was flown stays readable, with its summary
+            logger.close()  # what was flown stays readable (a sweep's staging folder keeps it)
         raise
     if logger is not None:
         logger.close(metrics)
-    result = MissionResult(config=config, metrics=metrics, timeseries=list(mission.metrics.timeseries),
-                           wall_time=wall,
-                           stage_times=None if sim.times is None else sim.times.as_dict())
-    if out is not None:
-        from eval.plots import plot_mission
+    return MissionResult(config=config, metrics=metrics, timeseries=list(mission.metrics.timeseries),
+                         wall_time=wall, stage_times=None if sim.times is None else sim.times.as_dict())
 
-        c = config
-        plot_mission(out / FIGURE_FILE, mission.world.city, mission.metrics.points,
-                     mission.metrics.per_point()["visits"], recorder.trajectories(), result.timeseries,
-                     title=f"{c.planner}, {c.agents} drones, {city_label(c)}, "
-                           f"{c.steps * c.tick:.0f} s: {metrics['coverage_percent']:.1f}% covered")
-        write_result(result, out)
-    return result
+
+RESULT_FILES = (METRICS_FILE, TIMESERIES_FILE, FIGURE_FILE, "run.mcap")
+
+
+def open_out_dir(out_dir: str | Path, owned: tuple[str, ...] = RESULT_FILES) -> OutputFolder:
+    """Claim `out_dir` for one run (`urbansim.atomic.OutputFolder`): its files are written
+    into the staging folder this opens and appear together at `commit()`, or not at all.
+
+    Bad or busy folders are ConfigErrors: one that is not a folder, one holding files no
+    run wrote, one another live run is writing, one that cannot be written."""
+    if not str(out_dir).strip():
+        raise ConfigError("out", "must name a folder, got an empty path")
+    folder = OutputFolder(out_dir, owned=owned)
+    try:
+        folder.open()
+    except FolderInUse as exc:
+        raise ConfigError("out", str(exc)) from None
+    except (FileExistsError, NotADirectoryError) as exc:
+        raise ConfigError("out", str(exc)) from None
+    except OSError as exc:
+        raise ConfigError("out", f"cannot write to {str(out_dir)!r}: {exc.strerror or exc}") from None
+    return folder
 
 
 def prepare_out_dir(out_dir: str | Path) -> Path:
@@ -361,6 +402,19 @@ def prepare_out_dir(out_dir: str | Path) -> Path:
 
 
 def write_result(result: MissionResult, out: Path) -> None:
+    """Write the time series and metrics into `out` (a staging folder: see `open_out_dir`)."""
+    _test_pause("URBANSIM_TEST_PAUSE_WRITES")
     write_atomic(out / TIMESERIES_FILE, result.timeseries_csv())
+    _test_pause("URBANSIM_TEST_PAUSE_WRITES")
     # metrics.json last: its presence marks a complete run
     write_atomic(out / METRICS_FILE, result.to_json())
+    _test_pause("URBANSIM_TEST_PAUSE_WRITES")
+
+
+def _test_pause(variable: str) -> None:
+    """Test-only: sleep the seconds `variable` names, to widen the window a kill test aims at."""
+    import os
+
+    seconds = os.environ.get(variable)
+    if seconds:
+        time.sleep(float(seconds))

@@ -114,6 +114,26 @@ def _run(args: argparse.Namespace) -> int:
             raise ConfigError("--save", f"{save} is a directory; give a file path")
         _check_dir(save.parent, "--save")
 
+    # the plots (and the gains, when saved under --out) have one commit point: --out
+    # appears complete or not at all (urbansim.atomic.OutputFolder), claimed before any work
+    save_inside = args.optimize and save.resolve().parent == out.resolve()
+    folder = _open(out) if (save_inside or not args.no_plots) else None
+    try:
+        return _tune(args, names, gains, out, save, save_inside, folder, optimize, evaluate, plot, save_gains)
+    finally:
+        if folder is not None and not folder.committed:
+            folder.abort()
+
+
+def _open(out: Path):
+    from eval.mission import open_out_dir
+    return open_out_dir(out, OWNED)
+
+
+OWNED = ("*.png", "gains.toml")
+
+
+def _tune(args, names, gains, out, save, save_inside, folder, optimize, evaluate, plot, save_gains) -> int:
     if args.optimize:
         t0 = time.perf_counter()
         print(f"searching gains from {args.gains}: at most {args.iterations} evaluations", flush=True)
@@ -130,26 +150,42 @@ def _run(args: argparse.Namespace) -> int:
                   f"Produced by: {command}\n"
                   f"Search: bounded Nelder-Mead on controllers.tuning.cost, {result.evaluations} evaluations, "
                   f"{wall:.0f} s; cost {result.start_cost:.4f} -> {result.cost:.4f}.")
-        save.parent.mkdir(parents=True, exist_ok=True)
-        save_gains(result.gains, save, header=header)
+        if save_inside:
+            # the search's product is kept at once (a stop during the plots must not lose it);
+            # the folder is then claimed again for the plots, the gains carried into it
+            save_gains(result.gains, folder.staging / save.name, header=header)
+            folder.commit()
+            folder = _open(out)
+            import shutil
+            shutil.copy2(out / save.name, folder.staging / save.name)
+        else:
+            save.parent.mkdir(parents=True, exist_ok=True)
+            save_gains(result.gains, save, header=header)
         print(f"cost {result.start_cost:.4f} -> {result.cost:.4f} in {result.evaluations} evaluations "
               f"({wall:.0f} s); gains written to {save}")
         gains = result.gains
 
-    print(schedule_table(gains), flush=True)
-    evaluation = evaluate(gains, names, robustness=True)
-    print(f"{'manoeuvre':<14} metrics")
-    for name, m in evaluation.metrics.items():
-        print(f"{name:<14} {m.summary()}")
-    print()
-    for r in evaluation.requirements:
-        print(r.line())
-    print("robustness (informative, not a requirement):")
-    for r in evaluation.robustness:
-        print(f"  {r.line()}")
-    if not args.no_plots:
-        written = plot(evaluation, out)
-        print(f"plots: {len(written)} PNG in {out}")
+    try:
+        print(schedule_table(gains), flush=True)
+        evaluation = evaluate(gains, names, robustness=True)
+        print(f"{'manoeuvre':<14} metrics")
+        for name, m in evaluation.metrics.items():
+            print(f"{name:<14} {m.summary()}")
+        print()
+        for r in evaluation.requirements:
+            print(r.line())
+        print("robustness (informative, not a requirement):")
+        for r in evaluation.robustness:
+            print(f"  {r.line()}")
+        if not args.no_plots:
+            written = plot(evaluation, folder.staging)
+        if folder is not None:
+            folder.commit()
+        if not args.no_plots:
+            print(f"plots: {len(written)} PNG in {out}")
+    finally:
+        if folder is not None and not folder.committed:
+            folder.abort()
     return 0 if evaluation.passed else 1
 
 

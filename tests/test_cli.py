@@ -166,12 +166,13 @@ def test_run_writes_metrics_and_timeseries(tmp_path):
 
 def test_killed_run_leaves_no_partial_files(tmp_path):
     out = tmp_path / "killed"
+    staging = tmp_path / ".killed.writing"
     proc = subprocess.Popen([sys.executable, "-m", "eval.cli", "run", "--steps", "100000", "--out", str(out)],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 120
-        while time.time() < deadline:  # wait until it is flying (the progress bar is up)
-            if out.exists() and proc.poll() is None:
+        while time.time() < deadline:  # wait until it is flying (its staging folder is claimed)
+            if staging.exists() and proc.poll() is None:
                 time.sleep(2.0)
                 break
             time.sleep(0.2)
@@ -181,11 +182,17 @@ def test_killed_run_leaves_no_partial_files(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    # only the flight log, streamed as the run flew, and readable up to its last whole chunk
-    assert sorted(os.listdir(out)) == ["run.mcap"]
+    # no result folder; the hidden staging folder keeps the flight log, streamed as the run
+    # flew and readable up to its last whole chunk
+    assert not out.exists() and sorted(os.listdir(staging)) == [".owner", "run.mcap"]
     from eval.logs.reader import read_log
-    log = read_log(out, allow_truncated=True)
+    log = read_log(staging, allow_truncated=True)
     assert log.truncated and log.config["steps"] == 100000
+    # the dead run's lock is stale: the next run on the same folder takes it over
+    again = run_cli("run", "--steps", "3", "--agents", "2", "--points", "200", "--out", str(out), "--quiet")
+    assert again.returncode == 0, again.stderr
+    assert sorted(os.listdir(tmp_path)) == ["killed"]
+    assert sorted(os.listdir(out)) == ["metrics.json", "mission.png", "run.mcap", "timeseries.csv"]
 
 
 def test_city_from_explicit_parameters(tmp_path):
@@ -206,7 +213,7 @@ def test_a_signal_stops_a_run_with_one_line_and_no_results(tmp_path, sig, code, 
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.time() + 120
-        while time.time() < deadline and not (out.exists() and proc.poll() is None):
+        while time.time() < deadline and not ((tmp_path / ".stopped.writing").exists() and proc.poll() is None):
             time.sleep(0.2)
         time.sleep(2.0)
         proc.send_signal(sig)
@@ -216,8 +223,8 @@ def test_a_signal_stops_a_run_with_one_line_and_no_results(tmp_path, sig, code, 
             proc.kill()
     lines = [line for line in err.splitlines() if line.strip() and "sim/wall" not in line and "tick/s" not in line]
     assert proc.returncode == code and lines[-1] == f"urbansim: {word}; no partial results were written", err
-    # no result: only the flight log of what was flown stays, readable (eval.logs)
-    assert "Traceback" not in err and set(os.listdir(out)) <= {"run.mcap"}
+    # no result and no staging folder: the run unwound and removed what it had written
+    assert "Traceback" not in err and os.listdir(tmp_path) == []
 
 
 @pytest.mark.parametrize("args, field", [

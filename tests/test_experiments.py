@@ -22,7 +22,7 @@ from eval.cli import main
 from eval.experiments import findings as F
 from eval.experiments.gather import read_table
 from eval.experiments.spec import load_experiment, trial_seed
-from eval.experiments.sweep import RUNS_DIR, STAGING_PREFIX, run_sweep
+from eval.experiments.sweep import RUNS_DIR, STAGING_GLOB, run_sweep
 from eval.mission import MissionConfig, run_mission
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -192,7 +192,7 @@ def test_a_worker_killed_mid_sweep_leaves_every_run_present_once(tmp_path):
     assert not summary.failed and summary.ran == TINY_RUNS
     ids = [p.name for p in finished(out)]
     assert len(ids) == TINY_RUNS == len(set(ids))
-    assert not list((out / RUNS_DIR).glob(f"{STAGING_PREFIX}*"))
+    assert not list((out / RUNS_DIR).glob(STAGING_GLOB))
     assert {r.run_id for r in load_experiment(path).runs} == set(ids)
 
 

@@ -7,7 +7,8 @@ Layout of the output folder:
     DIR/runs/<run_id>/         one finished run: metrics.json, timeseries.csv, run.json
     DIR/errors/<run_id>.json   a run that raised twice, with its error (removed once it succeeds)
 
-A run's folder is written whole into a staging folder beside it and renamed into place,
+A run's folder is written whole into a staging folder beside it (`.RUN_ID.writing`, locked
+by its worker: `urbansim.atomic.OutputFolder`) and renamed into place,
 so it exists complete or not at all: a sweep killed at any moment loses only the runs in
 flight, and a rerun skips every folder that exists. A run is a pure function of its
 config, so a run that a lost worker leaves to be rescheduled gives the same folder.
@@ -29,14 +30,15 @@ from typing import Any
 
 from eval.experiments.spec import Experiment, Run
 from eval.mission import METRICS_FILE, MissionConfig, prepare_out_dir, write_result
-from urbansim.atomic import write_atomic
+from urbansim.atomic import STAGING_SUFFIX, FolderInUse, OutputFolder, live_owner, write_atomic
+from urbansim.atomic import pid_alive as _alive
 from urbansim.errors import ConfigError
 
 RUNS_DIR = "runs"
 ERRORS_DIR = "errors"
 MANIFEST_FILE = "sweep.json"
 RUN_FILE = "run.json"
-STAGING_PREFIX = ".staging-"
+STAGING_GLOB = f".*{STAGING_SUFFIX}*"   # staging folders (and their private precursors) in runs/
 SCHEDULER_TIMEOUT = 5.0   # s to wait for a --scheduler to answer
 ATTEMPTS = 2              # a run that raises is tried once more
 
@@ -76,25 +78,25 @@ def execute_run(config: dict[str, Any], labels: dict[str, Any], run_dir: str) ->
     target = Path(run_dir)
     if (target / METRICS_FILE).is_file():
         return {"status": "exists", "run_id": labels["run_id"]}
-    staging = target.parent / f"{STAGING_PREFIX}{target.name}-{uuid.uuid4().hex[:8]}"
+    folder = OutputFolder(target, replace=False)
     try:
-        staging.mkdir(parents=True)
+        try:
+            staging = folder.open()
+        except FolderInUse:   # another attempt of the same run is flying it
+            return {"status": "exists", "run_id": labels["run_id"]}
         # the flight log streams into the staging folder and moves with it
         result = run_mission(MissionConfig.from_dict(config), log_path=staging / LOG_FILE)
         write_atomic(staging / RUN_FILE, json.dumps({"labels": labels, "worker_pid": os.getpid()}, indent=2))
         write_result(result, staging)
-        try:
-            os.rename(staging, target)   # atomic; fails if another attempt got there first
-        except OSError:
-            if not (target / METRICS_FILE).is_file():
-                raise
-            shutil.rmtree(staging, ignore_errors=True)
+        if not folder.commit():   # another attempt got there first
             return {"status": "exists", "run_id": labels["run_id"]}
         return {"status": "done", "run_id": labels["run_id"], "wall_time": result.wall_time}
     except Exception as exc:  # noqa: BLE001 - recorded and retried by the sweep
-        shutil.rmtree(staging, ignore_errors=True)
         return {"status": "error", "run_id": labels["run_id"], "error": f"{type(exc).__name__}: {exc}",
                 "traceback": traceback.format_exc()}
+    finally:
+        if not folder.committed:
+            folder.abort()
 
 
 def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
@@ -135,8 +137,14 @@ def prepare(experiment: Experiment, out: Path) -> None:
 
 
 def clear_staging(out: Path) -> None:
-    """Remove the staging folders of runs whose worker died (each holds a partial flight log)."""
-    for stale in (out / RUNS_DIR).glob(f"{STAGING_PREFIX}*"):
+    """Remove the staging folders of runs whose worker died (each holds a partial flight log);
+    those of live workers (another sweep through the same --scheduler) are left alone."""
+    for stale in (out / RUNS_DIR).glob(STAGING_GLOB):
+        if stale.name.endswith(STAGING_SUFFIX) and live_owner(stale) is not None:
+            continue
+        if not stale.name.endswith(STAGING_SUFFIX) and stale.name.rsplit("-", 1)[-1].isdigit() \
+                and _alive(int(stale.name.rsplit("-", 1)[-1])):
+            continue
         shutil.rmtree(stale, ignore_errors=True)
 
 
