@@ -12,6 +12,8 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
+import mujoco
+
 from urbansim import defaults
 from urbansim.atomic import write_atomic
 from urbansim.errors import ConfigError
@@ -271,6 +273,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     except SimulationDiverged as exc:
         print(f"urbansim: error: simulation diverged: {exc}; no results were written", file=sys.stderr)
+        return 1
+    except mujoco.FatalError as exc:   # e.g. the arena's stack ran out (more contacts than <size memory>)
+        text = " ".join(str(exc).split())
+        print(f"urbansim: error: MuJoCo stopped the simulation: {text}; no results were written", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("urbansim: interrupted; no partial results were written", file=sys.stderr)

@@ -133,6 +133,7 @@ class MissionResult:
     timeseries: list[dict[str, float]]
     wall_time: float               # s
     stage_times: dict[str, float] | None = None  # s per stage, when profiled
+    mujoco_warnings: dict[str, Any] | None = None  # MuJoCo's warning counts and texts (urbansim.sim)
 
     @property
     def simulated_time(self) -> float:
@@ -149,6 +150,7 @@ class MissionResult:
             "config": self.config.to_dict(),
             "versions": versions(),
             "metrics": self.metrics,
+            "mujoco_warnings": self.mujoco_warnings or {"counts": {}, "texts": []},
             "timing": {"wall_time_s": self.wall_time, "real_time_factor": self.real_time_factor,
                        "stages_s": self.stage_times},
         }
@@ -337,8 +339,8 @@ def _fly(mission: Mission, config: MissionConfig, progress: Callable[[int, float
         logger.start(mission, {"versions": json.dumps(versions())})
     try:
         start = time.perf_counter()
-        for _ in range(config.steps):
-            sim.step()
+        for k in range(config.steps):
+            sim.step(last=k == config.steps - 1)   # drones still down at the end fail in the last tick
             if progress is not None:
                 progress(sim.ticks, time.perf_counter() - start)
         wall = time.perf_counter() - start
@@ -361,7 +363,8 @@ def _fly(mission: Mission, config: MissionConfig, progress: Callable[[int, float
     if logger is not None:
         logger.close(metrics)
     return MissionResult(config=config, metrics=metrics, timeseries=list(mission.metrics.timeseries),
-                         wall_time=wall, stage_times=None if sim.times is None else sim.times.as_dict())
+                         wall_time=wall, stage_times=None if sim.times is None else sim.times.as_dict(),
+                         mujoco_warnings={"counts": dict(sim.warnings), "texts": list(sim.warning_texts)})
 
 
 RESULT_FILES = (METRICS_FILE, TIMESERIES_FILE, FIGURE_FILE, "run.mcap")

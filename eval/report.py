@@ -82,6 +82,9 @@ def summary_table(result: MissionResult) -> str:
     if modes:
         lines.append(modes)
     failed = m.get("failures") or []
+    warnings = (result.mujoco_warnings or {}).get("counts") or {}
+    if warnings:
+        lines.append("MuJoCo warnings: " + ", ".join(f"{k} {v}" for k, v in sorted(warnings.items())))
     lines.append(f"{'failed drones':<32}{len(failed):>12}")
     for f in failed:
         lines.append(f"  drone {f['agent']} at {f['time']:.1f} s: {f['reason']}")

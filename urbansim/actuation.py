@@ -33,6 +33,11 @@ FAULT_COMMAND = 1   # the controller's command was not finite
 FAULT_STATE = 2     # the drone's own state was not finite
 FAULT_OUTSIDE = 4   # left the world box
 FAULT_SPEED = 5     # faster than any flight: diverged
+# set by the simulation loop (urbansim.sim), not the kernel: its rotors are cut all the same
+FAULT_GROUNDED = 6  # lying on the ground
+FAULT_STUCK = 7     # pinned against a building
+FAULT_TUMBLING = 8  # upside down or spinning out of control
+FAULT_PHYSICS = 9   # MuJoCo found its accelerations not finite (bad qacc) and reset the world
 MAX_SPEED = 60.0    # m/s
 
 
@@ -173,6 +178,7 @@ class RotorBank:
         self._state[:, STATE_PARK:] = park  # (n, 3) where a diverged drone is put
         self.thrust = self._state[:, :4]  # (n, 4) view, N, current rotor thrusts
         self.impulse = self._state[:, STATE_IMPULSE]  # (n,) view, N s, integral of total thrust
+        self.park = self._state[:, STATE_PARK:]  # (n, 3) view, m, where a diverged drone is put
         self.fault = np.zeros(n_agents, dtype=np.int8)  # FAULT_* code; non-zero: rotors cut for good
         self._qpos = qpos
         self._qvel = qvel

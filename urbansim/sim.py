@@ -14,8 +14,8 @@ from typing import Callable, Sequence
 import mujoco
 import numpy as np
 
-from urbansim.actuation import (FAULT_COMMAND, FAULT_OUTSIDE, FAULT_SPEED, FAULT_STATE,
-                                MAX_SPEED)
+from urbansim.actuation import (FAULT_COMMAND, FAULT_GROUNDED, FAULT_OUTSIDE, FAULT_PHYSICS, FAULT_SPEED,
+                                FAULT_STATE, FAULT_STUCK, FAULT_TUMBLING, MAX_SPEED)
 from urbansim.protocols import (ContactEvent, FailureEvent, FlightController, GroundSensor, Planner, TickObserver,
                                 TickState)
 from urbansim.world import World
@@ -25,7 +25,42 @@ FAULT_REASONS = {
     FAULT_COMMAND: "controller command not finite",
     FAULT_OUTSIDE: "left the world",
     FAULT_SPEED: f"diverged: speed above {MAX_SPEED} m/s",
+    FAULT_PHYSICS: "MuJoCo found its accelerations not finite (bad qacc)",
 }
+
+# A drone that is down: each condition held this long (s) fails it, and cuts its rotors.
+# A drone still in one at the end of the mission fails too: it ends down.
+GROUNDED_TIME = 2.0     # below GROUND_HEIGHT: lying there, or hopping along it (no flight goes so low)
+STUCK_TIME = 3.0        # touching a building, slower than SETTLED_SPEED
+TUMBLE_TIME = 0.5       # tilted past TUMBLE_TILT_DEG, or body rates above TUMBLE_RATE
+SETTLED_SPEED = 0.5     # m/s
+GROUND_HEIGHT = 1.0     # m, the hull's centre above the ground (it is 0.15 m lying flat)
+TUMBLE_TILT_DEG = 90.0  # deg: the rotors push sideways or down
+TUMBLE_RATE = 25.0      # rad/s, several times any rate the controller commands
+DOWN_REASONS = {
+    FAULT_GROUNDED: f"down on the ground (below {GROUND_HEIGHT:g} m)",
+    FAULT_STUCK: "stuck against a building",
+    FAULT_TUMBLING: "tumbling (upside down or spinning)",
+}
+
+WARNING_NAMES = {int(w): name.removeprefix("mjWARN_").lower()
+                 for name, w in mujoco.mjtWarning.__members__.items() if name != "mjNWARNING"}
+_WARNING_LOG: list[str] = []   # MuJoCo's warning texts, in order (the handler below)
+MAX_WARNING_TEXTS = 50
+
+
+def _on_mujoco_warning(text: str) -> None:
+    if len(_WARNING_LOG) < 10 * MAX_WARNING_TEXTS:
+        _WARNING_LOG.append(text)
+
+
+def capture_mujoco_warnings() -> None:
+    """Route MuJoCo's warning texts here (process-wide), so they reach metrics.json instead
+    of a MUJOCO_LOG.TXT in the current folder. mju_setLogHandler is not in the Python
+    bindings of MuJoCo 4.0; mju_user_warning, its predecessor, still replaces the default
+    (print and log file) when set."""
+    if mujoco.get_mju_user_warning() is not _on_mujoco_warning:
+        mujoco.set_mju_user_warning(_on_mujoco_warning)
 
 
 @dataclass
@@ -109,7 +144,6 @@ class Simulation:
         self.tick = world.spec.tick  # s
         self.substeps = world.spec.steps_per_tick
         self.observers = list(observers)
-        self._resets = 0
         self._reported = np.zeros(world.n_agents, dtype=bool)
         self.rng = rng
         self.contacts = ContactMonitor(world)
@@ -117,6 +151,14 @@ class Simulation:
         self.ticks = 0  # completed
         self.step_index = 0
         self._started = False
+        n = world.n_agents
+        self._down_since = np.full((3, n), np.nan)   # onset (s) of grounded / stuck / tumbling, per drone
+        self._snap_qpos = np.empty((n, 7))
+        self._snap_qvel = np.empty((n, 6))
+        self.warnings: dict[str, int] = {}           # MuJoCo warning counts over the mission
+        self.warning_texts: list[str] = []
+        self._texts_seen = len(_WARNING_LOG)
+        capture_mujoco_warnings()
         # per-stage wall times, for benchmarks; costs two clock reads per physics step
         self.times: StageTimes | None = StageTimes() if profile else None
 
@@ -131,14 +173,20 @@ class Simulation:
         self.failures = []
         self.ticks = 0  # completed
         self.step_index = 0
-        self._resets = data_reset_count(w.data)
         self._reported = np.zeros(w.n_agents, dtype=bool)
+        self._down_since[:] = np.nan
+        self.warnings = {}
+        self.warning_texts = []
+        self._texts_seen = len(_WARNING_LOG)
         self.controller.reset(w.vehicle, w.timestep, w.qpos, w.qvel)
         self.planner.reset(w.spec, w.positions.copy(), self.rng)
         self._started = True
 
-    def step(self) -> TickState:
-        """Advance one tick: plan, fly `substeps` physics steps, check faults, sense."""
+    def step(self, last: bool = False) -> TickState:
+        """Advance one tick: plan, fly `substeps` physics steps, check faults, sense.
+
+        `last`: the mission ends with this tick, so a drone that is down at all (on the
+        ground, against a wall, tumbling) fails in it, however briefly it has been down."""
         if not self._started:
             self.reset()
         w = self.world
@@ -148,6 +196,8 @@ class Simulation:
         targets = self.planner.plan(self.time, w.positions.copy(), w.velocities.copy())
         self.controller.set_targets(targets)
         contacts: list[ContactEvent] = []
+        np.copyto(self._snap_qpos, w.qpos)   # where to come back to if MuJoCo resets the world
+        np.copyto(self._snap_qvel, w.qvel)
         if times is None:
             self._fly_tick(contacts)
         else:
@@ -156,11 +206,8 @@ class Simulation:
             self._fly_tick_timed(contacts, times)
             t0 = clock()
         self.ticks += 1
-        if data_reset_count(w.data) != self._resets:
-            raise SimulationDiverged(
-                f"MuJoCo found non-finite accelerations and reset the world at t = {self.time:.3f} s; "
-                f"the mission cannot continue (last tick's targets: {targets.position.round(2).tolist()})")
-        new_failures = self._check_faults()
+        physics_failures = self._read_warnings()
+        new_failures = physics_failures + self._check_faults() + self._check_down(final=last)
         active = ~w.rotors.failed
         if times is not None:
             t1 = clock()
@@ -231,13 +278,119 @@ class Simulation:
         self.step_index = k0 + self.substeps
 
     def run(self, n_ticks: int, progress: Callable[[int], None] | None = None) -> TickState | None:
-        """Step `n_ticks` times; `progress(ticks_done)` is called after each tick."""
+        """Step `n_ticks` times, the last of them ending the mission; `progress(ticks_done)`
+        is called after each tick."""
         state = None
-        for _ in range(n_ticks):
-            state = self.step()
+        for k in range(n_ticks):
+            state = self.step(last=k == n_ticks - 1)
             if progress is not None:
                 progress(self.ticks)
         return state
+
+    def _read_warnings(self) -> list[FailureEvent]:
+        """Move MuJoCo's warning counters into `self.warnings` (the counters are cleared, so
+        each tick reads only its own), and undo a world reset MuJoCo made for bad physics.
+
+        MuJoCo resets every drone when one drone's accelerations are not finite. The world is
+        put back where it was at the start of this tick (the others lose this tick's motion),
+        and the drone whose degree of freedom MuJoCo names is failed and parked.
+        """
+        w = self.world
+        data = w.data
+        bad_dof = -1
+        for code, name in WARNING_NAMES.items():
+            stat = data.warning[code]
+            if stat.number:
+                self.warnings[name] = self.warnings.get(name, 0) + int(stat.number)
+                if code in _RESET_WARNINGS:
+                    bad_dof = int(stat.lastinfo)
+                stat.number = 0
+        if len(_WARNING_LOG) > self._texts_seen:
+            room = max(MAX_WARNING_TEXTS - len(self.warning_texts), 0)
+            self.warning_texts += [f"t = {self.time:.3f} s: {t}" for t in _WARNING_LOG[self._texts_seen:][:room]]
+            self._texts_seen = len(_WARNING_LOG)
+        if bad_dof < 0:
+            return []
+        agent = bad_dof // 6
+        if not 0 <= agent < w.n_agents:
+            raise SimulationDiverged(
+                f"MuJoCo found non-finite accelerations and reset the world at t = {self.time:.3f} s, "
+                f"at degree of freedom {bad_dof}, which is no drone's")
+        rotors = w.rotors
+        if rotors.failed[agent]:   # a parked drone blows up again: the world itself is broken
+            raise SimulationDiverged(
+                f"MuJoCo found non-finite accelerations and reset the world at t = {self.time:.3f} s, "
+                f"again at drone {agent}, which had already failed; the mission cannot continue")
+        np.copyto(w.qpos, self._snap_qpos)
+        np.copyto(w.qvel, self._snap_qvel)
+        data.time = self.time
+        rotors.fault[agent] = FAULT_PHYSICS
+        events = [FailureEvent(agent, self.time, FAULT_REASONS[FAULT_PHYSICS])]
+        self._reported[agent] = True
+        self._park(agent)
+        mujoco.mj_forward(w.model, data)
+        self.failures.extend(events)
+        return events
+
+    def _park(self, i: int) -> None:
+        """Out of every collision and held against gravity where nothing else flies."""
+        w = self.world
+        w.model.geom_contype[w.drone_geom_ids[i]] = 0
+        w.model.geom_conaffinity[w.drone_geom_ids[i]] = 0
+        w.model.body_gravcomp[w.drone_body_ids[i]] = 1.0
+        w.qpos[i, :3] = w.rotors.park[i]
+        w.qpos[i, 3:7] = (1.0, 0.0, 0.0, 0.0)
+        w.qvel[i] = 0.0
+
+    def _down_now(self) -> np.ndarray:
+        """(3, n) bool: each drone on the ground (below GROUND_HEIGHT), touching a building while
+        settled, and tumbling, now."""
+        w = self.world
+        data = w.data
+        n = w.n_agents
+        now = np.zeros((3, n), dtype=bool)
+        if data.ncon:
+            settled = np.linalg.norm(w.velocities, axis=1) < SETTLED_SPEED
+            geoms = data.contact.geom
+            monitor = self.contacts
+            for a, b in ((geoms[:, 0], geoms[:, 1]), (geoms[:, 1], geoms[:, 0])):
+                drone = monitor.drone_of_geom[a]
+                now[1, drone[(drone >= 0) & (monitor.building_of_geom[b] >= 0)]] = True
+            now[1] &= settled
+        now[0] = w.positions[:, 2] < GROUND_HEIGHT
+        q = w.quaternions
+        up_z = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)   # world z of the body's z axis
+        rates = w.body_rates
+        now[2] = (up_z < np.cos(np.radians(TUMBLE_TILT_DEG))) | (np.einsum("ij,ij->i", rates, rates) > TUMBLE_RATE ** 2)
+        now &= ~w.rotors.failed
+        return now
+
+    def _check_down(self, final: bool = False) -> list[FailureEvent]:
+        """Fail the drones that have been down (grounded, stuck, tumbling) long enough; at
+        the end (`final`), every drone that is down at all."""
+        now = self._down_now()
+        since = self._down_since
+        since[~now] = np.nan
+        since[now & np.isnan(since)] = self.time
+        if not now.any():
+            return []
+        limits = np.array([[GROUNDED_TIME], [STUCK_TIME], [TUMBLE_TIME]])
+        due = now if final else now & (self.time - since >= limits - 1e-9)
+        if not due.any():
+            return []
+        w = self.world
+        events = []
+        for i in np.flatnonzero(due.any(axis=0)):
+            kind = int(np.flatnonzero(due[:, i])[0])
+            code = (FAULT_GROUNDED, FAULT_STUCK, FAULT_TUMBLING)[kind]
+            onset = float(since[kind, i])
+            w.rotors.fault[i] = code
+            self._reported[i] = True
+            events.append(FailureEvent(int(i), onset, f"{DOWN_REASONS[code]} since t = {onset:.2f} s"
+                                                       + (" (at the end of the mission)" if final else "")))
+        since[:, due.any(axis=0)] = np.nan
+        self.failures.extend(events)
+        return events
 
     def _check_faults(self) -> list[FailureEvent]:
         """Report the drones the rotor kernel failed since the last tick."""
@@ -248,7 +401,7 @@ class Simulation:
             return []
         events = [FailureEvent(int(i), self.time, FAULT_REASONS[int(rotors.fault[i])]) for i in np.flatnonzero(newly)]
         for i in np.flatnonzero(newly & (rotors.fault == FAULT_STATE)):
-            # a parked drone: out of every collision and held against gravity
+            # a parked drone (the kernel moved it): out of every collision, held against gravity
             w.model.geom_contype[w.drone_geom_ids[i]] = 0
             w.model.geom_conaffinity[w.drone_geom_ids[i]] = 0
             w.model.body_gravcomp[w.drone_body_ids[i]] = 1.0
