@@ -260,13 +260,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return EXIT_BAD_INPUT
+    # the handler goes in first: a stop while the parser imports the packages is one line too
     previous = signal.signal(signal.SIGTERM, _terminated)
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return EXIT_BAD_INPUT
         return int(args.func(args) or 0)
     except ConfigError as exc:
         print(f"urbansim: error: {exc}", file=sys.stderr)

@@ -117,23 +117,24 @@ def _run(args: argparse.Namespace) -> int:
     # the plots (and the gains, when saved under --out) have one commit point: --out
     # appears complete or not at all (urbansim.atomic.OutputFolder), claimed before any work
     save_inside = args.optimize and save.resolve().parent == out.resolve()
-    folder = _open(out) if (save_inside or not args.no_plots) else None
+    owned = OWNED + ((save.name,) if save_inside else ())
+    folder = _open(out, owned) if (save_inside or not args.no_plots) else None
     try:
-        return _tune(args, names, gains, out, save, save_inside, folder, optimize, evaluate, plot, save_gains)
+        return _tune(args, names, gains, out, save, save_inside, folder, owned, optimize, evaluate, plot, save_gains)
     finally:
         if folder is not None and not folder.committed:
             folder.abort()
 
 
-def _open(out: Path):
+def _open(out: Path, owned: tuple[str, ...]):
     from eval.mission import open_out_dir
-    return open_out_dir(out, OWNED)
+    return open_out_dir(out, owned)
 
 
 OWNED = ("*.png", "gains.toml")
 
 
-def _tune(args, names, gains, out, save, save_inside, folder, optimize, evaluate, plot, save_gains) -> int:
+def _tune(args, names, gains, out, save, save_inside, folder, owned, optimize, evaluate, plot, save_gains) -> int:
     if args.optimize:
         t0 = time.perf_counter()
         print(f"searching gains from {args.gains}: at most {args.iterations} evaluations", flush=True)
@@ -155,7 +156,7 @@ def _tune(args, names, gains, out, save, save_inside, folder, optimize, evaluate
             # the folder is then claimed again for the plots, the gains carried into it
             save_gains(result.gains, folder.staging / save.name, header=header)
             folder.commit()
-            folder = _open(out)
+            folder = _open(out, owned)
             import shutil
             shutil.copy2(out / save.name, folder.staging / save.name)
         else:

@@ -59,7 +59,7 @@ def final_table(out: Path) -> dict[str, dict]:
 
 
 def finished(out: Path) -> list[Path]:
-    return [p for p in (out / RUNS_DIR).iterdir() if (p / "metrics.json").is_file()] \
+    return [p for p in (out / RUNS_DIR).iterdir() if (p / "metrics.json").is_file() and not p.name.startswith(".")] \
         if (out / RUNS_DIR).is_dir() else []
 
 

@@ -144,15 +144,19 @@ def test_log_rebuilds_poses_targets_and_observing(run_dir):
 
 
 def test_log_streams_while_flying(tmp_path):
-    """The file grows during the mission (chunks are written as they fill), not at the end."""
+    """The file grows during the mission (chunks are written as they fill), not at the end;
+    it streams into the run's staging folder, which becomes the run folder at the end."""
     sizes = []
+    out = tmp_path / "run"
+    staging = tmp_path / ".run.writing"
 
     class Watch:
         def on_tick(self, state) -> None:
             if state.ticks % 20 == 0:
-                sizes.append((tmp_path / LOG_FILE).stat().st_size)
+                sizes.append((staging / LOG_FILE).stat().st_size)
 
-    run_mission(CONFIG, tmp_path, observers=[Watch()], log=LogConfig(log_chunk_kib=16))
+    run_mission(CONFIG, out, observers=[Watch()], log=LogConfig(log_chunk_kib=16))
+    assert (out / LOG_FILE).stat().st_size >= sizes[-1] and not staging.exists()
     assert len(sizes) >= 3 and sizes[-1] > sizes[0] > 0
 
 

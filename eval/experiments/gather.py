@@ -49,7 +49,8 @@ def manifest(out: Path) -> dict[str, Any]:
 def finished_runs(out: Path) -> Iterable[tuple[dict[str, Any], dict[str, Any], Path]]:
     """(labels, metrics.json document, folder) of every finished run, in the manifest's order."""
     order = {r["run_id"]: i for i, r in enumerate(manifest(out)["runs"])}
-    folders = [p for p in (out / RUNS_DIR).iterdir() if (p / METRICS_FILE).is_file()] \
+    # a hidden staging folder (a run killed before its commit) is no finished run
+    folders = [p for p in (out / RUNS_DIR).iterdir() if (p / METRICS_FILE).is_file() and not p.name.startswith(".")] \
         if (out / RUNS_DIR).is_dir() else []
     folders.sort(key=lambda p: (order.get(p.name, len(order)), p.name))
     for folder in folders:

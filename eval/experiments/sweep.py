@@ -202,7 +202,9 @@ def run_sweep(experiment: Experiment, out: str | Path, workers: int | None = Non
     finally:
         client.close()
         if cluster is not None:
-            cluster.close()
+            cluster.close()   # its workers are gone: the staging folders of runs in flight are stale
+            if (out / RUNS_DIR).is_dir():
+                clear_staging(out)
     summary.wall_time = time.perf_counter() - start
     return summary
 
