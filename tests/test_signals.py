@@ -102,7 +102,7 @@ def test_a_signal_stops_a_render_with_one_line_and_no_video(tmp_path, logged_run
                             start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # signalled while frames are encoded: the hidden video is growing
     _, err = _stop(proc, sig, lambda: video.parent.is_dir() and any(p.suffix == ".mp4" for p in video.parent.iterdir()))
-    lines = [line for line in _lines(err) if "frame/s" not in line and "%|" not in line]
+    lines = [line for line in _lines(err) if "frame/s" not in line]   # the progress bar's own lines
     assert proc.returncode == code, err
     assert lines == [f"urbansim: {word}; no partial results were written"], err
     assert os.listdir(video.parent) == []

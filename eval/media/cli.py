@@ -59,7 +59,12 @@ def cmd_render(args: argparse.Namespace) -> int:
     config = RenderConfig(**{name: getattr(args, name) for name in args.render_fields}).validate()
     check_output(args.out)
     log = read_log(args.run, allow_truncated=args.partial)
-    frames = render_video(log, args.out, config, progress=None if args.quiet else progress_bar())
+    progress = None if args.quiet else progress_bar()
+    try:
+        frames = render_video(log, args.out, config, progress=progress)
+    finally:
+        if progress is not None:
+            progress.close()  # type: ignore[attr-defined]
     print(f"wrote {args.out}: {frames} frames, {config.width}x{config.height} at {config.fps:g} fps "
           f"({config.speed:g}x)")
     return 0

@@ -95,4 +95,9 @@ def progress_bar(stream: Any = sys.stderr) -> Callable[[int, int], None]:
         if done == total:
             bar.close()
 
+    def close() -> None:   # a stopped render ends its bar's line before the one-line message
+        if state.get("bar") is not None:
+            state["bar"].close()
+
+    update.close = close  # type: ignore[attr-defined]
     return update
