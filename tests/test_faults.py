@@ -12,8 +12,6 @@ import dataclasses
 import json
 import math
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +20,6 @@ import pytest
 from eval.mission import MissionConfig, _fly, build_mission, run_mission
 from urbansim import sim as sim_module
 
-ROOT = Path(__file__).resolve().parents[1]
 STEPS = 80   # 8 s
 BASE = dict(city="short-sparse", agents=3, steps=STEPS, points=500, planner="rectangular")
 
@@ -122,7 +119,7 @@ def _aim(world, i: int, start: np.ndarray, velocity: np.ndarray) -> None:
 def _clear_approach(city, length: float = 5.0, width: float = 1.6):
     """(building, start xy, unit direction, distance to its wall): a straight run of open
     air `length` m long and `width` m wide that ends square on some building's wall."""
-    from shapely.geometry import LineString, Point
+    from shapely.geometry import LineString
 
     others = {id(b): b.polygon for b in city.buildings}
     for b in sorted(city.buildings, key=lambda b: -b.height):
