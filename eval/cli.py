@@ -7,14 +7,15 @@ stderr and exit code 2, before anything is written.
 from __future__ import annotations
 
 import argparse
-import shutil
 import signal
 import sys
-import tempfile
 from pathlib import Path
 from typing import Callable, Sequence
 
+import mujoco
+
 from urbansim import defaults
+from urbansim.atomic import write_atomic
 from urbansim.errors import ConfigError
 from urbansim.sim import SimulationDiverged
 
@@ -101,18 +102,18 @@ def cmd_city(args: argparse.Namespace) -> int:
     else:
         city = preset_city(args.preset or "tall-dense", args.seed)
     world = build_world(MissionSpec(city=city), WorldConfig(n_agents=args.agents, seed=args.seed))
-    out = _prepare_out(args.out)
-    # write everything into a staging folder first: DIR gets all four files or none
-    staging = Path(tempfile.mkdtemp(dir=out, prefix=".staging-"))
-    try:
-        (staging / "city.json").write_text(city.to_json())
+    folder = _open_out(args.out, CITY_FILES)
+    staging = folder.staging
+    try:   # DIR gets all four files or none: one commit point (urbansim.atomic.OutputFolder)
+        write_atomic(staging / "city.json", city.to_json())
         world.save_xml(staging / "city.xml")
         export_glb(city, staging / "city.glb")
         export_map_png(city, staging / "city.png")
-        for name in ("city.json", "city.xml", "city.glb", "city.png"):
-            (staging / name).replace(out / name)
+        folder.commit()
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        if not folder.committed:
+            folder.abort()
+    out = Path(args.out)
     if imported is not None:
         print(imported.summary_line())
     print(city_summary(city))
@@ -121,9 +122,12 @@ def cmd_city(args: argparse.Namespace) -> int:
     return 0
 
 
-def _prepare_out(path: str) -> Path:
-    from eval.mission import prepare_out_dir
-    return prepare_out_dir(path)
+CITY_FILES = ("city.json", "city.xml", "city.glb", "city.png")
+
+
+def _open_out(path: str, owned: tuple[str, ...]):
+    from eval.mission import open_out_dir
+    return open_out_dir(path, owned)
 
 
 def add_config_flags(parser: argparse.ArgumentParser, config_type: type, skip: Sequence[str] = (),
@@ -279,19 +283,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return EXIT_BAD_INPUT
+    # the handler goes in first: a stop while the parser imports the packages is one line too
     previous = signal.signal(signal.SIGTERM, _terminated)
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return EXIT_BAD_INPUT
         return int(args.func(args) or 0)
     except ConfigError as exc:
         print(f"urbansim: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except SimulationDiverged as exc:
         print(f"urbansim: error: simulation diverged: {exc}; no results were written", file=sys.stderr)
+        return 1
+    except mujoco.FatalError as exc:   # e.g. the arena's stack ran out (more contacts than <size memory>)
+        text = " ".join(str(exc).split())
+        print(f"urbansim: error: MuJoCo stopped the simulation: {text}; no results were written", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("urbansim: interrupted; no partial results were written", file=sys.stderr)

@@ -22,7 +22,7 @@ from eval.cli import main
 from eval.experiments import findings as F
 from eval.experiments.gather import read_table
 from eval.experiments.spec import load_experiment, trial_seed
-from eval.experiments.sweep import RUNS_DIR, STAGING_PREFIX, run_sweep
+from eval.experiments.sweep import RUNS_DIR, STAGING_GLOB, run_sweep
 from eval.mission import MissionConfig, run_mission
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -59,7 +59,7 @@ def final_table(out: Path) -> dict[str, dict]:
 
 
 def finished(out: Path) -> list[Path]:
-    return [p for p in (out / RUNS_DIR).iterdir() if (p / "metrics.json").is_file()] \
+    return [p for p in (out / RUNS_DIR).iterdir() if (p / "metrics.json").is_file() and not p.name.startswith(".")] \
         if (out / RUNS_DIR).is_dir() else []
 
 
@@ -192,7 +192,7 @@ def test_a_worker_killed_mid_sweep_leaves_every_run_present_once(tmp_path):
     assert not summary.failed and summary.ran == TINY_RUNS
     ids = [p.name for p in finished(out)]
     assert len(ids) == TINY_RUNS == len(set(ids))
-    assert not list((out / RUNS_DIR).glob(f"{STAGING_PREFIX}*"))
+    assert not list((out / RUNS_DIR).glob(STAGING_GLOB))
     assert {r.run_id for r in load_experiment(path).runs} == set(ids)
 
 
