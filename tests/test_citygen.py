@@ -314,3 +314,72 @@ def test_loose_parameter_types_still_round_trip() -> None:
     assert City.from_json(city.to_json()) == city
     assert city.params == CityParams((60.0, 40.0), 10, (5.0, 15.0), 6.0)
     assert city == generate_city(city.params, 3)
+
+
+# -- height profiles -------------------------------------------------------------------------
+@pytest.mark.parametrize("name", preset_names())
+def test_skewed_heights_keep_the_layout_the_count_and_the_tallest(name: str) -> None:
+    for seed in range(10):
+        uniform, skewed = preset_city(name, seed), preset_city(name, seed, "skewed")
+        # one draw per building from the same stream: the same streets and lots, other heights
+        assert [b.footprint for b in skewed.buildings] == [b.footprint for b in uniform.buildings]
+        assert [b.complex_id for b in skewed.buildings] == [b.complex_id for b in uniform.buildings]
+        assert len(skewed.buildings) == PRESETS.get(name).n_buildings
+        tallest = PRESETS.get(name).height_range[1]
+        heights = np.array([b.height for b in skewed.buildings])
+        assert skewed.tallest == tallest and (heights >= citygen.SKEW_FLOOR).all()
+        assert np.allclose(np.round(heights * 100), heights * 100, atol=1e-6)  # 1 cm steps
+        # the same building stands at the tallest under either profile
+        assert int(np.argmax(heights)) == int(np.argmax([b.height for b in uniform.buildings]))
+
+
+def test_skewed_heights_follow_the_truncated_log_normal_fitted_to_the_tallest() -> None:
+    from scipy import stats
+
+    name = "short-dense"
+    params = PRESETS.get(name)
+    n, tallest = params.n_buildings, params.height_range[1]
+    # the fit, computed here with scipy: the tallest is the n/(n+1) quantile of the log-normal
+    sigma = citygen.SKEW_SIGMA
+    mu = math.log(tallest) - sigma * stats.norm.ppf(n / (n + 1))
+    a, b = (math.log(citygen.SKEW_FLOOR) - mu) / sigma, (math.log(tallest) - mu) / sigma
+    pooled = []
+    for seed in range(40):
+        city = preset_city(name, seed, "skewed")
+        heights = sorted(b.height for b in city.buildings)
+        pooled += heights[:-1]  # the tallest is set, not drawn
+    result = stats.kstest(np.log(pooled), stats.truncnorm(a, b, loc=mu, scale=sigma).cdf)
+    assert result.pvalue > 1e-3, result
+    # most buildings low: the median is below half the tallest, under uniform it is above
+    assert np.median(pooled) < 0.5 * tallest
+    uniform = [b.height for s in range(40) for b in preset_city(name, s).buildings]
+    assert np.median(uniform) > 0.5 * tallest
+
+
+def test_the_profile_is_part_of_the_params_and_the_json() -> None:
+    skewed = preset_city("short-sparse", 4, "skewed")
+    assert skewed.params.height_profile == "skewed"
+    text = skewed.to_json()
+    assert '"height_profile": "skewed"' in text
+    back = City.from_json(text)
+    assert back == skewed and back.params.height_profile == "skewed"
+    assert generate_city(back.params, 4, name="short-sparse") == skewed
+    # uniform cities keep the form their files had before profiles existed
+    uniform = preset_city("short-sparse", 4)
+    assert "height_profile" not in uniform.to_json() and City.from_json(uniform.to_json()) == uniform
+    assert preset_city("short-sparse", 4, "uniform") == uniform
+    assert city_params((60.0, 40.0), n_buildings=10, tallest=15.0, height_profile="skewed").height_profile == "skewed"
+
+
+def test_the_mixed_map_skews_each_district_to_its_own_tallest() -> None:
+    city = preset_city("mixed", 2, "skewed")
+    heights = np.array([b.height for b in city.buildings])
+    assert city.tallest == 29.5 and len(heights) == 64
+    assert np.median(heights) < np.median([b.height for b in preset_city("mixed", 2).buildings])
+
+
+@pytest.mark.parametrize("profile", ["lognormal", "", None, 3])
+def test_an_unknown_height_profile_is_refused(profile: object) -> None:
+    with pytest.raises(ConfigError) as err:
+        generate_city(CityParams(**(GOOD.to_dict() | {"height_profile": profile})), 0)
+    assert err.value.field == "height_profile" and "uniform" in err.value.detail

@@ -91,9 +91,14 @@ class CityParams:
     layout: str = "grid"                  # "grid", or "mixed" (districts of different classes)
     courtyards: int = 0                   # enclosed courtyards, each a ring of 4 touching buildings
     short_height_range: tuple[float, float] | None = None  # m, short districts of "mixed"; None: derived
+    height_profile: str = "uniform"       # how heights are drawn: "uniform" or "skewed" (citygen)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out = asdict(self)
+        # written only when not the default, so files of uniform cities keep their old form
+        if out["height_profile"] == "uniform":
+            del out["height_profile"]
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "CityParams":

@@ -17,8 +17,14 @@ Layout rules (they are what makes every generated city valid by construction):
 * A courtyard takes a 2 x 2 block of cells: four rectangular wings (one building each,
   sharing one `complex_id`) close a ring around free ground that no street reaches. The
   wings touch along their walls; the courtyard inside is at least `street_width` wide.
-* Heights are uniform in `height_range`, rounded to 1 cm; one building stands exactly at
-  the tallest height. Coordinates are rounded to 1 mm, always towards the inside of a lot,
+* Heights follow the `height_profile`, rounded to 1 cm; one building stands exactly at the
+  tallest height. "uniform" (the default): uniform in `height_range`. "skewed": most
+  buildings low and few near the tallest, as in real cities: a log-normal of spread
+  `SKEW_SIGMA` fitted to the tallest (the tallest is its n/(n+1) quantile, the expected
+  largest of the n buildings), truncated to [`SKEW_FLOOR`, tallest]; the lowest of
+  `height_range` is not used. Both draw one number per building from the same stream, so
+  a seed gives the same streets, lots and footprints under either profile, only the
+  heights differ. Coordinates are rounded to 1 mm, always towards the inside of a lot,
   so rounding never narrows a street.
 
 Layout "mixed" cuts the map along its longer side into four equal districts, one of each
@@ -35,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -51,6 +58,9 @@ MAX_HEIGHT = 1000.0            # m, tallest building accepted
 LAYOUTS = ("grid", "mixed")
 HEIGHT_CLASSES = {"short": (0.3, 1.0), "tall": (0.4, 1.0)}  # height range as fractions of the tallest
 DENSE_WEIGHT = 3               # buildings in a dense district per building in a sparse one (mixed)
+HEIGHT_PROFILES = ("uniform", "skewed")
+SKEW_SIGMA = 0.6               # spread of ln(height) of the skewed profile (not from the paper)
+SKEW_FLOOR = 1.0               # m, lowest building of the skewed profile (a wall, a kiosk)
 
 # grid shapes with at most this many spare cells per building are preferred, so lots stay
 # as large as the building count allows; spare cells become squares or merged lots
@@ -213,6 +223,8 @@ def check_params(params: CityParams) -> None:
         raise ConfigError("n_buildings", f"must be a whole number >= {minimum}"
                                          f"{' (one per district)' if minimum > 1 else ''}, got {n!r}")
     low, high = _check_heights(params.height_range, "height_range")
+    if params.height_profile not in HEIGHT_PROFILES:
+        raise ConfigError("height_profile", f"must be one of {list(HEIGHT_PROFILES)}, got {params.height_profile!r}")
     k = params.courtyards
     if not _is_int(k) or k < 0 or 4 * k > n:
         raise ConfigError("courtyards", f"must be a whole number in [0, {n // 4}] (each courtyard is "
@@ -402,6 +414,18 @@ def _districts(params: CityParams, rng: np.random.Generator) -> list[_District]:
             for b, (tall, _), (c, y) in zip(_mixed_bounds((l1, l2)), order, split)]
 
 
+def _skewed_height(u: float, low: float, high: float, n: int) -> float:
+    """The skewed profile's height (m) at uniform draw `u` in [0, 1): a log-normal whose
+    n/(n+1) quantile is `high`, truncated to [min(SKEW_FLOOR, low), high] by inverting its
+    distribution function between the two bounds."""
+    normal = NormalDist()
+    floor = min(SKEW_FLOOR, low)
+    mu = math.log(high) - SKEW_SIGMA * normal.inv_cdf(n / (n + 1))
+    lo_p, hi_p = (normal.cdf((math.log(h) - mu) / SKEW_SIGMA) for h in (floor, high))
+    p = min(max(lo_p + u * (hi_p - lo_p), 1e-12), 1.0 - 1e-12)
+    return min(max(round(math.exp(mu + SKEW_SIGMA * normal.inv_cdf(p)), 2), floor), high)
+
+
 def _canonical(params: CityParams) -> CityParams:
     """`params` with plain float tuples and ints, so the city equals its JSON round trip."""
     short = params.short_height_range
@@ -410,7 +434,8 @@ def _canonical(params: CityParams) -> CityParams:
                    height_range=tuple(float(v) for v in params.height_range),
                    street_width=float(params.street_width), layout=str(params.layout),
                    courtyards=int(params.courtyards),
-                   short_height_range=None if short is None else tuple(float(v) for v in short))
+                   short_height_range=None if short is None else tuple(float(v) for v in short),
+                   height_profile=str(params.height_profile))
 
 
 def generate_city(params: CityParams, seed: int, name: str = "custom") -> City:
@@ -435,7 +460,10 @@ def generate_city(params: CityParams, seed: int, name: str = "custom") -> City:
             if d.tall:
                 tall_pool.append(len(rects))
             rects.append((rect, cid))
-            heights.append(min(max(round(float(rng.uniform(low, high)), 2), low), high))
+            if params.height_profile == "skewed":
+                heights.append(_skewed_height(float(rng.uniform()), low, high, len(made)))
+            else:
+                heights.append(min(max(round(float(rng.uniform(low, high)), 2), low), high))
     # the tallest height is part of the spec (Table III), so one building stands exactly there
     heights[tall_pool[int(rng.integers(len(tall_pool)))]] = float(params.height_range[1])
     buildings = tuple(Building(footprint=_box(*rect), height=h, complex_id=cid)
@@ -460,7 +488,8 @@ def city_params(extent: tuple[float, float], *, n_buildings: int | None = None,
                 density: float | None = None, tallest: float | None = None,
                 height_class: str = "short", height_range: tuple[float, float] | None = None,
                 street_width: float = 6.0, layout: str = "grid", courtyards: int = 0,
-                short_height_range: tuple[float, float] | None = None) -> CityParams:
+                short_height_range: tuple[float, float] | None = None,
+                height_profile: str = "uniform") -> CityParams:
     """Checked `CityParams` from explicit numbers.
 
     Give the count either as `n_buildings` or as `density` (buildings per hectare of map),
@@ -485,7 +514,8 @@ def city_params(extent: tuple[float, float], *, n_buildings: int | None = None,
                         height_range=_finite_pair(height_range, "height_range", "(lowest, tallest) in metres"),
                         street_width=street_width, layout=layout, courtyards=courtyards,
                         short_height_range=None if short_height_range is None else
-                        _finite_pair(short_height_range, "short_height_range", "(lowest, tallest) in metres"))
+                        _finite_pair(short_height_range, "short_height_range", "(lowest, tallest) in metres"),
+                        height_profile=height_profile)
     check_params(params)
     return params
 
@@ -525,6 +555,12 @@ def preset_names() -> list[str]:
     return PRESETS.names()
 
 
-def preset_city(name: str, seed: int = 0) -> City:
-    """The preset `name` (see `preset_names()`) drawn with `seed`; a new valid city per seed."""
-    return generate_city(PRESETS.get(name), seed, name=name)
+def preset_city(name: str, seed: int = 0, height_profile: str | None = None) -> City:
+    """The preset `name` (see `preset_names()`) drawn with `seed`; a new valid city per seed.
+
+    `height_profile` ("uniform" or "skewed") replaces the preset's own (uniform).
+    """
+    params = PRESETS.get(name)
+    if height_profile is not None:
+        params = replace(params, height_profile=height_profile)
+    return generate_city(params, seed, name=name)
