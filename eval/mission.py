@@ -25,6 +25,7 @@ from urbansim.atomic import write_atomic
 from urbansim.city import City
 from eval.intruders import IntruderConfig, VisitRecorder
 from eval.intruders import evaluate as evaluate_intruders
+from urbansim.citygen import HEIGHT_PROFILES
 from urbansim.config import Config, param, same_as
 from urbansim.errors import ConfigError
 from urbansim.sensing import MAX_POINTS
@@ -56,6 +57,9 @@ class MissionConfig(Config):
 
     city: str = param("tall-dense", doc="a preset name, or a path to a city JSON file")
     city_seed: int = param(0, low=0, doc="seed of a preset city's map, kept apart from the trial seed")
+    height_profile: str | None = param(None, optional=True, kind="str", choices=HEIGHT_PROFILES,
+                                       doc="a preset's building heights: uniform or skewed (urbansim.citygen); "
+                                           "none: the preset's own (uniform)")
     planner: str = param("ergodic", doc="a registered planner name")
     agents: int = param(10, low=1, high=MAX_AGENTS, doc="team size")
     steps: int = param(600, "ticks", low=1, high=MAX_STEPS, doc="mission length in ticks (one paper time step each)")
@@ -75,6 +79,9 @@ class MissionConfig(Config):
                                                           doc="extra planner options, (key, value) pairs")
     gains: str | None = param(None, optional=True, kind="str",
                               doc="controller gains TOML; none: the shipped assets/gains.toml")
+    climb_scale: float = param(1.0, low=0.0, low_open=True, high=4.0,
+                               doc="multiplies the gains' climb and descent rate limits (the controller flies "
+                                   "them, the planners plan with them)")
     intruders: bool = param(False, doc="sample intruders against the run's visit history (eval/intruders.py)")
     intruder_count: int = param(10000, low=1, high=1_000_000, doc="intruders sampled per strategy and dwell")
     intruder_dwells: str = param("10,30,60", "s", doc="intruder dwell times, comma separated, each > 0")
@@ -99,6 +106,9 @@ class MissionConfig(Config):
         if self.city not in PRESETS and self.city_seed != 0:
             raise ConfigError("city_seed", f"seeds a preset's map; {self.city!r} is a city file, whose map is "
                                            f"fixed: leave city_seed at 0")
+        if self.city not in PRESETS and self.height_profile is not None:
+            raise ConfigError("height_profile", f"shapes a preset's heights; {self.city!r} is a city file, whose "
+                                                f"heights are fixed: leave height_profile unset")
 
     def intruder_config(self) -> IntruderConfig:
         return IntruderConfig(count=self.intruder_count, dwells=self.intruder_dwells,
@@ -204,14 +214,17 @@ def city_label(config: MissionConfig) -> str:
     return f"{config.city} (map seed {config.city_seed})" if config.city in PRESETS else config.city
 
 
-def load_city(city: str, seed: int) -> City:
-    """A preset by name, or a city JSON file by path."""
+def load_city(city: str, seed: int, height_profile: str | None = None) -> City:
+    """A preset by name (drawn with `height_profile`, none: its own), or a city JSON file by path."""
     from urbansim.citygen import PRESETS, preset_city
 
     if city in PRESETS:
-        return preset_city(city, seed)
+        return preset_city(city, seed, height_profile)
     path = Path(city)
     if path.suffix == ".json" or path.exists():
+        if height_profile is not None:
+            raise ConfigError("height_profile", f"shapes a preset's heights; {city!r} is a city file, whose "
+                                                f"heights are fixed: leave height_profile unset")
         return City.load(path)
     known = ", ".join(PRESETS.names())
     raise ConfigError("city", f"{city!r} is neither a preset ({known}) nor a city JSON file")
@@ -230,6 +243,19 @@ class Mission:
     guard: TargetGuard
 
 
+def mission_gains(config: MissionConfig) -> ControllerGains:
+    """The gains the mission's controller flies: its gains file, with the climb and descent
+    rate limits scaled by `climb_scale`. The planners read these limits from the spec, which
+    takes them from these gains (`mission_spec`), so the rates have this one source."""
+    from controllers import load_gains
+
+    gains = load_gains(config.gains)
+    if config.climb_scale != 1.0:
+        gains = gains.replace(climb_rate=round(config.climb_scale * gains.climb_rate, 6),
+                              descent_rate=round(config.climb_scale * gains.descent_rate, 6))
+    return gains
+
+
 def mission_spec(config: MissionConfig, city: City, gains: ControllerGains) -> MissionSpec:
     """The one owner of every quantity the mission's parts share, from its config, its
     city and the gains its controller flies (whose limits the planners plan with)."""
@@ -239,14 +265,14 @@ def mission_spec(config: MissionConfig, city: City, gains: ControllerGains) -> M
 
 def build_mission(config: MissionConfig, observers: Sequence[Any] = (), profile: bool = False) -> Mission:
     """Assemble everything a mission needs; raises ConfigError for bad input."""
-    from controllers import CascadeController, TargetGuard, load_gains
+    from controllers import CascadeController, TargetGuard
     from eval.metrics import CoverageMetrics
     from planners import make_planner
     from urbansim.sensing import DownwardCamera, sample_ground_points
 
     config.validate()
-    city = load_city(config.city, config.city_seed)
-    gains = load_gains(config.gains)
+    city = load_city(config.city, config.city_seed, config.height_profile)
+    gains = mission_gains(config)
     spec = mission_spec(config, city, gains)
     planner = make_planner(config.planner, separation=config.separation, **dict(config.planner_options))
     planner.config.check_spec(spec)  # options that contradict the mission fail before any work

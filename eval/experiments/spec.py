@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from eval.mission import MissionConfig, load_city, mission_spec
+from eval.mission import MissionConfig, load_city, mission_gains, mission_spec
 from urbansim.config import check_value
 from urbansim.errors import ConfigError
 
@@ -341,18 +341,17 @@ def _config(values: dict[str, Any], base_dir: Path) -> MissionConfig:
 
 def _check_once(config: MissionConfig, checked: dict[tuple, None]) -> None:
     """Load each distinct city and gains file, and configure each distinct planner, once."""
-    from controllers import load_gains
     from planners import planner_config
 
-    city_key = ("city", config.city, config.city_seed)
+    city_key = ("city", config.city, config.city_seed, config.height_profile)
     if city_key not in checked:
-        checked[city_key] = load_city(config.city, config.city_seed)
+        checked[city_key] = load_city(config.city, config.city_seed, config.height_profile)
     # what the planner is checked against: all but the team, the trial and the run length
     planner_key = ("planner", json.dumps({k: v for k, v in config.to_dict().items()
                                           if k not in ("agents", "seed", "steps", "points", "log_every")},
                                          sort_keys=True, default=str))
     if planner_key not in checked:
-        spec = mission_spec(config, checked[city_key], load_gains(config.gains))
+        spec = mission_spec(config, checked[city_key], mission_gains(config))
         planner_config(config.planner, separation=config.separation, **dict(config.planner_options)).check_spec(spec)
         checked[planner_key] = None
 
