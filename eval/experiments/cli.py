@@ -64,10 +64,11 @@ def cmd_gather(args: argparse.Namespace) -> int:
 
 def cmd_plot(args: argparse.Namespace) -> int:
     from eval.experiments.figures import plot_all
-    from eval.experiments.gather import load_tables
+    from eval.experiments.gather import load_tables, manifest
 
     runs, overtime, info = load_tables(args.dir)
-    written = plot_all(Path(args.dir), runs, overtime, info.get("axis"))
+    axes = info.get("axes") or manifest(Path(args.dir)).get("axes")
+    written = plot_all(Path(args.dir), runs, overtime, info.get("axis"), axes=axes)
     print(f"wrote {len(written)} files into {Path(args.dir) / 'figures'}")
     return 0
 

@@ -20,6 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from eval.experiments import findings as F  # noqa: E402
 from eval.experiments.findings import TEAM_FOR_TIME  # noqa: E402
 from urbansim.atomic import write_atomic  # noqa: E402
 
@@ -180,11 +181,81 @@ def adversarial_figure(runs: Sequence[dict[str, Any]], planners: Sequence[str], 
     return _save(fig, stem)
 
 
+# where each finding's number changes side: the claim's threshold or the tie between the sides
+REFERENCE = {1: 0.0, 2: 0.0, 3: 0.0, 4: 1.0, 5: F.HOLD_SHARE, 6: F.LINEAR_R2, 7: F.STATIC_REVISIT_MAX, 8: 0.0}
+CITY_STYLES = [("#0072B2", "--", "s"), ("#E69F00", "-.", "^"), ("#009E73", (0, (1, 1.2)), "v"),
+               ("#CC79A7", (0, (6, 2, 1, 2)), "D"), ("#D55E00", (0, (8, 3)), "X"), ("#56B4E9", (0, (3, 1)), "P")]
+VERDICT_MARK = {F.HOLDS: "H", F.FAILS: "F", F.MIXED: "M", F.UNTESTED: "-"}
+
+
+def sensitivity_figure(field: str, values: Sequence[Any], runs: Sequence[dict[str, Any]],
+                       overtime: Sequence[dict[str, Any]], axes: Sequence[Any], stem: Path) -> list[Path]:
+    """The deciding comparison of each finding against one axis (the others at baseline): the
+    number behind its verdict over all cities (thick, each point lettered with the verdict:
+    H holds, F does not hold, M mixed) and per city (thin), with the line where it changes side."""
+    axes = F.axes_of(axes)
+    x = np.arange(len(values))
+    subsets = [F.axis_rows(runs, axes, field, v) for v in values]
+    over = [F.axis_rows(overtime, axes, field, v) for v in values]
+    overall = [F.evaluate(sub, ov) for sub, ov in zip(subsets, over)]
+    cities = list(dict.fromkeys(r["city"] for r in runs))
+    per_city = {c: [F.evaluate([r for r in sub if r["city"] == c], [r for r in ov if r["city"] == c])
+                    for sub, ov in zip(subsets, over)] for c in cities}
+    fig, axs = plt.subplots(2, 4, figsize=(16, 7.5), squeeze=False)
+    for k in range(8):
+        ax = axs[k // 4][k % 4]
+        for i, c in enumerate(cities):
+            ys = [_float(fs[k].value) for fs in per_city[c]]
+            if np.isfinite(ys).any():
+                colour, dash, marker = CITY_STYLES[i % len(CITY_STYLES)]
+                ax.plot(x, ys, label=c, color=colour, linestyle=dash, marker=marker, markersize=4,
+                        markerfacecolor="white", linewidth=1.0, alpha=0.85)
+        ys = [_float(fs[k].value) for fs in overall]
+        ax.plot(x, ys, color="black", linewidth=2.4, marker="o", label="all cities")
+        for xi, yi, fs in zip(x, ys, overall):
+            if np.isfinite(yi):
+                ax.annotate(VERDICT_MARK[fs[k].verdict], (xi, yi), textcoords="offset points", xytext=(0, 6),
+                            ha="center", fontsize=10, fontweight="bold")
+        ax.axhline(REFERENCE[k + 1], color="grey", linestyle=":", linewidth=1.0)
+        if not np.isfinite(ys).any():
+            ax.text(0.5, 0.5, "not tested: no comparison had runs", transform=ax.transAxes, ha="center",
+                    va="center", fontsize=9, color="grey")
+        ax.set_xticks(x, [f"{v}" + (" (base)" if j == 0 else "") for j, v in enumerate(values)], fontsize=8)
+        metric = overall[0][k].metric if overall else ""
+        ax.set_title(f"Finding {k + 1}", fontsize=10)
+        ax.set_ylabel("\n".join(_wrap(metric, 38)), fontsize=7.5)
+        ax.grid(alpha=0.3, linewidth=0.6)
+    handles, labels = axs[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)) or 1, frameon=False, fontsize=9)
+    fig.suptitle(f"The eight findings against {field}, every other assumption at its baseline", fontsize=12)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.96))
+    return _save(fig, stem)
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    lines, line = [], ""
+    for word in text.split():
+        if line and len(line) + 1 + len(word) > width:
+            lines.append(line)
+            line = word
+        else:
+            line = f"{line} {word}".strip()
+    return lines + ([line] if line else [])
+
+
 def plot_all(out: Path, runs: Sequence[dict[str, Any]], overtime: Sequence[dict[str, Any]],
-             axis: str | None = None, city_titles: dict[str, str] | None = None) -> list[Path]:
-    """Every figure of a sweep into out/figures/; returns the files written."""
+             axis: str | None = None, city_titles: dict[str, str] | None = None,
+             axes: Sequence[Any] | None = None) -> list[Path]:
+    """Every figure of a sweep into out/figures/; returns the files written. With `axes`
+    (an experiment's [[axes]]), one sensitivity figure per axis as well, and the per-city
+    figures per axis value."""
     folder = out / FIGURES_DIR
     folder.mkdir(parents=True, exist_ok=True)
+    sens: list[Path] = []
+    if axes and runs:
+        for field, values in F.axes_of(axes):
+            sens += sensitivity_figure(field, values, runs, overtime, axes, folder / _safe(f"sensitivity_{field}"))
+        runs, overtime, axis = F.with_points(runs, axes), F.with_points(overtime, axes), F.POINT
     planners = list(dict.fromkeys(r["planner"] for r in runs))
     order = list(STYLES)
     planners.sort(key=lambda p: order.index(p) if p in order else len(order))
@@ -206,7 +277,7 @@ def plot_all(out: Path, runs: Sequence[dict[str, Any]], overtime: Sequence[dict[
         written += summary_figure(runs, planners, cities, folder / "summary")
     if any(k.startswith("capture_") for r in runs for k in r):
         written += adversarial_figure(runs, planners, cities, folder / "adversarial")
-    return written
+    return sens + written
 
 
 def _safe(name: str) -> str:

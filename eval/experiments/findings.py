@@ -59,6 +59,8 @@ class Finding:
     observing: str = ""                    # share of drone time observing, planners x cities involved
     reason: str = ""                       # what the data shows behind a verdict other than "holds"
     details: list[str] = field(default_factory=list)
+    metric: str = ""                       # the one number behind the verdict, in words
+    value: float | None = None             # that number (None: no comparison had runs)
 
     def tally(self, agrees: bool | None, detail: str | None = None) -> None:
         """One comparison: True/False, or None when a cell has no runs."""
@@ -178,6 +180,10 @@ def _slope_r2(x: Sequence[float], y: Sequence[float]) -> tuple[float, float]:
     return float(slope), r2
 
 
+def _value(f: Finding, metric: str, value: float | None) -> None:
+    f.metric, f.value = metric, value
+
+
 # -- the eight findings --------------------------------------------------------------------
 def finding_1(cells: Cells) -> Finding:
     f = Finding(1, "With tall buildings, planners that account for obstacles beat those that do not.",
@@ -194,6 +200,7 @@ def finding_1(cells: Cells) -> Finding:
         gaps.append(aware - blind)
         f.tally(aware > blind, f"{city} n={n}: aware {aware:.1f}% vs blind {blind:.1f}%")
     f.observing = observing_line(cells, AWARE + BLIND, cities)
+    _value(f, "final coverage, obstacle-aware minus blind (points, mean)", float(np.mean(gaps)) if gaps else None)
     f.close(f"mean gap aware - blind {_fmt(float(np.mean(gaps)) if gaps else None)} points")
     _explain(f, cells, {"obstacle-aware": AWARE, "obstacle-blind": BLIND}, cities)
     return f
@@ -214,6 +221,7 @@ def finding_2(cells: Cells) -> Finding:
         gaps.append(b - o)
         f.tally(b > o, f"{city} n={n}: biased {b:.1f}% vs avoiding {o:.1f}%")
     f.observing = observing_line(cells, ("biased-ergodic", "avoiding-ergodic"), cities)
+    _value(f, "final coverage, biased minus avoiding (points, mean)", float(np.mean(gaps)) if gaps else None)
     f.close(f"mean gap biased - avoiding {_fmt(float(np.mean(gaps)) if gaps else None)} points")
     _explain(f, cells, {"biased-ergodic": ("biased-ergodic",), "avoiding-ergodic": ("avoiding-ergodic",)}, cities)
     return f
@@ -231,6 +239,7 @@ def finding_3(cells: Cells) -> Finding:
                 "blind, as in finding 1) is positive; (b) per height class: the spread of final coverage "
                 "across planners (best minus worst, mean over n) is wider in the dense city than the sparse one")
     notes = []
+    slopes = []
     for city in _cities_of(cells, height="tall"):
         for a in cells.axis_values:
             pts = [(n, cells.group_mean("coverage_percent", city, AWARE, n, a),
@@ -240,6 +249,7 @@ def finding_3(cells: Cells) -> Finding:
                 f.tally(None)
                 continue
             slope, _ = _slope_r2([p[0] for p in pts], [p[1] for p in pts])
+            slopes.append(slope)
             notes.append(f"{city} gap slope {slope:+.2f} points per drone")
             f.tally(slope > 0, notes[-1])
     for height in ("tall", "short"):
@@ -258,6 +268,8 @@ def finding_3(cells: Cells) -> Finding:
             notes.append(f"{height}: spread dense {d:.1f} vs sparse {s:.1f} points")
             f.tally(d > s, notes[-1])
     f.observing = observing_line(cells, cells.planners, _cities_of(cells, height="tall"))
+    _value(f, "slope over n of the aware minus blind gap (points per drone, mean over tall cities)",
+           float(np.mean(slopes)) if slopes else None)
     return f.close("; ".join(notes))
 
 
@@ -276,6 +288,7 @@ def finding_4(cells: Cells) -> Finding:
                 ratios.append(v / lawn)
             f.tally(v < lawn)
     f.observing = observing_line(cells, ERGODIC + ("lawnmower",), cells.cities)
+    _value(f, "visits per point, ergodic / lawnmower (median)", float(np.median(ratios)) if ratios else None)
     f.close(f"ergodic visits / lawnmower visits, median {_fmt(float(np.median(ratios)) if ratios else None, 2)}")
     _explain(f, cells, {"ergodic-family": ERGODIC, "lawnmower": ("lawnmower",)}, cells.cities)
     return f
@@ -298,6 +311,8 @@ def finding_5(cells: Cells) -> Finding:
             real_tested += 1
             real_agree += int(real[0] < real[1] < real[2])
     f.observing = observing_line(cells, ERGODIC, cells.cities)
+    _value(f, "share of cells in the order avoiding < biased < ergodic (revisit s)",
+           f.support / f.tested if f.tested else None)
     f.close(f"on the mean of real gaps instead: {real_agree} of {real_tested} agree")
     _explain(f, cells, {p: (p,) for p in ("avoiding-ergodic", "biased-ergodic", "ergodic")}, cells.cities)
     return f
@@ -350,6 +365,7 @@ def finding_6(cells: Cells, overtime: Sequence[dict[str, Any]]) -> Finding:
                 f.tally(r2 >= LINEAR_R2, notes[-1])
     f.observing = observing_line(cells, STATIC + ("lawnmower", "ergodic"), cells.cities)
     r2s = [float(x.rsplit(" ", 1)[1]) for x in notes if "R^2" in x]
+    _value(f, "lowest R^2 of the line fits", min(r2s) if r2s else None)
     return f.close(f"R^2 from {_fmt(min(r2s) if r2s else None, 2)} to {_fmt(max(r2s) if r2s else None, 2)}")
 
 
@@ -373,6 +389,7 @@ def finding_7(cells: Cells) -> Finding:
             f.tally(v <= STATIC_REVISIT_MAX)
     f.observing = observing_line(cells, STATIC, cells.cities)
     share = f"{100 * float(np.mean(revisited)):.1f}%" if revisited else "-"
+    _value(f, "largest cell mean revisit time of voronoi and rectangular (s)", worst if f.tested else None)
     return f.close(f"largest cell mean {worst:.2f} s; seen points ever revisited: {share} on average")
 
 
@@ -395,6 +412,8 @@ def finding_8(cells: Cells) -> Finding:
             wins_large += int(r > v)
     wins = wins_small + wins_large
     f.tested = small + large
+    _value(f, f"rectangular's wins at n <= {SMALL_TEAM} minus those at n > {SMALL_TEAM} (cells)",
+           float(wins_small - wins_large) if f.tested else None)
     f.observing = observing_line(cells, STATIC, cells.cities)
     f.support = wins
     f.measured = (f"rectangular wins {wins_small} of {small} cells with n <= {SMALL_TEAM} and "
@@ -421,3 +440,142 @@ def evaluate(runs: Sequence[dict[str, Any]], overtime: Sequence[dict[str, Any]],
         lambda: finding_4(cells), lambda: finding_5(cells), lambda: finding_6(cells, overtime),
         lambda: finding_7(cells), lambda: finding_8(cells)]
     return [step() for step in steps]
+
+
+# -- one assumption at a time ([[axes]]) ---------------------------------------------------
+ROBUST, FLIPS, SHIFTS = "robust", "flips", "shifts"
+
+
+@dataclass
+class AxisPoint:
+    """The eight findings on the runs of one axis value, every other axis at its baseline."""
+
+    field: str
+    value: Any
+    baseline: bool                         # the value is the axis's baseline
+    runs: int
+    findings: list[Finding]
+
+
+@dataclass
+class Robustness:
+    """How one finding's verdict fares across every axis value."""
+
+    number: int
+    claim: str
+    baseline_verdict: str
+    status: str                            # robust, flips (holds <-> does not), shifts, not tested
+    changes: list[tuple[str, Any, str]]    # (axis field, value, verdict) that differ from the baseline
+    untested: list[tuple[str, Any]]        # axis values with no comparison
+    hinges: list[str]                      # axis fields the verdict changes along
+    statement: str
+
+
+def axes_of(info_axes: Sequence[Any]) -> list[tuple[str, list[Any]]]:
+    """(field, values) per axis, values[0] the baseline, from sweep.json's or gather.json's
+    `axes` ({field, values, baseline} tables) or from (field, values) pairs."""
+    out = []
+    for a in info_axes:
+        field_, values = (a["field"], list(a["values"])) if isinstance(a, dict) else (a[0], list(a[1]))
+        out.append((field_, values))
+    return out
+
+
+def same_value(a: Any, b: Any) -> bool:
+    """Axis values compare by value, with a table's 4 equal to a file's 4.0."""
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=1e-12)
+    return a == b
+
+
+def axis_rows(rows: Sequence[dict[str, Any]], axes: Sequence[tuple[str, Sequence[Any]]], field_: str,
+              value: Any) -> list[dict[str, Any]]:
+    """The rows with `field_` at `value` and every other axis at its baseline."""
+    wanted = [(f, value if f == field_ else values[0]) for f, values in axes]
+    return [r for r in rows if all(same_value(r.get(f), v) for f, v in wanted)]
+
+
+POINT = "axis_point"   # the column `with_points` adds: "baseline" or "FIELD = VALUE"
+
+
+def with_points(rows: Sequence[dict[str, Any]], axes: Sequence[Any]) -> list[dict[str, Any]]:
+    """Copies of the rows with a POINT column naming the one axis value each run varies
+    ("baseline" for the run with every axis at its baseline), so that tables and figures
+    made for a single axis can show one-at-a-time runs."""
+    axes = axes_of(axes)
+    out = []
+    for r in rows:
+        moved = [(f, r.get(f)) for f, values in axes if not same_value(r.get(f), values[0])]
+        out.append({**r, POINT: "baseline" if not moved else "; ".join(_label(f, v) for f, v in moved)})
+    return out
+
+
+def sensitivity(runs: Sequence[dict[str, Any]], overtime: Sequence[dict[str, Any]],
+                axes: Sequence[Any]) -> list[AxisPoint]:
+    """The findings at every value of every axis (one axis at a time): a point per value."""
+    axes = axes_of(axes)
+    points = []
+    for field_, values in axes:
+        for value in values:
+            sub = axis_rows(runs, axes, field_, value)
+            points.append(AxisPoint(field_, value, same_value(value, values[0]), len(sub),
+                                    evaluate(sub, axis_rows(overtime, axes, field_, value))))
+    return points
+
+
+def _holds(verdict: str) -> bool:
+    return verdict == HOLDS
+
+
+def _label(field_: str, value: Any) -> str:
+    return f"{field_} = {value:g}" if isinstance(value, float) else f"{field_} = {value}"
+
+
+def _join(items: Sequence[str]) -> str:
+    items = list(items)
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def robustness(points: Sequence[AxisPoint]) -> list[Robustness]:
+    """Per finding: robust (the same verdict at every axis value tested), flips (it holds at
+    some values and not at others), shifts (it never holds, but moves between mixed and does
+    not hold), or not tested (at the baseline); and the axes it hinges on."""
+    if not points:
+        return []
+    base = next(p for p in points if p.baseline)
+    out = []
+    for k, f0 in enumerate(base.findings):
+        verdict = f0.verdict
+        others = [p for p in points if not p.baseline]
+        untested = [(p.field, p.value) for p in others if p.findings[k].verdict == UNTESTED]
+        changes = [(p.field, p.value, p.findings[k].verdict) for p in others
+                   if p.findings[k].verdict not in (UNTESTED, verdict)]
+        tested = len(others) - len(untested)
+        if verdict == UNTESTED:
+            status, hinges = UNTESTED, []
+            statement = (f"Finding {f0.number} could not be tested at the baseline"
+                         + (", so no axis can move it." if not changes else
+                            "; elsewhere: " + "; ".join(f"{v} at {_label(a, x)}" for a, x, v in changes) + "."))
+        elif not changes and tested == 0:
+            status, hinges = UNTESTED, []
+            statement = f"Finding {f0.number} {verdict} at the baseline; no other axis value could test it."
+            untested = []
+        elif not changes:
+            status, hinges = ROBUST, []
+            axes_seen = list(dict.fromkeys(p.field for p in others if p.findings[k].verdict != UNTESTED))
+            statement = (f"Finding {f0.number} {verdict} at the baseline and at every other value tested, "
+                         f"along {_join(axes_seen)}: robust.")
+        else:
+            flipped = [c for c in changes if _holds(c[2]) != _holds(verdict)]
+            status = FLIPS if flipped else SHIFTS
+            hinges = list(dict.fromkeys(a for a, _, _ in (flipped or changes)))
+            moves = "; ".join(f"{v} at {_label(a, x)}" for a, x, v in changes)
+            statement = (f"Finding {f0.number} {verdict} at the baseline but {moves}: "
+                         + (f"it hinges on {_join(hinges)}." if status == FLIPS else
+                            f"it never holds, and its verdict moves with {_join(hinges)}."))
+        if untested and verdict != UNTESTED:
+            statement += f" Not tested at {_join([_label(a, x) for a, x in untested])}."
+        out.append(Robustness(f0.number, f0.claim, verdict, status, changes, untested, hinges, statement))
+    return out

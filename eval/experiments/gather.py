@@ -106,13 +106,14 @@ def gather(path: str | Path) -> dict[str, Any]:
     out = sweep_dir(path)
     info = manifest(out)
     axis = info.get("axis")
-    group_keys = ["city", "planner", "agents"] + ([axis] if axis else [])
+    axis_fields = [a["field"] for a in info.get("axes") or []]
+    group_keys = ["city", "planner", "agents"] + ([axis] if axis else []) + axis_fields
     rows: list[dict[str, Any]] = []
     series: dict[tuple, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = defaultdict(list)
     for labels, doc, folder in finished_runs(out):
         rows.append(run_row(labels, doc))
         series[tuple(labels.get(k) for k in group_keys)].append(_read_timeseries(folder / TIMESERIES_FILE))
-    columns: list[str] = list(LABELS) + ([axis] if axis else [])
+    columns: list[str] = list(LABELS) + ([axis] if axis else []) + axis_fields
     for row in rows:
         columns.extend(k for k in row if k not in columns)
     write_atomic(out / RUNS_TABLE, _csv(rows, columns))
@@ -135,7 +136,7 @@ def gather(path: str | Path) -> dict[str, Any]:
     over_columns = group_keys + ["ticks", "runs"] + [c for m in OVERTIME_METRICS for c in (m, f"{m}_trials_std")]
     write_atomic(out / OVERTIME_TABLE, _csv(over_rows, over_columns))
     summary = {"planned_runs": len(info["runs"]), "finished_runs": len(rows), "axis": axis,
-               "tables": [RUNS_TABLE, OVERTIME_TABLE]}
+               "axes": info.get("axes") or [], "tables": [RUNS_TABLE, OVERTIME_TABLE]}
     write_atomic(out / GATHER_FILE, json.dumps(summary, indent=2))
     return summary
 

@@ -11,7 +11,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from eval.experiments import adversarial
-from eval.experiments.findings import TEAM_FOR_TIME, Cells, Finding, evaluate
+from eval.experiments.findings import (POINT, TEAM_FOR_TIME, AxisPoint, Cells, Finding, Robustness, axes_of,
+                                       axis_rows, evaluate, robustness, sensitivity, with_points)
 from urbansim.atomic import write_atomic
 
 REPORT_FILE = "REPORT.md"
@@ -122,10 +123,106 @@ def verdict_table(findings: Sequence[Finding]) -> list[str]:
     return lines
 
 
+_CITIES: dict[tuple[str, int, str | None], Any] = {}
+
+
+def _city(row: dict[str, Any]) -> Any:
+    """The city a row flew (its preset drawn with its map seed and height profile, or its file)."""
+    from eval.mission import load_city
+
+    key = (str(row.get("city_file") or row["city"]), int(row.get("city_seed") or 0), row.get("height_profile") or None)
+    if key not in _CITIES:
+        _CITIES[key] = load_city(*key)
+    return _CITIES[key]
+
+
+def assumption_notes(rows: Sequence[dict[str, Any]]) -> tuple[list[str], list[str]]:
+    """(contradictions, facts) of the cities these rows flew: where the sensing altitude is not
+    below the tallest building (the paper's premise), and how many buildings a drone passes
+    at the sensing altitude (roof at most altitude - clearance) without climbing."""
+    contradictions, facts = [], []
+    seen: dict[tuple, None] = {}
+    for r in rows:
+        altitude, clearance = _num(r.get("altitude")), _num(r.get("clearance"))
+        key = (r["city"], r.get("city_seed"), r.get("height_profile"), altitude, clearance)
+        if key in seen or altitude is None or clearance is None:
+            continue
+        seen[key] = None
+        try:
+            city = _city(r)
+        except Exception:  # noqa: BLE001 - a moved city file should not stop the report
+            continue
+        passed = sum(b.height <= altitude - clearance for b in city.buildings)
+        facts.append(f"{r['city']}: tallest {city.tallest:g} m, {passed} of {len(city.buildings)} buildings "
+                     f"passed at {altitude:g} m")
+        if altitude >= city.tallest:
+            contradictions.append(f"**altitude {altitude:g} m is not below the tallest building of {r['city']} "
+                                  f"({city.tallest:g} m): contradicts the paper's assumption**")
+    return list(dict.fromkeys(contradictions)), list(dict.fromkeys(facts))
+
+
+def _verdict_cell(f: Finding) -> str:
+    value = "" if f.value is None else f" ({f.value:.3g})"
+    return f"{f.verdict}{value}"
+
+
+def sensitivity_section(runs: Sequence[dict[str, Any]], overtime: Sequence[dict[str, Any]],
+                        axes: Sequence[Any]) -> tuple[list[str], list[AxisPoint], list[Robustness]]:
+    """The report's section on [[axes]]: the eight verdicts per axis value, the number behind
+    each, which findings are robust and which flip, and where a value leaves the paper's premises."""
+    axes = axes_of(axes)
+    points = sensitivity(runs, overtime, axes)
+    verdicts = robustness(points)
+    baselines = ", ".join(f"{f} = {values[0]}" for f, values in axes)
+    lines = ["## Sensitivity: one assumption at a time", "",
+             f"Each axis is varied with every other at its baseline ({baselines}); the baseline runs are "
+             "shared by every axis. Each cell is the finding's verdict on that value's runs, and in brackets "
+             "the number behind it (see the legend below the table).", "",
+             "| axis | value | runs | " + " | ".join(f"{k}" for k in range(1, 9)) + " | the paper's premises |",
+             "|---|---|---|" + "---|" * 8 + "---|"]
+    for p in points:
+        contradictions, _ = assumption_notes(_rows_of(runs, axes, p))
+        note = "; ".join(contradictions) if contradictions else "altitude below every tallest building"
+        lines.append(f"| {p.field} | {p.value}{' (baseline)' if p.baseline else ''} | {p.runs} | "
+                     + " | ".join(_verdict_cell(f) for f in p.findings) + f" | {note} |")
+    lines += ["", "| # | the number behind the verdict |", "|---|---|"]
+    for f in points[0].findings if points else []:
+        lines.append(f"| {f.number} | {f.metric or f.comparison} |")
+    lines += ["", "### Which findings survive which assumptions", ""]
+    lines += [f"- **{v.status}**: {v.statement}" for v in verdicts]
+    robust = [str(v.number) for v in verdicts if v.status == "robust"]
+    flips = [v for v in verdicts if v.status == "flips"]
+    lines += ["", f"Robust: {', '.join(robust) or 'none'}. Flipping: "
+              + (", ".join(f"{v.number} (on {', '.join(v.hinges)})" for v in flips) or "none") + ".", "",
+              "### The cities at each axis value", "",
+              "A building is passed at the sensing altitude when its roof is at most altitude - clearance "
+              "below the drone; every other one needs a climb or a detour.", "",
+              "| axis | value | cities |", "|---|---|---|"]
+    for p in points:
+        _, facts = assumption_notes(_rows_of(runs, axes, p))
+        lines.append(f"| {p.field} | {p.value} | {'; '.join(facts) or '-'} |")
+    return lines + [""], points, verdicts
+
+
+def _rows_of(runs: Sequence[dict[str, Any]], axes: Sequence[tuple[str, Sequence[Any]]],
+             p: AxisPoint) -> list[dict[str, Any]]:
+    return axis_rows(runs, axes, p.field, p.value)
+
+
 def write_report(out: Path, runs: Sequence[dict[str, Any]], overtime: Sequence[dict[str, Any]],
                  info: dict[str, Any], name: str = "") -> tuple[Path, list[Finding]]:
     axis = info.get("axis")
-    findings = evaluate(runs, overtime, axis)
+    axes = info.get("axes") or []
+    section: list[str] = []
+    if axes:
+        # the verdicts below are those of the baseline; the tables show every axis value
+        section = sensitivity_section(runs, overtime, axes)[0]
+        base = axes_of(axes)[0]
+        findings = evaluate(axis_rows(runs, axes_of(axes), base[0], base[1][0]),
+                            axis_rows(overtime, axes_of(axes), base[0], base[1][0]))
+        runs, overtime, axis = with_points(runs, axes), with_points(overtime, axes), POINT
+    else:
+        findings = evaluate(runs, overtime, axis)
     planners = list(dict.fromkeys(r["planner"] for r in runs))
     steps = sorted({int(r["steps"]) for r in runs})
     trials = sorted({int(r["trial"]) for r in runs})
@@ -140,7 +237,8 @@ def write_report(out: Path, runs: Sequence[dict[str, Any]], overtime: Sequence[d
           f"summed flight wall time {wall / 3600:.2f} h of CPU on {platform.machine()} "
           f"(gathered with Python {platform.python_version()}).",
         "",
-        "## Verdicts",
+        *section,
+        "## Verdicts" + (" at the baseline" if axes else ""),
         "",
         "Each finding of the paper (docs/paper.md) is tested by code (`eval/experiments/findings.py`) "
         "on the per-cell means over trials; the verdict is the share of comparisons that agree: "

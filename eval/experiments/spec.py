@@ -20,6 +20,18 @@
     field = "planner_options.K"                       # a MissionConfig field or planner_options.KEY
     values = [8, 10, 12]
 
+    [[axes]]                                          # or: several fields, one at a time
+    field = "altitude"                                # the first value is the baseline
+    values = [4.0, 6.0, 8.0]
+    [[axes]]
+    field = "clearance"
+    values = [2.0, 1.0]
+
+With `[[axes]]` each axis is varied with every other axis at its baseline (its first value);
+the run with every axis at its baseline belongs to each axis and is flown once (runs are
+named by the hash of their config, and a config is flown once). A field an axis varies
+cannot also be given in `[set]` or an override.
+
 Every run's full `MissionConfig` is built and validated here, every city loaded, every
 gains file read and every planner configured, so bad input fails before any run starts.
 """
@@ -40,7 +52,7 @@ from urbansim.config import check_value
 from urbansim.errors import ConfigError
 
 TOP_KEYS = ("name", "description", "cities", "planners", "agents", "trials", "seed", "steps", "set",
-            "override", "axis")
+            "override", "axis", "axes")
 GRID_FIELDS = ("city", "planner", "agents", "seed")   # decided by the grid, never by `set`
 WHERE_KEYS = ("city", "planner", "agents", "trial")
 RUN_FORMAT = "urbansim.sweep-run/1"
@@ -57,12 +69,14 @@ class Run:
     axis_value: Any    # None without an axis
     config: MissionConfig
     run_id: str
+    axis_labels: tuple[tuple[str, Any], ...] = ()   # with [[axes]]: every axis field and its value
 
     def labels(self, axis_field: str | None) -> dict[str, Any]:
         out = {"run_id": self.run_id, "city": self.city, "planner": self.planner, "agents": self.agents,
                "trial": self.trial}
         if axis_field is not None:
             out[axis_field] = self.axis_value
+        out.update(self.axis_labels)
         return out
 
 
@@ -73,6 +87,7 @@ class Experiment:
     source: str                   # the TOML text, copied beside the results
     axis_field: str | None
     runs: tuple[Run, ...]
+    axes: tuple[tuple[str, tuple[Any, ...]], ...] = ()   # [[axes]]: (field, values), values[0] the baseline
 
     @property
     def planners(self) -> list[str]:
@@ -122,7 +137,14 @@ def build_experiment(data: dict[str, Any], base_dir: Path, source: str = "",
         grid_set["steps"] = steps
     grid_set.update(_set_table(data.get("set", {}), "set"))
     axis_field, axis_values = _axis(data.get("axis"))
-    overrides = _overrides(data.get("override", []), WHERE_KEYS + ((axis_field,) if axis_field else ()))
+    axes = _axes(data.get("axes"), axis_field, grid_set)
+    axis_fields = tuple(f for f, _ in axes)
+    overrides = _overrides(data.get("override", []), WHERE_KEYS + ((axis_field,) if axis_field else ()) + axis_fields)
+    for where, changes, i in overrides:
+        for f in axis_fields:
+            if _sets(changes, f):
+                raise ConfigError(f"override[{i}].set.{f}", f"is varied by [[axes]]; its baseline is the axis's "
+                                                            "first value")
 
     from planners import resolve
     for i, planner in enumerate(planners):
@@ -133,33 +155,40 @@ def build_experiment(data: dict[str, Any], base_dir: Path, source: str = "",
     city_refs = [_city_ref(c, base_dir, f"cities[{i}]") for i, c in enumerate(cities)]
 
     runs: list[Run] = []
+    seen: set[str] = set()
     checked: dict[tuple, None] = {}
     for city_label, city_ref in zip(cities, city_refs):
         for planner in planners:
             for n in agents:
                 for trial in range(trials):
                     for axis_value in axis_values:
-                        labels = {"city": city_label, "planner": planner, "agents": n, "trial": trial}
-                        if axis_field is not None:
-                            labels[axis_field] = axis_value
-                        values: dict[str, Any] = {"city": city_ref, "planner": planner, "agents": n,
-                                                  "seed": trial_seed(base_seed, trial)}
-                        _apply(values, grid_set)
-                        for where, changes, _ in overrides:
-                            if _matches(where, labels):
-                                _apply(values, changes)
-                        if axis_field is not None:
-                            _apply(values, _set_table({axis_field.split(".")[0]: _axis_entry(axis_field, axis_value)},
-                                                      "axis"))
-                        config = _config(values, base_dir)
-                        _check_once(config, checked)
-                        runs.append(Run(city_label, planner, n, trial, axis_value, config, run_id(config)))
+                        for point in _one_at_a_time(axes):
+                            labels = {"city": city_label, "planner": planner, "agents": n, "trial": trial}
+                            if axis_field is not None:
+                                labels[axis_field] = axis_value
+                            labels.update(point)
+                            values: dict[str, Any] = {"city": city_ref, "planner": planner, "agents": n,
+                                                      "seed": trial_seed(base_seed, trial)}
+                            _apply(values, grid_set)
+                            for where, changes, _ in overrides:
+                                if _matches(where, labels):
+                                    _apply(values, changes)
+                            for f, v in ([(axis_field, axis_value)] if axis_field is not None else []) + list(point):
+                                _apply(values, _set_table({f.split(".")[0]: _axis_entry(f, v)}, "axis"))
+                            config = _config(values, base_dir)
+                            rid = run_id(config)
+                            if rid in seen:   # e.g. the baseline of every axis: flown once
+                                continue
+                            seen.add(rid)
+                            _check_once(config, checked)
+                            runs.append(Run(city_label, planner, n, trial, axis_value, config, rid,
+                                            tuple(point)))
     for where, _, i in overrides:
         if not any(_matches(where, r.labels(axis_field)) for r in runs):
             raise ConfigError(f"override[{i}].where", f"matches no run of the grid: {where}")
     if not runs:
         raise ConfigError("experiment", "the grid is empty")
-    return Experiment(name, description, source, axis_field, tuple(runs))
+    return Experiment(name, description, source, axis_field, tuple(runs), axes)
 
 
 def run_id(config: MissionConfig) -> str:
@@ -271,28 +300,81 @@ def _overrides(value: Any, where_keys: tuple[str, ...]) -> list[tuple[dict[str, 
     return out
 
 
-def _axis(value: Any) -> tuple[str | None, list[Any]]:
+def _axis(value: Any, where: str = "axis") -> tuple[str | None, list[Any]]:
     if value is None:
         return None, [None]
     if not isinstance(value, dict):
-        raise ConfigError("axis", f"must be a table with `field` and `values`, got {value!r}")
+        raise ConfigError(where, f"must be a table with `field` and `values`, got {value!r}")
     unknown = sorted(set(value) - {"field", "values"})
     if unknown:
-        raise ConfigError(f"axis.{unknown[0]}", "unknown key; allowed: field, values")
-    field = _typed(value.get("field"), str, "axis.field")
+        raise ConfigError(f"{where}.{unknown[0]}", "unknown key; allowed: field, values")
+    field = _typed(value.get("field"), str, f"{where}.field")
     values = value.get("values")
     if not isinstance(values, list) or not values:
-        raise ConfigError("axis.values", f"must be a non-empty list, got {values!r}")
+        raise ConfigError(f"{where}.values", f"must be a non-empty list, got {values!r}")
     head, _, option = field.partition(".")
     hints = _field_meta()
     if head not in hints or (option and head != "planner_options") or (head == "planner_options" and not option):
-        raise ConfigError("axis.field", f"must be a MissionConfig field ({', '.join(sorted(hints))}) "
-                                        f"or planner_options.KEY, got {field!r}")
+        raise ConfigError(f"{where}.field", f"must be a MissionConfig field ({', '.join(sorted(hints))}) "
+                                            f"or planner_options.KEY, got {field!r}")
     if head in GRID_FIELDS:
-        raise ConfigError("axis.field", f"{head!r} is already an axis of the grid")
+        raise ConfigError(f"{where}.field", f"{head!r} is already an axis of the grid")
     if field in WHERE_KEYS:
-        raise ConfigError("axis.field", f"{field!r} is a grid label")
+        raise ConfigError(f"{where}.field", f"{field!r} is a grid label")
     return field, values
+
+
+def _axes(value: Any, axis_field: str | None, grid_set: dict[str, Any]) -> tuple[tuple[str, tuple[Any, ...]], ...]:
+    """[[axes]]: (field, values) per axis, each value checked against its field."""
+    if value is None:
+        return ()
+    if axis_field is not None:
+        raise ConfigError("axes", "give either one [axis] or [[axes]], not both")
+    if not isinstance(value, list) or not value:
+        raise ConfigError("axes", "must be an array of tables: [[axes]] field = \"...\" values = [...]")
+    out: list[tuple[str, tuple[Any, ...]]] = []
+    meta = _field_meta()
+    for i, entry in enumerate(value):
+        where = f"axes[{i}]"
+        field, values = _axis(entry, where)
+        assert field is not None
+        if any(field == f for f, _ in out):
+            raise ConfigError(f"{where}.field", f"{field!r} is varied by an earlier axis")
+        if len(values) < 2:
+            raise ConfigError(f"{where}.values", f"needs a baseline and at least one other value, got {values!r}")
+        head = field.partition(".")[0]
+        for k, v in enumerate(values):
+            if head != "planner_options":
+                check_value(f"{where}.values[{k}]", v, meta[head])
+            if any(_same(v, w) for w in values[:k]):
+                raise ConfigError(f"{where}.values", f"lists {v!r} twice")
+        if _sets(grid_set, field):
+            raise ConfigError(f"set.{field}", f"is varied by {where}; its baseline is the axis's first value, "
+                                              f"{values[0]!r}")
+        out.append((field, tuple(values)))
+    return tuple(out)
+
+
+def _one_at_a_time(axes: tuple[tuple[str, tuple[Any, ...]], ...]) -> list[tuple[tuple[str, Any], ...]]:
+    """Every axis at its baseline, then each other value of each axis with the rest at theirs."""
+    if not axes:
+        return [()]
+    baseline = tuple((f, values[0]) for f, values in axes)
+    points = [baseline]
+    for i, (_, values) in enumerate(axes):
+        for v in values[1:]:
+            points.append(tuple((f, v if j == i else b) for j, (f, b) in enumerate(baseline)))
+    return points
+
+
+def _sets(table: dict[str, Any], field: str) -> bool:
+    head, _, option = field.partition(".")
+    return option in table.get("planner_options", {}) if option else head in table
+
+
+def _same(a: Any, b: Any) -> bool:
+    return type(a) is type(b) and a == b or (isinstance(a, (int, float)) and isinstance(b, (int, float))
+                                             and not isinstance(a, bool) and not isinstance(b, bool) and a == b)
 
 
 def _axis_entry(field: str, value: Any) -> Any:

@@ -120,6 +120,7 @@ def _manifest(experiment: Experiment) -> str:
         "format": "urbansim.sweep/1",
         "name": experiment.name,
         "axis": experiment.axis_field,
+        "axes": [{"field": f, "values": list(values), "baseline": values[0]} for f, values in experiment.axes],
         "runs": [{**r.labels(experiment.axis_field), "config": r.config.to_dict()} for r in experiment.runs],
     }, indent=1, default=str)
 
