@@ -54,6 +54,9 @@ def _add_city(sub: argparse._SubParsersAction) -> None:
                    help="explicit city: building height range in metres (tallest = MAX)")
     p.add_argument("--street-width", type=float, default=6.0,
                    help=f"explicit city: minimum street width in metres (>= {defaults.MIN_STREET_WIDTH})")
+    p.add_argument("--height-profile", choices=("uniform", "skewed"), default="uniform",
+                   help="building heights: uniform in the height range, or skewed (most low, few near the "
+                        "tallest; urbansim.citygen)")
     p.set_defaults(func=cmd_city)
 
 
@@ -76,9 +79,9 @@ def cmd_city(args: argparse.Namespace) -> int:
         count = {"density": args.density} if args.density is not None else {
             "n_buildings": 20 if args.buildings is None else args.buildings}
         city = custom_city(tuple(args.extent), seed=args.seed, height_range=tuple(args.heights),
-                           street_width=args.street_width, **count)
+                           street_width=args.street_width, height_profile=args.height_profile, **count)
     else:
-        city = preset_city(args.preset or "tall-dense", args.seed)
+        city = preset_city(args.preset or "tall-dense", args.seed, args.height_profile)
     world = build_world(MissionSpec(city=city), WorldConfig(n_agents=args.agents, seed=args.seed))
     out = _prepare_out(args.out)
     # write everything into a staging folder first: DIR gets all four files or none

@@ -410,3 +410,11 @@ def test_a_tiny_sensitivity_sweep_runs_gathers_plots_and_reports(tmp_path, capsy
     assert "## Sensitivity: one assumption at a time" in report and "10 of 10 planned" in report
     assert "not below the tallest building of short-sparse (7.2 m)" in report
     assert "### Which findings survive which assumptions" in report
+
+
+def test_urbansim_city_writes_a_skewed_preset(tmp_path, capsys):
+    from urbansim.city import City
+
+    assert main(["city", "--preset", "short-sparse", "--height-profile", "skewed", "--seed", "2",
+                 "--out", str(tmp_path)]) == 0
+    assert City.load(tmp_path / "city.json") == preset_city("short-sparse", 2, "skewed")

@@ -79,6 +79,8 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     out = Path(args.dir)
     runs, overtime, info = load_tables(out)
+    if not info.get("axes"):  # tables gathered before [[axes]] existed: the manifest says
+        info = {**info, "axes": manifest(out).get("axes") or []}
     path, findings = write_report(out, runs, overtime, info, name=manifest(out).get("name", ""))
     for f in findings:
         print(f"finding {f.number}: {f.verdict}")
