@@ -218,8 +218,10 @@ def sensitivity_figure(field: str, values: Sequence[Any], runs: Sequence[dict[st
                             ha="center", fontsize=10, fontweight="bold")
         ax.axhline(REFERENCE[k + 1], color="grey", linestyle=":", linewidth=1.0)
         if not np.isfinite(ys).any():
-            ax.text(0.5, 0.5, "not tested: no comparison had runs", transform=ax.transAxes, ha="center",
-                    va="center", fontsize=9, color="grey")
+            marks = [fs[k].verdict for fs in overall]
+            text = ("not tested: no comparison had runs" if all(m == F.UNTESTED for m in marks) else
+                    "no number behind the verdicts: " + ", ".join(VERDICT_MARK[m] for m in marks))
+            ax.text(0.5, 0.5, text, transform=ax.transAxes, ha="center", va="center", fontsize=9, color="grey")
         ax.set_xticks(x, [f"{v}" + (" (base)" if j == 0 else "") for j, v in enumerate(values)], fontsize=8)
         metric = overall[0][k].metric if overall else ""
         ax.set_title(f"Finding {k + 1}", fontsize=10)
