@@ -2,7 +2,26 @@
 
 from __future__ import annotations
 
+import os
 import re
+import signal
+import time
+
+import pytest
+
+
+def wait_for_group_gone(pgid: int, what: str, timeout: float = 30.0) -> None:
+    """Wait until no process of group `pgid` is left (a sweep's workers follow their
+    parent); kill what remains and fail the test if they outlive `timeout`."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    os.killpg(pgid, signal.SIGKILL)
+    pytest.fail(f"worker processes outlived {what}")
 
 
 def help_entries(text: str) -> dict[str, str]:

@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 from eval.cli import main
+from helpers import wait_for_group_gone
 from eval.experiments import findings as F
 from eval.experiments.gather import read_table
 from eval.experiments.spec import load_experiment, trial_seed
@@ -207,17 +208,7 @@ def test_sweep_killed_and_restarted_runs_only_unfinished_runs(tmp_path):
         time.sleep(0.02)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    # the worker processes follow their parent; wait for the group to be gone
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        try:
-            os.killpg(proc.pid, 0)
-        except ProcessLookupError:
-            break
-        time.sleep(0.1)
-    else:
-        os.killpg(proc.pid, signal.SIGKILL)
-        pytest.fail("worker processes outlived the killed sweep")
+    wait_for_group_gone(proc.pid, "the killed sweep")
     before = {p.name: (p / "metrics.json").stat().st_mtime_ns for p in finished(out)}
     assert 0 < len(before) < TINY_RUNS, "the kill did not land mid-sweep"
 

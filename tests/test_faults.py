@@ -62,6 +62,28 @@ def _others_fine(result, bad: set[int]) -> None:
     assert m["coverage_percent"] > 0.0
 
 
+
+class MotorCut:
+    """The mission's own controller, except that one drone's rotors get nothing from physics
+    step `from_step` on (a motor failure)."""
+
+    def __init__(self, normal, drone: int, from_step: int):
+        self.normal, self.drone, self.from_step = normal, drone, from_step
+
+    def reset(self, *args):
+        self.normal.reset(*args)
+
+    def set_targets(self, targets):
+        self.normal.set_targets(targets)
+
+    def step(self, k, qpos, qvel):
+        command = self.normal.step(k, qpos, qvel)
+        if k >= self.from_step:
+            command = command.copy()
+            command[self.drone] = 0.0
+        return command
+
+
 def test_nan_state_mid_run_fails_that_drone_alone():
     config, mission = _build()
 
@@ -304,21 +326,7 @@ def test_a_drone_that_ends_lying_on_the_ground_counts_as_failed():
     cut_from = (STEPS - 25) * mission.spec.steps_per_tick   # 2.5 s before the end: it falls, lands,
     # and lies there for less than GROUNDED_TIME: only the end-of-mission check can catch it
 
-    class CutsDrone0:
-        def reset(self, *args):
-            normal.reset(*args)
-
-        def set_targets(self, targets):
-            normal.set_targets(targets)
-
-        def step(self, k, qpos, qvel):
-            command = normal.step(k, qpos, qvel)
-            if k >= cut_from:
-                command = command.copy()
-                command[0] = 0.0
-            return command
-
-    sim.controller = CutsDrone0()
+    sim.controller = MotorCut(normal, 0, cut_from)
     result = _fly_with(config, mission)
     failed = _failed(result)
     assert set(failed) == {0} and "ground" in failed[0]["reason"] and "end" in failed[0]["reason"], failed
@@ -335,21 +343,7 @@ def test_a_drone_down_for_long_fails_mid_run_and_its_rotors_stay_cut():
     normal = sim.controller
     cut = 10 * mission.spec.steps_per_tick   # its motors die at 1 s
 
-    class CutsDrone1:
-        def reset(self, *args):
-            normal.reset(*args)
-
-        def set_targets(self, targets):
-            normal.set_targets(targets)
-
-        def step(self, k, qpos, qvel):
-            command = normal.step(k, qpos, qvel)
-            if k >= cut:
-                command = command.copy()
-                command[1] = 0.0   # it falls and lies on the ground
-            return command
-
-    sim.controller = CutsDrone1()
+    sim.controller = MotorCut(normal, 1, cut)   # it falls and lies on the ground
     result = _fly_with(config, mission)
     failed = _failed(result)
     assert set(failed) == {1} and "on the ground" in failed[1]["reason"] and "end" not in failed[1]["reason"]

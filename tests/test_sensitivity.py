@@ -185,6 +185,17 @@ def test_a_city_file_takes_no_height_profile(tmp_path):
 
 
 # -- one-at-a-time experiment files ------------------------------------------------------------
+OTHER_AXES = """
+[[axes]]
+field = "clearance"
+values = [2.0, 1.0]
+[[axes]]
+field = "height_profile"
+values = ["uniform", "skewed"]
+[[axes]]
+field = "climb_scale"
+values = [1.0, 2.0]
+"""
 AXES = """
 name = "axes"
 cities = ["short-sparse", "tall-sparse"]
@@ -197,16 +208,7 @@ points = 300
 [[axes]]
 field = "altitude"
 values = [4.0, 6.0, 8.0]
-[[axes]]
-field = "clearance"
-values = [2.0, 1.0]
-[[axes]]
-field = "height_profile"
-values = ["uniform", "skewed"]
-[[axes]]
-field = "climb_scale"
-values = [1.0, 2.0]
-"""
+""" + OTHER_AXES
 
 
 def _write(tmp_path: Path, text: str) -> Path:
@@ -375,16 +377,7 @@ log_every = 50
 [[axes]]
 field = "altitude"
 values = [4.0, 8.0]
-[[axes]]
-field = "clearance"
-values = [2.0, 1.0]
-[[axes]]
-field = "height_profile"
-values = ["uniform", "skewed"]
-[[axes]]
-field = "climb_scale"
-values = [1.0, 2.0]
-"""
+""" + OTHER_AXES
 
 
 def test_a_tiny_sensitivity_sweep_runs_gathers_plots_and_reports(tmp_path, capsys):

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from helpers import wait_for_group_gone
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 SIGNALS = [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")]
@@ -72,16 +74,7 @@ def test_a_signal_stops_a_sweep_with_one_line_and_no_partial_run(tmp_path, sig, 
         assert not run.name.startswith("."), run.name
         assert {"metrics.json", "timeseries.csv", "run.json", "run.mcap"} <= set(os.listdir(run))
     # the worker processes went with it
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        try:
-            os.killpg(proc.pid, 0)
-        except ProcessLookupError:
-            break
-        time.sleep(0.2)
-    else:
-        os.killpg(proc.pid, signal.SIGKILL)
-        pytest.fail("worker processes outlived the stopped sweep")
+    wait_for_group_gone(proc.pid, "the stopped sweep")
 
 
 @pytest.fixture(scope="module")
