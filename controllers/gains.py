@@ -15,7 +15,6 @@ default below.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from urbansim.atomic import write_atomic
 from urbansim.config import Config, param
 from urbansim.defaults import BRAKE_MARGIN
 from urbansim.errors import ConfigError
+from urbansim.limits import load_toml
 from urbansim.spec import FlightLimits
 
 GAINS_TOML = Path(__file__).resolve().parent.parent / "assets" / "gains.toml"
@@ -189,13 +189,7 @@ class ControllerGains(Config):
 def load_gains(path: str | Path | None = None) -> ControllerGains:
     """Read and validate a gains TOML file (default `assets/gains.toml`)."""
     path = Path(path) if path is not None else GAINS_TOML
-    try:
-        with open(path, "rb") as handle:
-            data = tomllib.load(handle)
-    except OSError as exc:
-        raise ConfigError(str(path), f"cannot read gains file: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), f"is not valid TOML: {exc}") from None
+    data = load_toml(path, "gains file")
     return ControllerGains.from_sections(data, where=str(path))
 
 

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from eval.mission import MissionConfig, build_mission
+from eval.outputs import check_file
 from urbansim.atomic import write_atomic
 from urbansim.errors import ConfigError
 
@@ -147,15 +148,19 @@ def add_parser(sub: argparse._SubParsersAction, formatter: Any) -> None:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.json is not None and not Path(args.json).parent.exists():
-        raise ConfigError("--json", f"folder {str(Path(args.json).parent)!r} does not exist")
+    if args.json is not None:  # before the work: a result that cannot be written is lost
+        check_file(args.json, "--json")
     from planners import planner_names
 
     names = planner_names() if args.planners == "all" else [p.strip() for p in args.planners.split(",") if p.strip()]
+    if not names:
+        raise ConfigError("--planners", f"needs at least one planner ({', '.join(planner_names())} or 'all'), "
+                                        f"got {args.planners!r}")
     for name in names:
         if name not in planner_names():
             raise ConfigError("--planners", f"unknown planner {name!r}; choose from {', '.join(planner_names())} or 'all'")
     report = run_benchmark(quick=args.quick, planners=names)
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         write_atomic(args.json, json.dumps(report, indent=2))
     return 0

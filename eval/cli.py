@@ -7,6 +7,7 @@ stderr and exit code 2, before anything is written.
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import signal
 import sys
@@ -14,15 +15,21 @@ import tempfile
 from pathlib import Path
 from typing import Callable, Sequence
 
+from eval.outputs import check_folder
 from urbansim import defaults
 from urbansim.errors import ConfigError
 from urbansim.sim import SimulationDiverged
 
 EXIT_BAD_INPUT = 2
+CITY_FILES = ("city.json", "city.xml", "city.glb", "city.png")
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # argparse's own errors: the same one line, exit 2
+        # "invalid int value: 'two'" in the words of every other message
+        message = re.sub(r"invalid (int|float) value: (.*)$",
+                         lambda m: f"must be {'a whole number' if m[1] == 'int' else 'a number'}, got {m[2]}",
+                         message)
         print(f"urbansim: error: {message} (see {self.prog} --help)", file=sys.stderr)
         raise SystemExit(EXIT_BAD_INPUT)
 
@@ -65,6 +72,7 @@ def cmd_city(args: argparse.Namespace) -> int:
 
     if args.seed < 0:
         raise ConfigError("--seed", f"must be a whole number >= 0, got {args.seed}")
+    check_folder(args.out, "--out", CITY_FILES)
     explicit = [flag for flag, value, default in (("--buildings", args.buildings, None), ("--density", args.density, None),
                                                   ("--heights", tuple(args.heights), (3.0, 15.0)),
                                                   ("--street-width", args.street_width, 6.0)) if value != default]
@@ -88,7 +96,7 @@ def cmd_city(args: argparse.Namespace) -> int:
         world.save_xml(staging / "city.xml")
         export_glb(city, staging / "city.glb")
         export_map_png(city, staging / "city.png")
-        for name in ("city.json", "city.xml", "city.glb", "city.png"):
+        for name in CITY_FILES:
             (staging / name).replace(out / name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -177,6 +185,9 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_run, config_fields=fields_)
 
 
+RUN_FILES = ("metrics.json", "timeseries.csv", "mission.png", "run.mcap")
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from eval.logs import cli as logs_cli
     from eval.mission import MissionConfig, parse_planner_options, run_mission
@@ -185,7 +196,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     values = {name: getattr(args, name) for name in args.config_fields}
     config = MissionConfig(**values, planner_options=parse_planner_options(args.planner_option)).validate()
     log = logs_cli.log_config(args)
-    out = Path(args.out)
+    out = check_folder(args.out, "--out", RUN_FILES)
     progress = None if args.quiet else _progress_bar(config.steps, config.tick)
     try:
         result = run_mission(config, out_dir=out, progress=progress, log=log)

@@ -98,7 +98,7 @@ class MissionConfig(Config):
 
         if self.city not in PRESETS and self.city_seed != 0:
             raise ConfigError("city_seed", f"seeds a preset's map; {self.city!r} is a city file, whose map is "
-                                           f"fixed: leave city_seed at 0")
+                                           f"fixed: leave city_seed at 0, got {self.city_seed}")
 
     def intruder_config(self) -> IntruderConfig:
         return IntruderConfig(count=self.intruder_count, dwells=self.intruder_dwells,
@@ -301,6 +301,8 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
         log_path = Path(out_dir) / LOG_FILE
     logger = MissionLog(log_path, log) if log_path is not None else None
     mission = build_mission(config, extra + ([logger] if logger is not None else []), profile=profile)
+    if logger is not None:
+        log.check_map(mission.world.city.extent)  # before the output folder is made
     out = prepare_out_dir(out_dir) if out_dir is not None else None
     sim = mission.simulation
     sim.reset()

@@ -13,10 +13,12 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from eval.outputs import check_file, check_folder
 from urbansim.errors import ConfigError
 
 DEFAULT_OUT = "out/tune"
 DEFAULT_ITERATIONS = 200
+MAX_ITERATIONS = 100_000  # cost evaluations of one search: about four hours at 0.15 s each
 OBJECTIVES = ("manoeuvres", "flight-task")
 
 
@@ -65,16 +67,11 @@ def _manoeuvres(text: str) -> tuple[str, ...]:
         return MANOEUVRES
     names = tuple(s.strip() for s in text.split(",") if s.strip())
     if not names:
-        raise ConfigError("--manoeuvres", f"needs at least one of {', '.join(MANOEUVRES)} (or 'all')")
+        raise ConfigError("--manoeuvres", f"needs at least one of {', '.join(MANOEUVRES)} (or 'all'), got {text!r}")
     for name in names:
         if name not in MANOEUVRES:
             raise ConfigError("--manoeuvres", f"unknown manoeuvre {name!r}; known: {', '.join(MANOEUVRES)}")
     return names
-
-
-def _check_dir(path: Path, flag: str) -> None:
-    if path.exists() and not path.is_dir():
-        raise ConfigError(flag, f"{path} exists and is not a directory")
 
 
 def schedule_table(gains) -> str:
@@ -104,15 +101,15 @@ def _run(args: argparse.Namespace) -> int:
     # all input checks first: nothing is written before they pass
     names = _manoeuvres(args.manoeuvres)
     gains = ControllerGains().validate() if args.gains == "defaults" else load_gains(args.gains)
-    out = Path(args.out)
-    _check_dir(out, "--out")
-    save = Path(args.save) if args.save else out / "gains.toml"
+    # every destination is proved writable now: a search's gains must not be lost at its end
+    out = check_folder(args.out, "--out") if not args.no_plots or (args.optimize and args.save is None) \
+        else Path(args.out)
+    save = Path(args.save) if args.save is not None else out / "gains.toml"
     if args.optimize:
-        if not isinstance(args.iterations, int) or args.iterations < 1:
-            raise ConfigError("--iterations", f"must be a whole number >= 1, got {args.iterations!r}")
-        if save.exists() and save.is_dir():
-            raise ConfigError("--save", f"{save} is a directory; give a file path")
-        _check_dir(save.parent, "--save")
+        if not isinstance(args.iterations, int) or not 1 <= args.iterations <= MAX_ITERATIONS:
+            raise ConfigError("--iterations", f"must be a whole number in [1, {MAX_ITERATIONS}], "
+                                              f"got {args.iterations!r}")
+        check_file(args.save if args.save is not None else save, "--save")
 
     if args.optimize:
         t0 = time.perf_counter()

@@ -299,7 +299,7 @@ def test_unknown_preset_lists_the_known_ones() -> None:
     ({"n_buildings": 5, "tallest": 10.0, "height_range": (3.0, 10.0)}, "height_range"),
     ({"n_buildings": 5, "tallest": 10.0, "height_class": "huge"}, "height_class"),
     ({"n_buildings": 5, "tallest": 3.0}, "height_range"),
-    ({"density": 5000.0, "tallest": 10.0}, "n_buildings"),
+    ({"density": 5000.0, "tallest": 10.0}, "density"),  # the count came from the density
 ])
 def test_city_params_checks(kwargs: dict, field: str) -> None:
     with pytest.raises(ConfigError) as err:

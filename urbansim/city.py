@@ -24,10 +24,14 @@ from shapely.geometry.base import BaseGeometry
 
 from urbansim.config import reject_unknown
 from urbansim.errors import ConfigError
+from urbansim.limits import load_json, parse_json
 
 JSON_FORMAT = "urbansim.city/1"
 MAX_CITY_EXTENT = 2000.0    # m, the longest map side a city may have (the sensing grid scales with it)
 MAX_CITY_BUILDINGS = 10000  # buildings in one city
+MAX_FOOTPRINT_VERTICES = 1000  # vertices of one building's footprint
+CITY_KEYS = ("format", "name", "extent", "seed", "params", "buildings")
+BUILDING_KEYS = ("footprint", "height", "complex_id")
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,10 @@ class Building:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "building") -> "Building":
+        reject_unknown(data, BUILDING_KEYS, where)
+        raw = data.get("footprint")
+        if isinstance(raw, list) and len(raw) > MAX_FOOTPRINT_VERTICES:
+            raise ConfigError(f"{where}.footprint", f"at most {MAX_FOOTPRINT_VERTICES} vertices, got {len(raw)}")
         try:
             footprint = tuple((float(x), float(y)) for x, y in data["footprint"])
             height = float(data["height"])
@@ -187,17 +195,21 @@ class City:
     def from_dict(cls, data: Any, where: str = "city") -> "City":
         if not isinstance(data, dict):
             raise ConfigError(where, "must be a JSON object with 'extent' and 'buildings'")
+        # a key the schema does not know would be silently ignored: refuse it instead
+        reject_unknown(data, CITY_KEYS, where)
         if data.get("format", JSON_FORMAT) != JSON_FORMAT:
             raise ConfigError(f"{where}.format", f"expected {JSON_FORMAT!r}, got {data.get('format')!r}")
         try:
             extent = tuple(float(v) for v in data["extent"])
         except (KeyError, TypeError, ValueError):
-            raise ConfigError(f"{where}.extent", "needs [L1, L2] in metres") from None
+            raise ConfigError(f"{where}.extent", f"needs [L1, L2] in metres, got {data.get('extent')!r}") from None
         if len(extent) != 2:
             raise ConfigError(f"{where}.extent", f"needs exactly two numbers [L1, L2], got {len(extent)}")
         raw_buildings = data.get("buildings")
         if not isinstance(raw_buildings, list):
             raise ConfigError(f"{where}.buildings", "must be a list of {footprint, height}")
+        if len(raw_buildings) > MAX_CITY_BUILDINGS:  # before one Building is made
+            raise ConfigError(f"{where}.buildings", f"at most {MAX_CITY_BUILDINGS} buildings, got {len(raw_buildings)}")
         buildings = tuple(Building.from_dict(b, f"{where}.buildings[{i}]") if isinstance(b, dict)
                           else _bad_building(where, i) for i, b in enumerate(raw_buildings))
         params = data.get("params")
@@ -216,20 +228,12 @@ class City:
 
     @classmethod
     def from_json(cls, text: str, where: str = "city") -> "City":
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ConfigError(where, f"is not valid JSON: {exc}") from None
-        return cls.from_dict(data, where)
+        return cls.from_dict(parse_json(text, where), where)
 
     @classmethod
     def load(cls, path: str | Path) -> "City":
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise ConfigError(str(path), f"cannot read city file: {exc.strerror}") from None
-        return cls.from_json(text, where=str(path))
+        """A city JSON file, bounded in size and nesting (`urbansim.limits`)."""
+        return cls.from_dict(load_json(path, "city file"), where=str(path))
 
     # -- validation -------------------------------------------------------------------
     def validate(self, where: str = "city", min_street_width: float = 0.0) -> None:
@@ -282,11 +286,13 @@ class City:
                     continue
                 distance = poly.distance(polys[j])
                 overlap = poly.intersects(polys[j]) and poly.intersection(polys[j]).area > 0
-                if overlap or distance < gap - 1e-9:
+                # touching walls are not disjoint: only a complex's members may share one
+                if overlap or distance <= 1e-9 or distance < gap - 1e-9:
                     raise ConfigError(
                         f"{where}.buildings[{j}]",
-                        f"overlaps or stands {distance:.3f} m from building {i}; "
-                        f"buildings must be disjoint and at least {gap} m apart")
+                        f"overlaps or stands {distance:.3f} m from building {i}; buildings must be disjoint, "
+                        f"not touching{f', and at least {gap:g} m apart' if gap > 0 else ''} (only members "
+                        f"of one complex, the same complex_id, may share a wall)")
 
 
 def _bad_building(where: str, index: int) -> Building:

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from urbansim import defaults
-from urbansim.city import MAX_CITY_EXTENT, Building, City, CityParams
+from urbansim.city import MAX_CITY_BUILDINGS, MAX_CITY_EXTENT, Building, City, CityParams
 from urbansim.errors import ConfigError
 from urbansim.registry import Registry
 
@@ -48,6 +48,7 @@ MIN_BUILDING_SIDE = 2.0        # m, the narrowest building (or courtyard wing) g
 MAX_EXTENT = MAX_CITY_EXTENT   # m, largest map side accepted
 MAX_STREET_WIDTH = 100.0       # m
 MAX_HEIGHT = 1000.0            # m, tallest building accepted
+EXTENT_TEXT = f"[L1, L2] in metres, each in (0, {MAX_EXTENT:g}] m"
 LAYOUTS = ("grid", "mixed")
 HEIGHT_CLASSES = {"short": (0.3, 1.0), "tall": (0.4, 1.0)}  # height range as fractions of the tallest
 DENSE_WEIGHT = 3               # buildings in a dense district per building in a sparse one (mixed)
@@ -83,7 +84,7 @@ def _check_street_width(street_width: Any) -> float:
 
 
 def _check_extent(extent: Any, street_width: float) -> tuple[float, float]:
-    l1, l2 = _finite_pair(extent, "extent", "[L1, L2] in metres")
+    l1, l2 = _finite_pair(extent, "extent", EXTENT_TEXT)
     smallest = MIN_BUILDING_SIDE + street_width
     for v in (l1, l2):
         if not (0 < v <= MAX_EXTENT):
@@ -212,6 +213,9 @@ def check_params(params: CityParams) -> None:
     if not _is_int(n) or n < minimum:
         raise ConfigError("n_buildings", f"must be a whole number >= {minimum}"
                                          f"{' (one per district)' if minimum > 1 else ''}, got {n!r}")
+    if n > MAX_CITY_BUILDINGS:
+        raise ConfigError("n_buildings", f"must be a whole number in [{minimum}, {MAX_CITY_BUILDINGS}] "
+                                         f"(the most one city holds), got {n}")
     low, high = _check_heights(params.height_range, "height_range")
     k = params.courtyards
     if not _is_int(k) or k < 0 or 4 * k > n:
@@ -469,7 +473,7 @@ def city_params(extent: tuple[float, float], *, n_buildings: int | None = None,
     """
     if (n_buildings is None) == (density is None):
         raise ConfigError("n_buildings", "give exactly one of n_buildings or density (buildings per hectare)")
-    l1, l2 = _finite_pair(extent, "extent", "[L1, L2] in metres")
+    l1, l2 = _finite_pair(extent, "extent", EXTENT_TEXT)
     if density is not None:
         if not (isinstance(density, (int, float)) and math.isfinite(density) and density > 0):
             raise ConfigError("density", f"must be a finite number > 0 buildings per hectare, got {density!r}")
@@ -486,7 +490,14 @@ def city_params(extent: tuple[float, float], *, n_buildings: int | None = None,
                         street_width=street_width, layout=layout, courtyards=courtyards,
                         short_height_range=None if short_height_range is None else
                         _finite_pair(short_height_range, "short_height_range", "(lowest, tallest) in metres"))
-    check_params(params)
+    try:
+        check_params(params)
+    except ConfigError as exc:
+        if density is None or exc.field != "n_buildings":
+            raise
+        # the count came from the density: say so, in the density's terms
+        raise ConfigError("density", f"{density:g} buildings per hectare gives {n_buildings} buildings: "
+                                     f"{exc.detail}") from None
     return params
 
 

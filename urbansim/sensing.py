@@ -44,6 +44,7 @@ from urbansim.spec import MissionSpec
 from urbansim.world import BUILDING_GEOMGROUP
 
 EPS = 1e-6  # m, faces are shrunk by this much: touching is not entering
+MAX_GRID_CELLS = 1_000_000  # cells of the camera's point index, whatever the map and field of view
 MAX_POINTS = 1_000_000  # ground points one camera keeps; each costs a few bytes per tick
 
 
@@ -394,7 +395,10 @@ class DownwardCamera:
         self.camera_offset = float(spec.camera_offset)
         self._tan_half = spec.tan_half_fov
         self._cos_max_tilt = math.cos(math.radians(spec.sensing.max_tilt_deg))
-        self.cell = max(spec.footprint_radius / 2, 0.1)
+        l1, l2 = spec.city.extent
+        # a narrow field of view over a large map would want billions of cells: the grid is
+        # an index only (visibility is exact for any cell), so its size is bounded instead
+        self.cell = max(spec.footprint_radius / 2, 0.1, math.sqrt(l1 * l2 / MAX_GRID_CELLS))
         self._grid, self._cell_start, self._pts, self._order = _point_grid(self.points, self.cell)
         self._bounds, self._heights, self._plane_start, self._planes = _building_tables(self.city)
         self._empty_matrix = np.zeros((1, 1), dtype=np.uint8)

@@ -39,10 +39,12 @@ def add_parsers(sub: argparse._SubParsersAction, formatter: Callable[[str], argp
 def cmd_sweep(args: argparse.Namespace) -> int:
     from eval.experiments.gather import gather
     from eval.experiments.spec import load_experiment
-    from eval.experiments.sweep import run_sweep
+    from eval.experiments.sweep import MANIFEST_FILE, run_sweep
+    from eval.outputs import check_folder
 
     if args.workers is not None and args.workers < 1:
         raise ConfigError("--workers", f"must be a whole number >= 1, got {args.workers}")
+    check_folder(args.out, "--out", (MANIFEST_FILE,))
     experiment = load_experiment(args.experiment)
     summary = run_sweep(experiment, args.out, workers=args.workers, scheduler=args.scheduler,
                         progress=not args.quiet)

@@ -24,6 +24,7 @@ from eval.intruders import flat_columns
 from eval.mission import METRICS_FILE, TIMESERIES_FILE
 from urbansim.atomic import write_atomic
 from urbansim.errors import ConfigError
+from urbansim.limits import load_json
 
 RUNS_TABLE = "runs.csv"
 OVERTIME_TABLE = "overtime.csv"
@@ -43,7 +44,26 @@ def sweep_dir(path: str | Path) -> Path:
 
 def manifest(out: Path) -> dict[str, Any]:
     path = out / MANIFEST_FILE
-    return json.loads(path.read_text()) if path.is_file() else {"runs": [], "axis": None}
+    if not path.is_file():
+        return {"runs": [], "axis": None}
+    doc = load_json(path, "sweep manifest")
+    runs = doc.get("runs") if isinstance(doc, dict) else None
+    if not isinstance(runs, list) or not all(isinstance(r, dict) and "run_id" in r for r in runs):
+        raise ConfigError(str(path), "is not a sweep manifest: needs an object whose 'runs' lists "
+                                     "{run_id, ...} entries (rerun `urbansim sweep` to rewrite it)")
+    return doc
+
+
+def _run_files(folder: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(labels, metrics.json document) of a finished run's folder, each checked for what gather reads."""
+    run = load_json(folder / RUN_FILE, "run file")
+    if not isinstance(run, dict) or not isinstance(run.get("labels"), dict):
+        raise ConfigError(str(folder / RUN_FILE), "is not a sweep run file: needs an object with 'labels'")
+    doc = load_json(folder / METRICS_FILE, "metrics file")
+    if not (isinstance(doc, dict) and isinstance(doc.get("config"), dict) and isinstance(doc.get("metrics"), dict)):
+        raise ConfigError(str(folder / METRICS_FILE), "is not a metrics.json: needs an object with 'config' "
+                                                      "and 'metrics'")
+    return run["labels"], doc
 
 
 def finished_runs(out: Path) -> Iterable[tuple[dict[str, Any], dict[str, Any], Path]]:
@@ -53,8 +73,8 @@ def finished_runs(out: Path) -> Iterable[tuple[dict[str, Any], dict[str, Any], P
         if (out / RUNS_DIR).is_dir() else []
     folders.sort(key=lambda p: (order.get(p.name, len(order)), p.name))
     for folder in folders:
-        labels = json.loads((folder / RUN_FILE).read_text())["labels"]
-        yield labels, json.loads((folder / METRICS_FILE).read_text()), folder
+        labels, doc = _run_files(folder)
+        yield labels, doc, folder
 
 
 def run_row(labels: dict[str, Any], doc: dict[str, Any]) -> dict[str, Any]:
@@ -110,8 +130,12 @@ def gather(path: str | Path) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     series: dict[tuple, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = defaultdict(list)
     for labels, doc, folder in finished_runs(out):
-        rows.append(run_row(labels, doc))
-        series[tuple(labels.get(k) for k in group_keys)].append(_read_timeseries(folder / TIMESERIES_FILE))
+        try:
+            rows.append(run_row(labels, doc))
+            series[tuple(labels.get(k) for k in group_keys)].append(_read_timeseries(folder / TIMESERIES_FILE))
+        except (KeyError, TypeError, ValueError, OSError) as exc:  # a run folder edited or damaged by hand
+            raise ConfigError(str(folder), f"is not a complete sweep run ({type(exc).__name__}: {exc}); "
+                                           "remove it and rerun `urbansim sweep` to fly it again") from None
     columns: list[str] = list(LABELS) + ([axis] if axis else [])
     for row in rows:
         columns.extend(k for k in row if k not in columns)

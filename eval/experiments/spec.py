@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -38,12 +37,15 @@ import numpy as np
 from eval.mission import MissionConfig, load_city, mission_spec
 from urbansim.config import check_value
 from urbansim.errors import ConfigError
+from urbansim.world import MAX_AGENTS
+from urbansim.limits import parse_toml, read_text
 
 TOP_KEYS = ("name", "description", "cities", "planners", "agents", "trials", "seed", "steps", "set",
             "override", "axis")
 GRID_FIELDS = ("city", "planner", "agents", "seed")   # decided by the grid, never by `set`
 WHERE_KEYS = ("city", "planner", "agents", "trial")
 RUN_FORMAT = "urbansim.sweep-run/1"
+MAX_RUNS = 100_000   # missions in one experiment's grid
 
 
 @dataclass(frozen=True)
@@ -92,14 +94,8 @@ def trial_seed(base: int, trial: int) -> int:
 def load_experiment(path: str | Path) -> Experiment:
     """Read and check an experiment file; raises ConfigError naming the offending key."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(str(path), f"cannot read experiment file: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(str(path), f"is not valid TOML: {exc}") from None
+    text = read_text(path, "experiment file")
+    data = parse_toml(text, str(path))
     return build_experiment(data, base_dir=path.resolve().parent, source=text,
                             default_name=path.stem)
 
@@ -123,6 +119,11 @@ def build_experiment(data: dict[str, Any], base_dir: Path, source: str = "",
     grid_set.update(_set_table(data.get("set", {}), "set"))
     axis_field, axis_values = _axis(data.get("axis"))
     overrides = _overrides(data.get("override", []), WHERE_KEYS + ((axis_field,) if axis_field else ()))
+    planned = len(cities) * len(planners) * len(agents) * trials * len(axis_values)
+    if planned > MAX_RUNS:  # before one config is built: a typo in `trials` must not take the machine
+        raise ConfigError("experiment", f"the grid holds {planned} runs ({len(cities)} cities x {len(planners)} "
+                                        f"planners x {len(agents)} team sizes x {trials} trials x "
+                                        f"{len(axis_values)} axis values); at most {MAX_RUNS}")
 
     from planners import resolve
     for i, planner in enumerate(planners):
@@ -211,6 +212,8 @@ def _agents(value: Any) -> list[int]:
             raise ConfigError("agents", "a range needs both `from` and `to`")
         low = _whole(value["from"], "agents.from", 1)
         high = _whole(value["to"], "agents.to", 1)
+        if high > MAX_AGENTS:  # before the range is made
+            raise ConfigError("agents.to", f"must be a whole number in [1, {MAX_AGENTS}], got {high}")
         step = _whole(value.get("step", 1), "agents.step", 1)
         sizes = list(range(low, high + 1, step))
     elif isinstance(value, list):

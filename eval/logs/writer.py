@@ -54,6 +54,7 @@ STATE_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("tick", "<u4"
 NO_MODE = 255  # the `mode` of a drone whose planner gives no flight mode
 _NUMERIC = {"<f4": "FLOAT32", "<f8": "FLOAT64", "|u1": "UINT8", "<u4": "UINT32"}
 GRID_NO_POINTS = 255  # a grid cell that holds no sampled point (under a roof)
+MAX_GRID_CELLS = 1_000_000  # cells of the coverage-map grid: a 2000 m map at the default 2 m cell
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,18 @@ class LogConfig(Config):
     log_grid_cell: float = param(2.0, "m", low=0.1, high=100.0, doc="coverage-map cell size")
     log_chunk_kib: int = param(1024, "KiB", low=16, high=65536,
                                doc="MCAP chunk size: a killed run loses at most its last chunk")
+
+    def check_map(self, extent: tuple[float, float]) -> None:
+        """Raise ConfigError unless the coverage-map grid over a map of `extent` (m) stays
+        within `MAX_GRID_CELLS` (its arrays and every logged grid scale with the cells)."""
+        if not self.log:
+            return
+        cols, rows = (max(1, math.ceil(v / self.log_grid_cell)) for v in extent)
+        if cols * rows > MAX_GRID_CELLS:
+            finest = math.sqrt(extent[0] * extent[1] / MAX_GRID_CELLS)
+            raise ConfigError("log_grid_cell", f"{self.log_grid_cell:g} m over this {extent[0]:g} x {extent[1]:g} m "
+                                               f"map makes {cols} x {rows} cells; at most {MAX_GRID_CELLS} cells "
+                                               f"are allowed: use a cell of at least {math.ceil(finest * 10) / 10:g} m")
 
 
 class _WriteThrough:

@@ -70,7 +70,10 @@ def cmd_figure(args: argparse.Namespace) -> int:
 
     from eval.media.figure import FigureConfig, make_figure
 
+    from eval.outputs import check_folder
+
     config = FigureConfig(**{name: getattr(args, name) for name in args.figure_fields}).validate()
+    check_folder(args.out, "--out")
     progress = None if args.quiet else (lambda text: print(f"urbansim figure: {text}", file=sys.stderr))
     result = make_figure(config, args.out, progress=progress)
     print(f"wrote {result['png']} and {result['pdf']} ({len(result['panels'])} panels)")

@@ -30,19 +30,14 @@ def frame_ticks(last_tick: int, tick: float, fps: float, speed: float) -> np.nda
 
 
 def check_output(out: str | Path, suffix: str = ".mp4") -> Path:
-    """`out` as a path whose folder exists (made if need be) and takes files; ConfigError otherwise."""
+    """`out` as a file path whose folder takes files (made when writing); ConfigError otherwise.
+    Creates nothing, so a command refused later leaves no folder behind."""
+    from eval.outputs import check_file
+
     path = Path(out)
     if path.suffix.lower() != suffix:
-        raise ConfigError("out", f"must end in {suffix}, got {str(path)!r}")
-    if path.is_dir():
-        raise ConfigError("out", f"{str(path)!r} is a folder")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".probe"):
-            pass
-    except OSError as exc:
-        raise ConfigError("out", f"cannot write to {str(path.parent)!r}: {exc.strerror or exc}") from None
-    return path
+        raise ConfigError("--out", f"must end in {suffix}, got {str(path)!r}")
+    return check_file(path, "--out")
 
 
 def render_video(log: Any, out: str | Path, config: RenderConfig = RenderConfig(),
@@ -54,6 +49,7 @@ def render_video(log: Any, out: str | Path, config: RenderConfig = RenderConfig(
 
     config = config.validate()
     path = check_output(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
     ticks = frame_ticks(log.last_tick, log.tick, config.fps, config.speed)
     replay = Replay(log, config)
     fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".mp4")
