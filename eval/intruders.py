@@ -48,6 +48,7 @@ from urbansim.protocols import TickState
 STRATEGIES = ("random", "informed", "timing")
 WILSON_Z = 1.959964  # 95 %
 
+MAX_DWELLS = 100  # dwell times one evaluation samples, each over every strategy
 
 @dataclass(frozen=True)
 class IntruderConfig(Config):
@@ -74,6 +75,8 @@ class IntruderConfig(Config):
                                                  f"{self.dwells!r}") from None
         require(bool(values) and all(math.isfinite(v) and v > 0 for v in values), "intruder_dwells",
                 f"each dwell must be a finite number of seconds > 0, got {self.dwells!r}")
+        require(len(values) <= MAX_DWELLS, "intruder_dwells",
+                f"at most {MAX_DWELLS} dwell times (each costs a full sampling), got {len(values)}")
         return values
 
     def strategy_names(self) -> tuple[str, ...]:

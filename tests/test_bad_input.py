@@ -537,3 +537,88 @@ def test_bad_input_is_refused_in_one_line_with_exit_2_and_nothing_written(case: 
         assert part in line or part in lines[0], f"{part!r} missing from: {lines[0]}"
     assert snapshot(work) == before, "the refused command created, changed or removed files"
     assert not Path(UNWRITABLE).exists()
+
+
+# -- safety ---------------------------------------------------------------------------------------
+SOURCES = [p for package in ("urbansim", "eval", "planners", "controllers")
+           for p in (Path(__file__).resolve().parents[1] / package).rglob("*.py")]
+UNSAFE = ("import pickle", "pickle.load", "marshal", "shelve", "yaml", "allow_pickle=True", "eval(", "exec(",
+          "xml.etree", "xml.dom", "minidom", "literal_eval", "shell=True")
+
+
+@pytest.mark.parametrize("pattern", UNSAFE)
+def test_input_files_are_parsed_by_safe_parsers_only(pattern):
+    """json, tomllib, the mcap reader and numpy without pickles: nothing read is evaluated."""
+    def calls_builtin(line: str) -> bool:  # evaluate(...) and model.eval(...) are not eval(...)
+        return pattern not in ("eval(", "exec(") or any(
+            line[i - 1:i] not in "_." and not line[:i].endswith("def ") and not line[i - 1:i].isalnum()
+            for i in range(1, len(line)) if line.startswith(pattern, i)) or line.startswith(pattern)
+
+    hits = [f"{p.name}:{i}" for p in SOURCES for i, line in enumerate(p.read_text().splitlines(), 1)
+            if pattern in line and not line.lstrip().startswith("#") and calls_builtin(line)]
+    assert not hits, f"{pattern!r} in {hits}"
+
+
+def test_paths_from_an_experiment_file_stay_inside_the_sweep_folder(tmp_path, capsys):
+    """Names, city paths and axis values that climb out (../) or are absolute give files only
+    under the chosen --out: run folders are hashes, figures take a sanitised name."""
+    from eval.experiments.spec import load_experiment
+    from eval.experiments.sweep import RUNS_DIR, execute_run, prepare
+
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "elsewhere" / "c.json").write_text(city_json())
+    (tmp_path / "g.toml").write_text("[attitude]\nroll_p = 9.5\n")
+    inputs = tmp_path / "inputs"
+    inputs.mkdir()
+    source = inputs / "exp.toml"
+    source.write_text(f'''name = "../../escaped"
+description = "/etc/escaped"
+cities = ["../elsewhere/c.json", "{tmp_path}/elsewhere/../elsewhere/c.json"]
+planners = ["lawnmower"]
+agents = [2]
+steps = 4
+[set]
+points = 100
+[axis]
+field = "gains"
+values = ["../g.toml", "{tmp_path}/g.toml"]
+''')
+    out = tmp_path / "sweeps" / "mine"
+    experiment = load_experiment(source)
+    before = {p for p in tmp_path.rglob("*")}
+    prepare(experiment, out)
+    for run in experiment.runs:
+        result = execute_run(run.config.to_dict(), run.labels(experiment.axis_field), str(out / RUNS_DIR / run.run_id))
+        assert result["status"] in ("done", "exists"), result  # two spellings of one city: one run
+    for command in ("gather", "plot", "report"):
+        assert main([command, str(out)]) == 0, capsys.readouterr().err
+    created = {p for p in tmp_path.rglob("*")} - before
+    assert created, "the sweep wrote nothing"
+    outside = sorted(str(p) for p in created if out.resolve() not in p.resolve().parents and p.resolve() != out.resolve()
+                     and p.resolve() not in out.resolve().parents)
+    assert not outside, outside
+    assert len(list((out / "figures").iterdir())) >= 1
+
+
+def test_the_cameras_point_index_stays_bounded_for_a_narrow_view_of_a_large_map():
+    """A 0.5 deg field of view over a 2000 m map would want 10^10 index cells at the footprint's
+    scale; the index is capped, and what the camera sees is still exact (checked by brute force)."""
+    import numpy as np
+
+    from urbansim.city import City
+    from urbansim.sensing import MAX_GRID_CELLS, DownwardCamera
+    from urbansim.spec import MissionSpec, SensingSpec
+
+    city = City("big", (2000.0, 2000.0), ())
+    spec = MissionSpec(city=city, sensing=SensingSpec(fov_deg=0.5))
+    rng = np.random.default_rng(0)
+    points = rng.uniform(0, 2000, size=(5000, 2))
+    camera = DownwardCamera(spec, points)
+    assert camera._grid[2] * camera._grid[3] <= MAX_GRID_CELLS
+    # with no buildings a camera sees exactly the points within its disc, whatever the index
+    cams = np.column_stack([rng.uniform(0, 2000, size=(20, 2)), np.full(20, 5.0)])
+    radii = rng.uniform(1.0, 150.0, size=20)
+    distance = np.hypot(points[None, :, 0] - cams[:, None, 0], points[None, :, 1] - cams[:, None, 1])
+    matrix = camera.visibility(cams, radii)
+    assert matrix.sum() > 20
+    assert np.array_equal(matrix, distance <= radii[:, None])

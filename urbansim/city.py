@@ -105,6 +105,8 @@ class CityParams:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "CityParams":
+        if not isinstance(data, dict):
+            raise ConfigError("params", f"must be an object of generator parameters or null, got {data!r}")
         reject_unknown(data, [f.name for f in fields(cls)], "params")
         try:
             kwargs = dict(data)

@@ -18,4 +18,10 @@ class ConfigError(ValueError):
     def __init__(self, field: str, message: str) -> None:
         self.field = field
         self.detail = message
-        super().__init__(f"{field}: {message}")
+        super().__init__(one_line(f"{field}: {message}"))
+
+
+def one_line(text: str) -> str:
+    """`text` with every unprintable character (a newline in a file's key, a terminal escape)
+    written as its escape sequence: a message stays one line, whatever the input held."""
+    return "".join(ch if ch.isprintable() else repr(ch)[1:-1] for ch in text)
