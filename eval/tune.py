@@ -99,6 +99,14 @@ def _run(args: argparse.Namespace) -> int:
     from controllers.tuning import evaluate, optimize, plot
 
     # all input checks first: nothing is written before they pass
+    if not args.optimize:  # flags of the search would be silently ignored without one
+        objective = getattr(args, "objective", "manoeuvres")
+        for flag, value, given in (("--save", args.save, args.save is not None),
+                                   ("--iterations", args.iterations, args.iterations != DEFAULT_ITERATIONS),
+                                   ("--objective", objective, objective != "manoeuvres")):
+            if given:
+                raise ConfigError(flag, f"is used only with --optimize (the gains search), got {value!r} without it; "
+                                        "add --optimize or drop it")
     names = _manoeuvres(args.manoeuvres)
     gains = ControllerGains().validate() if args.gains == "defaults" else load_gains(args.gains)
     # every destination is proved writable now: a search's gains must not be lost at its end

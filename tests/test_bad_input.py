@@ -349,6 +349,9 @@ CASES = [
     C("tune-save-is-a-folder", "tune --optimize --save {tmp}/g", "--save", "g", "folder", g=folder_named(".")),
     C("tune-save-empty", ["tune", "--optimize", "--save", ""], "--save", "empty path"),
     C("tune-unknown-objective", "tune --optimize --objective speed", "--objective", "'speed'", "manoeuvres"),
+    C("tune-save-without-optimize", "tune --save {tmp}/g.toml", "--save", "--optimize"),
+    C("tune-iterations-without-optimize", "tune --iterations 50", "--iterations", "50", "--optimize"),
+    C("tune-objective-without-optimize", "tune --objective flight-task", "--objective", "--optimize"),
     # -- urbansim bench -----------------------------------------------------------------------
     C("bench-planners-comma", ["bench", "--planners", ","], "--planners", "','", "at least one"),
     C("bench-planners-empty", ["bench", "--planners", ""], "--planners", "''", "at least one"),
@@ -457,6 +460,7 @@ CASES = [
     C("figure-out-unwritable", f"figure --out {UNWRITABLE}", "--out", UNWRITABLE, "cannot write"),
     C("view-agents-0", "view --agents 0", "agents", "0", "[1, 1000]"),
     C("view-timestep-1e-9", "view --timestep 1e-9", "timestep", "1e-09", "[1e-05, 0.1]"),
+    C("view-port-without-foxglove", "view --port 9000", "--port", "9000", "--foxglove"),
     C("check-planner-unknown", "check-planner nope", "planner", "'nope'", "ergodic"),
     C("check-planner-seed-negative", "check-planner ergodic --seed -1", "--seed", "-1", ">= 0"),
     C("check-planner-option-K-0", "check-planner ergodic --planner-option K=0", "K", "0"),

@@ -88,6 +88,11 @@ def cmd_view(args: argparse.Namespace) -> int:
     from urbansim.errors import ConfigError
 
     config = MissionConfig(**{name: getattr(args, name) for name in args.config_fields}).validate()
+    if not args.foxglove:  # the server's flags would be silently ignored without it
+        for flag, value, default in (("--host", args.host, "127.0.0.1"), ("--port", args.port, 8765)):
+            if value != default:
+                raise ConfigError(flag, f"is used only with --foxglove (the live server), got {value!r} without it; "
+                                        "add --foxglove or drop it")
     if args.foxglove:
         return _serve(config, args)
     if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
