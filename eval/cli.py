@@ -8,20 +8,20 @@ from __future__ import annotations
 
 import argparse
 import re
-import shutil
 import signal
 import sys
-import tempfile
 from pathlib import Path
 from typing import Callable, Sequence
 
+import mujoco
+
 from eval.outputs import check_folder
 from urbansim import defaults
+from urbansim.atomic import write_atomic
 from urbansim.errors import ConfigError
 from urbansim.sim import SimulationDiverged
 
 EXIT_BAD_INPUT = 2
-CITY_FILES = ("city.json", "city.xml", "city.glb", "city.png")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,11 +39,17 @@ def _formatter(prog: str) -> argparse.HelpFormatter:
 
 
 def _add_city(sub: argparse._SubParsersAction) -> None:
+    from urbansim.realcity import ImportConfig
+
     p = sub.add_parser("city", formatter_class=_formatter,
-                       help="generate a city and write city.json, city.xml, city.glb, city.png",
-                       description="Generate a procedural city (a preset, or explicit parameters) and write "
+                       help="generate or import a city and write city.json, city.xml, city.glb, city.png",
+                       description="Generate a procedural city (a preset, or explicit parameters), or import a "
+                                   "real one from building footprints (--from), and write "
                                    "city.json (the data), city.xml (the MuJoCo world with its drones), "
                                    "city.glb (a mesh) and city.png (a top-down map) into --out.")
+    p.add_argument("--from", dest="source", default=None, metavar="FILE",
+                   help="import a real city: OpenStreetMap XML (.osm) or GeoJSON (WGS84 lon/lat) building "
+                        "footprints; shaped by the flags below from --bbox on; not with --preset or --extent")
     p.add_argument("--preset", default=None,
                    help="city preset name (tall-dense, tall-sparse, short-dense, short-sparse, mixed); "
                         "tall-dense when neither this nor --extent is given; not with --extent")
@@ -61,12 +67,14 @@ def _add_city(sub: argparse._SubParsersAction) -> None:
                    help="explicit city: building height range in metres (tallest = MAX)")
     p.add_argument("--street-width", type=float, default=6.0,
                    help=f"explicit city: minimum street width in metres (>= {defaults.MIN_STREET_WIDTH})")
-    p.set_defaults(func=cmd_city)
+    import_fields = add_config_flags(p, ImportConfig, extra_help={"bbox": "with --from"})
+    p.set_defaults(func=cmd_city, import_fields=import_fields)
 
 
 def cmd_city(args: argparse.Namespace) -> int:
     from urbansim.citygen import custom_city, preset_city
     from urbansim.export import city_summary, export_glb, export_map_png
+    from urbansim.realcity import ImportConfig, import_city
     from urbansim.spec import MissionSpec
     from urbansim.world import WorldConfig, build_world
 
@@ -76,11 +84,24 @@ def cmd_city(args: argparse.Namespace) -> int:
     explicit = [flag for flag, value, default in (("--buildings", args.buildings, None), ("--density", args.density, None),
                                                   ("--heights", tuple(args.heights), (3.0, 15.0)),
                                                   ("--street-width", args.street_width, 6.0)) if value != default]
+    import_values = {name: getattr(args, name) for name in args.import_fields}
+    imported = None
+    if args.source is not None:
+        generated = ["--preset"] * (args.preset is not None) + ["--extent"] * (args.extent is not None) + explicit
+        if generated:
+            raise ConfigError(generated[0], "describes a generated city; --from imports one: give one or the other")
+        imported = import_city(args.source, ImportConfig(**import_values))
+    else:
+        shaped = [name for name, value in import_values.items() if value != ImportConfig().to_dict()[name]]
+        if shaped:
+            raise ConfigError("--" + shaped[0].replace("_", "-"), "shapes an imported city: give --from FILE too")
     if args.extent is None and explicit:
         raise ConfigError(explicit[0], "describes an explicit city: give --extent L1 L2 too (or drop it for a preset)")
     if args.extent is not None and args.preset is not None:
         raise ConfigError("--preset", "a preset or an explicit city (--extent), not both")
-    if args.extent is not None:
+    if imported is not None:
+        city = imported.city
+    elif args.extent is not None:
         count = {"density": args.density} if args.density is not None else {
             "n_buildings": 20 if args.buildings is None else args.buildings}
         city = custom_city(tuple(args.extent), seed=args.seed, height_range=tuple(args.heights),
@@ -88,27 +109,32 @@ def cmd_city(args: argparse.Namespace) -> int:
     else:
         city = preset_city(args.preset or "tall-dense", args.seed)
     world = build_world(MissionSpec(city=city), WorldConfig(n_agents=args.agents, seed=args.seed))
-    out = _prepare_out(args.out)
-    # write everything into a staging folder first: DIR gets all four files or none
-    staging = Path(tempfile.mkdtemp(dir=out, prefix=".staging-"))
-    try:
-        (staging / "city.json").write_text(city.to_json())
+    folder = _open_out(args.out, CITY_FILES)
+    staging = folder.staging
+    try:   # DIR gets all four files or none: one commit point (urbansim.atomic.OutputFolder)
+        write_atomic(staging / "city.json", city.to_json())
         world.save_xml(staging / "city.xml")
         export_glb(city, staging / "city.glb")
         export_map_png(city, staging / "city.png")
-        for name in CITY_FILES:
-            (staging / name).replace(out / name)
+        folder.commit()
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        if not folder.committed:
+            folder.abort()
+    out = Path(args.out)
+    if imported is not None:
+        print(imported.summary_line())
     print(city_summary(city))
     print(f"drones in city.xml: {args.agents}")
     print(f"wrote {out}/city.json, city.xml, city.glb, city.png")
     return 0
 
 
-def _prepare_out(path: str) -> Path:
-    from eval.mission import prepare_out_dir
-    return prepare_out_dir(path)
+CITY_FILES = ("city.json", "city.xml", "city.glb", "city.png")
+
+
+def _open_out(path: str, owned: tuple[str, ...]):
+    from eval.mission import open_out_dir
+    return open_out_dir(path, owned)
 
 
 def add_config_flags(parser: argparse.ArgumentParser, config_type: type, skip: Sequence[str] = (),
@@ -267,19 +293,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return EXIT_BAD_INPUT
+    # the handler goes in first: a stop while the parser imports the packages is one line too
     previous = signal.signal(signal.SIGTERM, _terminated)
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return EXIT_BAD_INPUT
         return int(args.func(args) or 0)
     except ConfigError as exc:
         print(f"urbansim: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except SimulationDiverged as exc:
         print(f"urbansim: error: simulation diverged: {exc}; no results were written", file=sys.stderr)
+        return 1
+    except mujoco.FatalError as exc:   # e.g. the arena's stack ran out (more contacts than <size memory>)
+        text = " ".join(str(exc).split())
+        print(f"urbansim: error: MuJoCo stopped the simulation: {text}; no results were written", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("urbansim: interrupted; no partial results were written", file=sys.stderr)

@@ -196,6 +196,14 @@ CASES = [
       o=folder_named("city.png")),
     C("city-json-is-a-folder", "city --out {tmp}/o", "--out", "city.json", "folder",
       o=folder_named("city.json")),
+    C("city-from-not-utf8", "city --from {tmp}/f.geojson", "f.geojson", "JSON", f_DOT_geojson=b"{" + NOT_UTF8),
+    C("city-from-deeply-nested", "city --from {tmp}/f.geojson", "f.geojson", "nested", str(MAX_NESTING),
+      f_DOT_geojson=DEEP_JSON),
+    C("city-from-dev-zero", "city --from /dev/zero", "/dev/zero", "larger than 256 MiB"),
+    C("city-from-xml-entities", "city --from {tmp}/f.osm", "f.osm", "refused",
+      f_DOT_osm='<?xml version="1.0"?><!DOCTYPE osm [<!ENTITY a "aaaa"><!ENTITY b "&a;&a;&a;">]><osm>&b;</osm>'),
+    C("city-from-and-preset", "city --from {tmp}/f.geojson --preset mixed", "--preset", "--from",
+      f_DOT_geojson='{"type": "FeatureCollection", "features": []}'),
     # -- urbansim run: flags ------------------------------------------------------------------
     C("run-unknown-planner", "run --planner no-such-planner", "planner", "no-such-planner", "ergodic"),
     C("run-empty-planner", ["run", "--planner", ""], "planner", "''"),
@@ -547,7 +555,7 @@ def test_bad_input_is_refused_in_one_line_with_exit_2_and_nothing_written(case: 
 SOURCES = [p for package in ("urbansim", "eval", "planners", "controllers")
            for p in (Path(__file__).resolve().parents[1] / package).rglob("*.py")]
 UNSAFE = ("import pickle", "pickle.load", "marshal", "shelve", "yaml", "allow_pickle=True", "eval(", "exec(",
-          "xml.etree", "xml.dom", "minidom", "literal_eval", "shell=True")
+          "xml.dom", "minidom", "xml.sax", "lxml", "literal_eval", "shell=True")
 
 
 @pytest.mark.parametrize("pattern", UNSAFE)
@@ -561,6 +569,19 @@ def test_input_files_are_parsed_by_safe_parsers_only(pattern):
     hits = [f"{p.name}:{i}" for p in SOURCES for i, line in enumerate(p.read_text().splitlines(), 1)
             if pattern in line and not line.lstrip().startswith("#") and calls_builtin(line)]
     assert not hits, f"{pattern!r} in {hits}"
+
+
+def test_xml_is_parsed_only_through_defusedxml():
+    """The standard library's XML parsers expand entities (billion laughs); an OSM file goes
+    through defusedxml, and the stdlib module is used for its exception class only."""
+    import re
+
+    for path in SOURCES:
+        text = path.read_text()
+        if "xml.etree" not in text:
+            continue
+        assert "defusedxml" in text, path.name
+        assert not re.search(r"\bET\.(fromstring|parse|XML|iterparse|XMLParser|XMLPullParser)\(", text), path.name
 
 
 def test_paths_from_an_experiment_file_stay_inside_the_sweep_folder(tmp_path, capsys):

@@ -9,6 +9,7 @@ ergodic metric, exactly along the commanded velocity (`positions += velocity * d
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -26,7 +27,7 @@ from planners.voronoi import cell_centroids, coverage_energy, lloyd_step, vorono
 from urbansim.city import Building, City
 from urbansim.citygen import preset_city
 from urbansim.errors import ConfigError
-from urbansim.protocols import Planner
+from urbansim.protocols import Planner, Targets
 from urbansim.spec import FlightLimits, MissionSpec
 from urbansim.world import WorldConfig, sample_start_positions
 
@@ -178,6 +179,25 @@ def test_contract(name, n):
     np.testing.assert_array_equal(runs[0], runs[1])  # same seed, same targets
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_a_drone_out_of_the_sensing_band_is_never_marked_observing(name):
+    # the camera sees nothing out of the band; the planner's targets must not claim it does
+    city = empty_city()
+    spec = MissionSpec(city=city)
+    start = starts(city, 5)
+    planner = make_planner(name)
+    planner.reset(spec, start.copy(), np.random.default_rng(0))
+    lo, hi = spec.altitude - spec.band, spec.altitude + spec.band
+    z = np.array([lo - 0.05, lo - 1.0, spec.altitude, hi + 0.05, lo + 0.05])
+    pos = start.copy()
+    for k in range(40):
+        pos[:, 2] = z
+        observing = planner.plan(k * DT, pos.copy(), np.zeros_like(pos)).observing
+        assert observing is not None
+        assert not observing[:2].any() and not observing[3], k
+    assert observing[[2, 4]].all()  # in the band, over open ground: observing
+
+
 @pytest.mark.parametrize("name", ["lawnmower"])   # its team phase is drawn from the rng
 def test_seed_changes_randomised_planners(name):
     city = preset_city("tall-sparse", 0)
@@ -201,6 +221,28 @@ def test_boustrophedon_sweeps_the_rectangle(extent, overlap):
     rect = shapely.box(0, 0, *extent)
     band = shapely.LineString(cycle).buffer(radius)
     assert band.intersection(rect).area >= 0.99 * rect.area
+
+
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(l1=st.floats(6.0, 160.0), l2=st.floats(6.0, 160.0), overlap=st.floats(0.0, 0.8),
+       axis=st.sampled_from(["auto", "x", "y"]), phase=st.one_of(st.none(), st.floats(0.0, 1.0)))
+def test_every_boustrophedon_leg_runs_along_the_sweep_or_turns_at_a_pass_end(l1, l2, overlap, axis, phase):
+    # the cycle is passes along the sweep axis joined by short turns across it at the pass
+    # ends; an odd pass count would have to close with a diagonal back to the start
+    cycle = boustrophedon((l1, l2), 4.0, overlap, axis=axis, phase=phase)
+    along_x = l1 >= l2 if axis == "auto" else axis == "x"
+    u, v = (cycle[:, 0], cycle[:, 1]) if along_x else (cycle[:, 1], cycle[:, 0])
+    du, dv = np.diff(u), np.diff(v)
+    legs = np.hypot(du, dv) > 1e-9
+    passes = legs & (np.abs(dv) <= 1e-9)
+    turns = legs & (np.abs(du) <= 1e-9)
+    assert (passes | turns)[legs].all(), cycle       # no diagonal leg
+    lanes = np.unique(np.round(v[:-1][passes], 9))
+    if len(lanes) > 1:
+        assert passes.sum() % 2 == 0 and len(lanes) == passes.sum()  # an even count, each lane once
+        ends = np.unique(np.round(u, 9))
+        assert len(ends) == 2                        # turns only at the two pass ends
+    assert np.allclose(cycle[0], cycle[-1])
 
 
 def test_lawnmower_offsets_are_i_over_n_of_the_cycle():
@@ -284,6 +326,44 @@ def test_free_space_coefficients_match_a_grid_quadrature():
     px, py = gx.ravel()[free], gy.ravel()[free]
     ref = (np.cos(np.outer(k1, px)) @ np.cos(np.outer(py, k2))) / len(px) / h
     np.testing.assert_allclose(mu, ref, atol=2e-4 * abs(ref[0, 0]))
+
+
+def test_sobolev_weights_and_ergodic_metric_are_the_documented_formula_by_hand():
+    # Lambda_k = (1 + |k|^2)^(-(d+1)/2), d = 2: on a 20 x 10 m map with K = 2 the wavenumbers
+    # are k1 in {0, pi/20}, k2 in {0, pi/10}
+    from planners.ergodic import sobolev_weights
+
+    a, b = math.pi / 20, math.pi / 10
+    lam = np.array([[1.0, (1 + b * b) ** -1.5],
+                    [(1 + a * a) ** -1.5, (1 + a * a + b * b) ** -1.5]])
+    np.testing.assert_allclose(sobolev_weights((20.0, 10.0), 2), lam, rtol=1e-12)
+    # the metric sum_k Lambda_k (C_k / (N t) - mu_k)^2 for one drone seen at two points, one
+    # tick each: C_k / (N t) is the mean of f_k over the two, mu uniform over the map is
+    # 1 / h_0 at k = 0 and zero elsewhere; h_k = sqrt(l1 c1 l2 c2), c = 1 at k = 0 and 1/2 else
+    h = np.sqrt(np.outer([20.0, 10.0], [10.0, 5.0]))
+    def f(x, y):
+        return np.outer([1.0, math.cos(a * x)], [1.0, math.cos(b * y)]) / h
+    p1, p2 = (6.0, 3.0), (13.0, 8.0)
+    mean = (f(*p1) + f(*p2)) / 2
+    mu = np.zeros((2, 2))
+    mu[0, 0] = 1.0 / math.sqrt(200.0)
+    expected = float(np.sum(lam * (mean - mu) ** 2))
+    city = empty_city((20.0, 10.0))
+    planner = make_planner("ergodic", K=2, flyover=False, separation=False)
+    spec = MissionSpec(city=city)
+    planner.reset(spec, np.array([[*p1, 4.0]]), np.random.default_rng(0))
+    planner.plan(0.0, np.array([[*p1, 4.0]]), np.zeros((1, 3)))
+    planner.plan(spec.tick, np.array([[*p2, 4.0]]), np.zeros((1, 3)))
+    assert planner.core.metric() == pytest.approx(expected, rel=1e-9)
+    assert expected > 1e-4  # the two points are far from ergodic: the metric is not ~0 by luck
+    # and the law steers along -B, B = sum_k Lambda_k S_k grad f_k at the drone, S_k = C_k - N t mu_k
+    t = 2 * spec.tick
+    S = spec.tick * (f(*p1) + f(*p2)) - t * mu
+    x, y = p2
+    gx = np.outer([0.0, -a * math.sin(a * x)], [1.0, math.cos(b * y)]) / h
+    gy = np.outer([1.0, math.cos(a * x)], [0.0, -b * math.sin(b * y)]) / h
+    B = np.array([np.sum(lam * S * gx), np.sum(lam * S * gy)])
+    np.testing.assert_allclose(planner.core.direction[0], -B / np.linalg.norm(B), atol=1e-9)
 
 
 # -- avoiding-ergodic ------------------------------------------------------------------------
@@ -511,6 +591,50 @@ def test_separation_keeps_head_on_drones_apart(separation):
         assert np.allclose(pos[:, :2], [[35.0, 15.0], [5.0, 15.0]], atol=0.1)   # and they still pass
     else:
         assert closest[0] < 1.0
+
+
+def _stacked_pair(city, lower, upper, lower_goal, goal_z=None):
+    """One separation pass over a stacked pair: the lower drone must climb over a building
+    to reach its goal, the upper one descends onto the lower one's column."""
+    from types import SimpleNamespace
+
+    from planners.geometry import AltitudeRaster
+    from planners.separation import Separation
+
+    spec = MissionSpec(city=city)
+    keep_out = SimpleNamespace(raster=AltitudeRaster(city, spec.altitude, 2.0, 1.5),
+                               roofs=AltitudeRaster(city, spec.altitude, 0.0, 0.0))
+    layer = Separation(keep_out=keep_out)
+    layer.reset(spec, 2)
+    pos = np.array([lower, upper], dtype=float)
+    required = float(keep_out.raster.lookup(np.array(lower_goal[:2]))[0]) if goal_z is None else goal_z
+    targets = Targets(position=np.array([[*lower_goal[:2], required], [*upper[:2], lower[2]]], dtype=float),
+                      velocity=np.zeros((2, 3)), acceleration=np.zeros((2, 3)), yaw=np.zeros(2),
+                      observing=np.zeros(2, dtype=bool))
+    layer.apply(0.0, pos, np.zeros((2, 3)), targets)
+    return keep_out, targets
+
+
+@pytest.mark.parametrize("goal, goal_z", [((30.0, 10.0), None),    # its way on is over the east block
+                                          ((12.0, 10.0), 30.0)])   # it climbs in place (a crossing's start)
+def test_a_lower_drone_blocked_under_another_steps_out_of_its_column(goal, goal_z):
+    city = City("street", (40.0, 30.0), (box(22.0, 2.0, 38.0, 28.0, 20.0),))
+    keep_out, tg = _stacked_pair(city, lower=(12.0, 10.0, 4.0), upper=(12.3, 10.0, 6.0), lower_goal=goal,
+                                 goal_z=goal_z)
+    lower = tg.position[0]
+    assert np.hypot(*(lower[:2] - [12.3, 10.0])) >= 2.4                     # out of the upper one's column
+    assert keep_out.raster.lookup(lower[:2])[0] <= 4.0 + 1e-9                # onto ground it is high enough for
+    assert lower[2] <= 4.0 + 1e-9                                           # and not climbing while stacked
+    assert tg.position[1, 2] >= 4.0 + 1.5 - 1e-9                            # the upper one keeps its gap
+
+
+def test_a_lower_drone_with_no_room_to_step_aside_waits_where_it_is():
+    # a 4 x 4 m pocket at the map's east edge: every step of 2.5 m ends on a wall or past the edge
+    city = City("pocket", (40.0, 30.0), (box(0.0, 0.0, 40.0, 8.0, 20.0), box(0.0, 12.0, 40.0, 30.0, 20.0),
+                                         box(0.0, 8.0, 36.0, 12.0, 20.0)))
+    keep_out, tg = _stacked_pair(city, lower=(38.5, 10.0, 4.0), upper=(38.5, 10.2, 6.0), lower_goal=(20.0, 20.0))
+    assert keep_out.raster.lookup(np.array([38.5, 10.0]))[0] <= 4.0     # (the pocket itself is open)
+    assert np.allclose(tg.position[0, :2], [38.5, 10.0])
 
 
 def test_separation_is_a_layer_that_can_be_switched_off():
