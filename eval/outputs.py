@@ -38,9 +38,6 @@ def check_file(path: str | Path, flag: str) -> Path:
     target = Path(path)
     if target.is_dir():
         raise ConfigError(flag, f"{str(target)!r} is a folder; give a file path")
-    if target.parent.exists() and not target.parent.is_dir():
-        raise ConfigError(flag, f"{str(target)!r} is not a folder's file: {str(target.parent)!r} is a file, "
-                                "not a folder")
     _probe(target.parent, flag, shown=target)
     return target
 
