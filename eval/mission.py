@@ -106,7 +106,7 @@ class MissionConfig(Config):
 
         if self.city not in PRESETS and self.city_seed != 0:
             raise ConfigError("city_seed", f"seeds a preset's map; {self.city!r} is a city file, whose map is "
-                                           f"fixed: leave city_seed at 0")
+                                           f"fixed: leave city_seed at 0, got {self.city_seed}")
         if self.city not in PRESETS and self.height_profile is not None:
             raise ConfigError("height_profile", f"shapes a preset's heights; {self.city!r} is a city file, whose "
                                                 f"heights are fixed: leave height_profile unset")
@@ -345,6 +345,8 @@ def run_mission(config: MissionConfig, out_dir: str | Path | None = None,
     # the log's path is set once the output folder is claimed: it streams into the staging folder
     logger = MissionLog(log_path, log) if (log_path is not None or in_folder) else None
     mission = build_mission(config, extra + ([logger] if logger is not None else []), profile=profile)
+    if logger is not None:
+        log.check_map(mission.world.city.extent)  # bad input: before the output folder is claimed
     folder = open_out_dir(out_dir) if out_dir is not None else None   # bad input first, then the folder
     out = folder.staging if folder is not None else None
     if in_folder:

@@ -66,6 +66,7 @@ from shapely.geometry import LineString, MultiLineString, Polygon, shape
 from shapely.geometry.base import BaseGeometry
 
 from urbansim.city import MAX_CITY_EXTENT, City, CitySource
+from urbansim.limits import MAX_NESTING, check_nesting
 from urbansim.config import Config, param
 from urbansim.errors import ConfigError
 
@@ -224,10 +225,13 @@ def _read(path: Path) -> _Source:
     where = str(path)
     try:
         size = path.stat().st_size
+        if size <= MAX_FILE_BYTES:
+            with open(path, "rb") as f:  # never past the bound: a device or a growing file has no honest size
+                data = f.read(MAX_FILE_BYTES + 1)
+            size = len(data)
         if size > MAX_FILE_BYTES:
-            raise ConfigError(where, f"is {size / 2 ** 20:.0f} MiB; at most {MAX_FILE_BYTES // 2 ** 20} MiB "
-                                     "(cut a smaller area)")
-        data = path.read_bytes()
+            raise ConfigError(where, f"is larger than {MAX_FILE_BYTES // 2 ** 20} MiB, the most a footprint file "
+                                     "may hold (cut a smaller area)")
     except OSError as exc:
         raise ConfigError(where, f"cannot read footprint file: {exc.strerror}") from None
     head = data[:4096].lstrip(b"\xef\xbb\xbf \t\r\n")
@@ -243,6 +247,10 @@ def _read_geojson(data: bytes, where: str) -> _Source:
         doc = json.loads(data)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(where, f"is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise ConfigError(where, f"is nested deeper than the parser can follow; at most {MAX_NESTING} levels of "
+                                 "arrays and objects are allowed") from None
+    check_nesting(doc, where)
     kind = doc.get("type") if isinstance(doc, dict) else None
     if kind == "FeatureCollection" and isinstance(doc.get("features"), list):
         features = doc["features"]
