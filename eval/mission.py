@@ -26,6 +26,7 @@ from urbansim.city import City
 from eval.intruders import IntruderConfig, VisitRecorder
 from eval.intruders import evaluate as evaluate_intruders
 from urbansim.config import Config, param, same_as
+from urbansim.disturbance import DisturbanceSpec
 from urbansim.errors import ConfigError
 from urbansim.sensing import MAX_POINTS
 from urbansim.sim import Simulation
@@ -83,6 +84,16 @@ class MissionConfig(Config):
     intruder_walk_speed: float | None = param(None, "m/s", low=0.0, low_open=True, high=20.0, optional=True,
                                               kind="float",
                                               doc="none: an intruder appears at its point; else it walks there")
+    # the air and the estimator (urbansim.disturbance), all off by default, declared where they live
+    wind_speed: float = same_as(DisturbanceSpec, "wind_speed")
+    wind_direction_deg: float = same_as(DisturbanceSpec, "wind_direction_deg")
+    turbulence: str = same_as(DisturbanceSpec, "turbulence")
+    gusts: bool = same_as(DisturbanceSpec, "gusts")
+    gust_speed: float = same_as(DisturbanceSpec, "gust_speed")
+    gust_interval: float = same_as(DisturbanceSpec, "gust_interval")
+    estimation_noise: bool = same_as(DisturbanceSpec, "estimation_noise")
+    downwash: bool = same_as(DisturbanceSpec, "downwash")
+    ground_effect: bool = same_as(DisturbanceSpec, "ground_effect")
 
     def check(self) -> None:
         if not isinstance(self.planner_options, tuple) or not all(
@@ -93,6 +104,7 @@ class MissionConfig(Config):
                                                             "give it there, once")
         self.sensing()  # the sensing rules check each other (band below the altitude, ...)
         self.intruder_config()
+        self.disturbance()
         steps_per_tick(self.tick, self.timestep)
         from urbansim.citygen import PRESETS
 
@@ -104,6 +116,12 @@ class MissionConfig(Config):
         return IntruderConfig(count=self.intruder_count, dwells=self.intruder_dwells,
                               strategies=self.intruder_strategies, walk_speed=self.intruder_walk_speed,
                               seed=self.seed).validate()
+
+    def disturbance(self) -> DisturbanceSpec:
+        return DisturbanceSpec(wind_speed=self.wind_speed, wind_direction_deg=self.wind_direction_deg,
+                               turbulence=self.turbulence, gusts=self.gusts, gust_speed=self.gust_speed,
+                               gust_interval=self.gust_interval, estimation_noise=self.estimation_noise,
+                               downwash=self.downwash, ground_effect=self.ground_effect).validate()
 
     def sensing(self) -> SensingSpec:
         return SensingSpec(altitude=self.altitude, band=self.band, max_tilt_deg=self.max_tilt_deg,
@@ -234,7 +252,8 @@ def mission_spec(config: MissionConfig, city: City, gains: ControllerGains) -> M
     """The one owner of every quantity the mission's parts share, from its config, its
     city and the gains its controller flies (whose limits the planners plan with)."""
     return MissionSpec(city=city, tick=config.tick, timestep=config.timestep, sensing=config.sensing(),
-                       clearance=config.clearance, limits=gains.flight_limits())
+                       clearance=config.clearance, limits=gains.flight_limits(),
+                       disturbance=config.disturbance())
 
 
 def build_mission(config: MissionConfig, observers: Sequence[Any] = (), profile: bool = False) -> Mission:

@@ -141,7 +141,8 @@ class Simulation:
         self.step_index = 0
         self._resets = data_reset_count(w.data)
         self._reported = np.zeros(w.n_agents, dtype=bool)
-        self.controller.reset(w.vehicle, w.timestep, w.qpos, w.qvel)
+        # the controller flies on the estimate where estimation noise is on; all else sees the truth
+        self.controller.reset(w.vehicle, w.timestep, w.control_qpos, w.control_qvel)
         self.planner.reset(w.spec, w.positions.copy(), self.rng)
         self._started = True
 
@@ -199,7 +200,7 @@ class Simulation:
     def _fly_tick(self, contacts: list[ContactEvent]) -> None:
         """The hot path: `substeps` of controller, rotors and physics."""
         w = self.world
-        model, data, qpos, qvel = w.model, w.data, w.qpos, w.qvel
+        model, data, qpos, qvel = w.model, w.data, w.control_qpos, w.control_qvel
         controller_step = self.controller.step
         apply = w.rotors.apply
         step = mujoco.mj_step
@@ -219,7 +220,7 @@ class Simulation:
         and branches, and benchmarks pay for their own timers.
         """
         w = self.world
-        model, data, qpos, qvel = w.model, w.data, w.qpos, w.qvel
+        model, data, qpos, qvel = w.model, w.data, w.control_qpos, w.control_qvel
         controller_step = self.controller.step
         apply = w.rotors.apply
         step = mujoco.mj_step

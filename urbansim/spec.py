@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from urbansim import defaults
 from urbansim.city import City
 from urbansim.config import Config, param, require
+from urbansim.disturbance import DisturbanceSpec
 from urbansim.vehicle import QUADROTOR_XML, VehicleParams
 
 MAX_STEPS_PER_TICK = 10_000  # physics steps in one tick; more is a typo, not a mission
@@ -72,7 +73,8 @@ class MissionSpec(Config):
     """Everything the parts of one mission share; build every part from one of these.
 
     `city` is the map, `sensing` the camera's rules, `limits` the controller's capability,
-    `vehicle` the quadrotor (read from `vehicle_xml`). The scalar accessors below are the
+    `vehicle` the quadrotor (read from `vehicle_xml`), `disturbance` the air and the
+    estimator (`urbansim.disturbance`). The scalar accessors below are the
     names the parts read. A spec validates itself when made.
     """
 
@@ -87,6 +89,9 @@ class MissionSpec(Config):
                                doc="targets stay this far inside the map")
     limits: FlightLimits = param(default_factory=FlightLimits, kind="any", doc="the controller's capability")
     vehicle_xml: str = param(str(QUADROTOR_XML), doc="the quadrotor MJCF file")
+    disturbance: DisturbanceSpec = param(default_factory=DisturbanceSpec, kind="any",
+                                         doc="wind, turbulence, gusts, estimation noise, downwash, ground effect "
+                                             "(all off by default)")
 
     def __post_init__(self) -> None:
         self.validate()
@@ -98,6 +103,9 @@ class MissionSpec(Config):
             raise TypeError(f"MissionSpec.city must be a City, got {type(self.city).__name__}")
         self.sensing.validate()
         self.limits.validate()
+        if not isinstance(self.disturbance, DisturbanceSpec):
+            raise TypeError(f"MissionSpec.disturbance must be a DisturbanceSpec, got {type(self.disturbance).__name__}")
+        self.disturbance.validate()
         steps_per_tick(self.tick, self.timestep)
         l1, l2 = self.city.extent
         require(self.edge_margin < min(l1, l2) / 2, "edge_margin",

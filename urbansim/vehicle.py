@@ -32,6 +32,18 @@ class VehicleParams:
     camera_offset: float                     # m, camera site below the body origin (negative z)
     drag_coefficient: float = 1.0            # -, quadratic drag on each hull face
     rotational_damping: float = 0.0          # N m s/rad, linear damping of body rates
+    rotor_radius: float = 0.2                # m, each rotor disc (the rotor sites' radius)
+    rotor_height: float = 0.0                # m, rotor discs above the body origin along body z
+
+    @property
+    def rotor_area(self) -> float:
+        """m^2, the four rotor discs together."""
+        return 4.0 * np.pi * self.rotor_radius ** 2
+
+    @property
+    def rotor_span(self) -> float:
+        """m, body centre to the outer edge of a rotor disc, horizontally."""
+        return max(float(np.hypot(x, y)) for x, y in self.rotor_positions) + self.rotor_radius
 
     @property
     def face_areas(self) -> tuple[float, float, float]:
@@ -100,6 +112,8 @@ def _load(path: str) -> VehicleParams:
         camera_offset=float(model.site("camera").pos[2]),
         drag_coefficient=float(numeric("drag_coefficient")[0]),
         rotational_damping=float(numeric("rotational_damping")[0]),
+        rotor_radius=float(model.site("rotor0").size[0]),
+        rotor_height=float(model.site("rotor0").pos[2]),
     )
     if not (params.mass > 0 and params.motor_time_constant > 0 and params.thrust_to_weight > 1):
         raise ConfigError(path, "vehicle needs mass > 0 kg, motor_time_constant > 0 s and thrust_to_weight > 1")

@@ -20,6 +20,7 @@ from urbansim.actuation import AIR_DENSITY, RotorBank
 from urbansim.atomic import write_atomic
 from urbansim.city import City
 from urbansim.config import Config, param
+from urbansim.disturbance import AirModel
 from urbansim.errors import ConfigError
 from urbansim.spec import MissionSpec
 from urbansim.vehicle import GRAVITY, VEHICLE_BODY, VehicleParams
@@ -101,6 +102,25 @@ class World:
     def body_rates(self) -> np.ndarray:
         """(n, 3) view of angular velocities in the body frame, rad/s."""
         return self.qvel[:, 3:6]
+
+    @property
+    def control_qpos(self) -> np.ndarray:
+        """(n, 7) what the controller reads: the state estimate when estimation noise is on,
+        else the true `qpos` itself."""
+        air = self.rotors.air
+        return air.estimate_qpos if air is not None and air.estimating else self.qpos
+
+    @property
+    def control_qvel(self) -> np.ndarray:
+        """(n, 6) the controller's view of `qvel` (see `control_qpos`)."""
+        air = self.rotors.air
+        return air.estimate_qvel if air is not None and air.estimating else self.qvel
+
+    @property
+    def wind(self) -> np.ndarray:
+        """(n, 3) m/s, the wind at each drone at the last physics step (zeros in still air)."""
+        air = self.rotors.air
+        return air.wind if air is not None else np.zeros((self.n_agents, 3))
 
     @property
     def ceiling(self) -> float:
@@ -271,6 +291,19 @@ def build_mjspec(mission: MissionSpec, config: WorldConfig, start_positions: np.
     return spec
 
 
+def air_model(spec: MissionSpec, config: WorldConfig) -> AirModel | None:
+    """The mission's air and estimator, from its one `DisturbanceSpec`; None when all is off.
+
+    Seeded from the trial seed, apart from the start poses' stream."""
+    d = spec.disturbance
+    if not d.active:
+        return None
+    v = spec.vehicle
+    return AirModel(d, config.n_agents, spec.timestep, spec.altitude, rotor_radius=v.rotor_radius,
+                    rotor_height=v.rotor_height, rotor_area=v.rotor_area, apex_radius=v.rotor_span,
+                    air_density=AIR_DENSITY, seed=config.seed)
+
+
 def build_world(spec: MissionSpec, config: WorldConfig = WorldConfig(), keep_spec: bool = True) -> World:
     """Compile `spec.city` with `config.n_agents` drones; start poses drawn from `config.seed`."""
     config.validate()
@@ -309,7 +342,8 @@ def build_world(spec: MissionSpec, config: WorldConfig = WorldConfig(), keep_spe
         ground_geom_id=int(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "ground")),
         qpos=qpos, qvel=qvel, xfrc=xfrc,
         rotors=RotorBank(vehicle, n, spec.timestep, qpos, qvel, xfrc, park_positions(spec, n),
-                         world_box=world_box(spec, config), air_density=AIR_DENSITY if config.drag else 0.0),
+                         world_box=world_box(spec, config), air_density=AIR_DENSITY if config.drag else 0.0,
+                         air=air_model(spec, config)),
         mjspec=mjspec if keep_spec else None,
     )
     world.reset()
