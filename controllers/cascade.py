@@ -41,7 +41,9 @@ Loops and rates (`CascadeController.schedule()` reports them for the bound world
   toward the target, v = min(Kp |e|, v_brake(|e|), u_max), where v_brake is the highest
   speed from which braking at `*_acc`, reached at `*_jerk`, still stops on the target;
   that correction is followed jerk-limited and its acceleration fed forward (a PX4-like
-  trajectory shaping); plus the reference velocity and acceleration; velocity PID; then
+  trajectory shaping); plus the reference velocity and acceleration, the part of the
+  acceleration that would push past a clipped climb, descent or speed limit dropped;
+  velocity PID; then
   the thrust vector with vertical priority and the tilt limit, then the attitude setpoint
   (body z along the thrust, yaw from the target) and the collective thrust.
 - inner, every `inner_hz` (default 250 Hz, every physics step): quaternion attitude error
@@ -293,6 +295,23 @@ def _velocity_setpoint(p, vx, vy, vz):  # pragma: no cover - jitted
 
 
 @numba.njit(cache=True, inline="always")
+def _limit_feed_forward(p, wx, wy, wz, vsx, vsy, fax, fay, faz):  # pragma: no cover - jitted
+    """The feed-forward acceleration, less what pushes past a velocity limit the setpoint
+    (wanted: (wx, wy, wz)) was clipped at: a climb, descent or speed already at its limit
+    must not be accelerated further, or the flown speed overshoots the limit."""
+    if (wz > p.climb and faz > 0.0) or (wz < -p.descent and faz < 0.0):
+        faz = 0.0
+    if wx * wx + wy * wy > p.xy_vel_max * p.xy_vel_max:
+        h = math.sqrt(vsx * vsx + vsy * vsy)
+        if h > 0.0:
+            ux, uy = vsx / h, vsy / h
+            along = fax * ux + fay * uy
+            if along > 0.0:
+                fax, fay = fax - along * ux, fay - along * uy
+    return fax, fay, faz
+
+
+@numba.njit(cache=True, inline="always")
 def _velocity_pid(p, s, vsx, vsy, vsz, vx, vy, vz, fax, fay, faz, dt):  # pragma: no cover - jitted
     """Velocity PID (D on the measurement) plus the feed-forward (fax, fay, faz).
 
@@ -438,7 +457,9 @@ def _outer(p, s, qpos, qvel, i):  # pragma: no cover - jitted
     corr[0], corr[1], corr[2] = cx, cy, cz
     corr_acc[0], corr_acc[1], corr_acc[2] = sax, say, saz
     fax, fay, faz = fax + sax, fay + say, faz + saz
-    vsx, vsy, vsz = _velocity_setpoint(p, fvx + cx, fvy + cy, fvz + cz)
+    wx, wy, wz = fvx + cx, fvy + cy, fvz + cz
+    vsx, vsy, vsz = _velocity_setpoint(p, wx, wy, wz)
+    fax, fay, faz = _limit_feed_forward(p, wx, wy, wz, vsx, vsy, fax, fay, faz)
 
     # velocity PID plus acceleration feed-forward, then the thrust vector
     ax, ay, az, evx, evy, evz = _velocity_pid(p, s, vsx, vsy, vsz, vx, vy, vz, fax, fay, faz, dt)

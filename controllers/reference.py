@@ -211,11 +211,22 @@ class ReferenceController:
         d.corr_acc = np.array([a_xy[0], a_xy[1], a_z])
         d.corr = d.corr + d.corr_acc * dt
         a_ff = a_ff + d.corr_acc
-        v_sp = v_ff + d.corr
+        wanted = v_ff + d.corr
+        v_sp = wanted.copy()
         h = math.sqrt(v_sp[0] ** 2 + v_sp[1] ** 2)
         if h > g.xy_vel_max:
             v_sp[:2] = v_sp[:2] * (g.xy_vel_max / h)
         v_sp[2] = clamp(v_sp[2], -g.descent_rate, g.climb_rate)
+        # no feed-forward past a clipped limit
+        if (wanted[2] > g.climb_rate and a_ff[2] > 0) or (wanted[2] < -g.descent_rate and a_ff[2] < 0):
+            a_ff[2] = 0.0
+        if wanted[0] ** 2 + wanted[1] ** 2 > g.xy_vel_max ** 2:
+            h = math.sqrt(v_sp[0] ** 2 + v_sp[1] ** 2)
+            if h > 0:
+                unit = v_sp[:2] / h
+                along = float(a_ff[:2] @ unit)
+                if along > 0:
+                    a_ff[:2] = a_ff[:2] - along * unit
 
         # velocity PID
         ev = v_sp - v

@@ -14,6 +14,16 @@ physics step:
     figure_eight   lemniscate 10 m x 5 m, 3 m/s peak, same feed-forward, 2 laps
     tilt_recovery  released at rest, 45 deg roll, 5 m up: hold the release point, 5 s
 
+and, added to those, the limits and the disturbances (flown by `fly` alone, whatever the
+flyer):
+
+    climb_ramp        velocity reference 5 m/s up (twice the shipped climb rate) for 3 s, then hold
+    descent_ramp      velocity reference 3 m/s down (twice the shipped descent rate) for 3 s, then hold
+    turbulence_hover  30 s hold in moderate Dryden turbulence (level at the 4 m sensing altitude)
+    push              10 s hold with a constant 3 N push along x from t = 1 s
+    gust              10 s hold through a 1-cosine gust of 4 m/s peak over 2 s (drag 3 N at its peak)
+    noisy_step        the 5 m lateral step flown on the noisy GNSS/IMU state estimate
+
 Metrics per manoeuvre (`ManoeuvreMetrics`): 10-90 % rise time, overshoot %, 2 % settling
 time, steady-state error (mean over the last second), RMS tracking error (after the first
 lap for trajectories), peak tilt, rotor saturation (share of steps with a rotor command at
@@ -39,7 +49,17 @@ from controllers.cascade import CascadeController
 from controllers.gains import ControllerGains
 from urbansim.protocols import Targets
 
-MANOEUVRES = ("hover", "lateral_step", "climb", "yaw_step", "circle", "figure_eight", "tilt_recovery")
+BASE_MANOEUVRES = ("hover", "lateral_step", "climb", "yaw_step", "circle", "figure_eight", "tilt_recovery")
+LIMIT_MANOEUVRES = ("climb_ramp", "descent_ramp")
+DISTURBANCE_MANOEUVRES = ("turbulence_hover", "push", "gust", "noisy_step")
+MANOEUVRES = BASE_MANOEUVRES + LIMIT_MANOEUVRES + DISTURBANCE_MANOEUVRES
+RAMP_UP = 5.0            # m/s, climb_ramp reference speed
+RAMP_DOWN = 3.0          # m/s, descent_ramp reference speed
+RAMP_TIME = 3.0          # s, how long the ramps' reference moves
+PUSH = 3.0               # N, the push
+PUSH_START = 1.0         # s
+GUST_START = 1.0         # s
+RECOVERY_BAND = 0.05     # m, "recovered": the position error stays within this
 ALTITUDE = 20.0          # m, start altitude of every manoeuvre but tilt_recovery
 TILT_ALTITUDE = 5.0      # m, release altitude of tilt_recovery
 TILT_DEG = 45.0          # deg, initial roll of tilt_recovery
@@ -53,7 +73,8 @@ START_XY = (50.0, 50.0)  # m
 DURATIONS = {"hover": 10.0, "lateral_step": 8.0, "climb": 8.0, "yaw_step": 6.0,
              "circle": 2 * 2 * math.pi * RADIUS / SPEED,
              "figure_eight": 2 * 2 * math.pi * EIGHT_A * math.sqrt(2) / SPEED,
-             "tilt_recovery": 5.0}
+             "tilt_recovery": 5.0, "climb_ramp": 8.0, "descent_ramp": 8.0, "turbulence_hover": 30.0,
+             "push": 10.0, "gust": 10.0, "noisy_step": 8.0}
 
 
 @dataclass
@@ -96,6 +117,13 @@ class ManoeuvreMetrics:
     final_tilt_deg: float = math.nan     # deg, at the end
     final_speed: float = math.nan        # m/s, at the end
     peak_speed: float = math.nan         # m/s, along the step (horizontal or vertical)
+    peak_climb: float = math.nan         # m/s, fastest flown climb
+    peak_descent: float = math.nan       # m/s, fastest flown descent
+    flown_tilt_deg: float = math.nan     # deg, peak tilt of the flight (tilt_recovery: once back within half its release tilt)
+    spread_rms: float = math.nan         # m, RMS position error (disturbed holds)
+    spread_p95: float = math.nan         # m, its 95th percentile
+    peak_offset: float = math.nan        # m, largest position error (push, gust)
+    recovery_time: float = math.nan      # s, from the disturbance's start until the error stays within RECOVERY_BAND
     ground_contact: bool = False
 
     def summary(self) -> str:
@@ -107,7 +135,10 @@ class ManoeuvreMetrics:
                                  ("saturation_fraction", "sat", ""), ("peak_command_ratio", "cmd/max", ""),
                                  ("command_roughness", "rough", ""),
                                  ("peak_speed", "vmax", "m/s"), ("min_altitude", "min_z", "m"),
-                                 ("level_time", "level", "s")):
+                                 ("level_time", "level", "s"), ("spread_rms", "spread", "m"),
+                                 ("spread_p95", "p95", "m"), ("peak_offset", "offset", "m"),
+                                 ("recovery_time", "recover", "s"), ("peak_climb", "up", "m/s"),
+                                 ("peak_descent", "down", "m/s")):
             v = getattr(self, key)
             if isinstance(v, float) and math.isnan(v):
                 continue
@@ -146,33 +177,53 @@ class Evaluation:
 
 # -- flying -------------------------------------------------------------------------------
 
-@lru_cache(maxsize=4)
-def tuning_world(motor_lag_factor: float = 1.0):
+def manoeuvre_disturbance(name: str):
+    """The `urbansim.disturbance.DisturbanceSpec` manoeuvre `name` flies in (None: still air)."""
+    from urbansim import defaults
+    from urbansim.disturbance import DisturbanceSpec
+
+    if name == "turbulence_hover":
+        # the level of the mission's sensing altitude, not of the 20 m the manoeuvre flies at
+        return DisturbanceSpec(turbulence="moderate", turbulence_height=defaults.SENSING_ALTITUDE)
+    if name == "gust":
+        # random gusts practically never (the one gust is scheduled at GUST_START)
+        return DisturbanceSpec(gusts=True, gust_speed=4.0, gust_duration=2.0, gust_interval=1e5)
+    if name == "noisy_step":
+        return DisturbanceSpec(estimation_noise=True)
+    return None
+
+
+@lru_cache(maxsize=8)
+def tuning_world(motor_lag_factor: float = 1.0, disturbance=None):
     """One drone in an empty city: drag, motor lag, thrust limits, contacts on (cached).
 
     `motor_lag_factor` != 1 builds the same drone with its motor time constant scaled, for
     the robustness check (the controller does not know the motor lag, so this is a model
-    error it must tolerate).
+    error it must tolerate). `disturbance` (a `DisturbanceSpec`) puts it in wind or on a
+    noisy estimate.
     """
-    return build_tuning_world(motor_lag_factor)
+    return build_tuning_world(motor_lag_factor, disturbance=disturbance)
 
 
-def build_tuning_world(motor_lag_factor: float = 1.0, n_agents: int = 1, tick: float | None = None):
+def build_tuning_world(motor_lag_factor: float = 1.0, n_agents: int = 1, tick: float | None = None,
+                       disturbance=None):
     """A new world like `tuning_world`'s (an empty 100 m x 100 m city, sensing altitude
     ALTITUDE) with `n_agents` drones and a planner tick of `tick` s (default: the mission
     default)."""
     from urbansim import defaults
     from urbansim.city import City
+    from urbansim.disturbance import DisturbanceSpec
     from urbansim.spec import MissionSpec, SensingSpec
     from urbansim.vehicle import QUADROTOR_XML
     from urbansim.world import WorldConfig, build_world
 
     tick = defaults.TICK if tick is None else tick
+    disturbance = DisturbanceSpec() if disturbance is None else disturbance
 
     def open_world(vehicle_xml: str) -> MissionSpec:
         # the manoeuvres start hovering at ALTITUDE: that is this open world's sensing altitude
         return MissionSpec(city=City("open", (100.0, 100.0), ()), sensing=SensingSpec(altitude=ALTITUDE),
-                           tick=tick, vehicle_xml=vehicle_xml)
+                           tick=tick, vehicle_xml=vehicle_xml, disturbance=disturbance)
 
     config = WorldConfig(n_agents=n_agents, seed=0)
     xml = str(QUADROTOR_XML)
@@ -192,6 +243,16 @@ def build_tuning_world(motor_lag_factor: float = 1.0, n_agents: int = 1, tick: f
 def _reference(name: str, start: np.ndarray) -> Callable[[np.ndarray], tuple[np.ndarray, ...]] | None:
     """(position, velocity, acceleration) (m, 3) of the manoeuvre's trajectory at times (m,),
     or None for a fixed target."""
+    if name in LIMIT_MANOEUVRES:
+        speed = RAMP_UP if name == "climb_ramp" else -RAMP_DOWN
+
+        def ramp(t: np.ndarray) -> tuple[np.ndarray, ...]:
+            moving = t < RAMP_TIME
+            z = np.zeros_like(t)
+            up = speed * np.minimum(t, RAMP_TIME)
+            return (start + np.column_stack([z, z, up]), np.column_stack([z, z, np.where(moving, speed, 0.0)]),
+                    np.column_stack([z, z, z]))
+        return ramp
     if name == "circle":
         w = SPEED / RADIUS
         centre = start - (RADIUS, 0.0, 0.0)
@@ -214,7 +275,7 @@ def _reference(name: str, start: np.ndarray) -> Callable[[np.ndarray], tuple[np.
 
 
 def _fixed_target(name: str, start: np.ndarray, yaw0: float) -> tuple[np.ndarray, float]:
-    if name == "lateral_step":
+    if name in ("lateral_step", "noisy_step"):
         return start + (STEP, 0.0, 0.0), yaw0
     if name == "climb":
         return start + (0.0, 0.0, STEP), yaw0
@@ -280,6 +341,8 @@ def make_trace(name: str, timestep: float, pos: np.ndarray, quat: np.ndarray, ve
         lap = 2 * math.pi * RADIUS / SPEED
     elif name == "figure_eight":
         lap = 2 * math.pi * EIGHT_A * math.sqrt(2) / SPEED
+    if name in LIMIT_MANOEUVRES:
+        target_yaw = 0.0
     return Trace(name=name, t=t, pos=pos, ref=ref, yaw=yaw, ref_yaw=np.full(steps, target_yaw),
                  tilt=tilt, vel=vel, command=command, max_rotor=max_rotor, ground_contact=ground_contact,
                  lap=lap, start=start)
@@ -287,16 +350,23 @@ def make_trace(name: str, timestep: float, pos: np.ndarray, quat: np.ndarray, ve
 
 def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Trace:
     """Fly one manoeuvre with `gains` and record it (on a drone with scaled motor lag if asked)."""
-    world = tuning_world(motor_lag_factor)
+    world = tuning_world(motor_lag_factor, manoeuvre_disturbance(name))
     model, data = world.model, world.data
+    air = world.rotors.air
+    if name == "gust" and air is not None and not air._scheduled:
+        air.schedule_gust(GUST_START, 0.0)  # toward +x
     world.reset()
     start, quat0 = manoeuvre_start(name)
     world.qpos[0, 3:7] = quat0
     world.qpos[0, :3] = start
     mujoco.mj_forward(model, data)
+    if air is not None:
+        air.reset(world.qpos, world.qvel)  # the estimate starts at the moved start pose
     yaw0 = 0.0
     controller = CascadeController(gains)
-    controller.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+    # on the estimate where the manoeuvre has estimation noise; recorded on the truth
+    cq, cv = world.control_qpos, world.control_qvel
+    controller.reset(world.vehicle, world.timestep, cq, cv)
     dt = world.timestep
     substeps = world.spec.steps_per_tick  # physics steps per planner tick
     steps = manoeuvre_steps(name, dt)
@@ -318,14 +388,18 @@ def fly(name: str, gains: ControllerGains, motor_lag_factor: float = 1.0) -> Tra
     mj_step = mujoco.mj_step
     ground = world.ground_geom_id
     contact = False
+    xfrc = world.xfrc
+    push_from = int(round(PUSH_START / dt)) if name == "push" else steps
     for k in range(steps):
         if traj is not None and k % substeps == 0:
             j = k // substeps
             controller.set_targets(Targets(position=tick_p[j:j + 1], velocity=tick_v[j:j + 1],
                                            acceleration=tick_a[j:j + 1], yaw=np.array([yaw0])))
-        c = step(k, qpos, qvel)
+        c = step(k, cq, cv)
         cmd[k] = c[0]
         apply(c)
+        if k >= push_from:
+            xfrc[0, 0] += PUSH  # after apply, which writes the wrench afresh each step
         mj_step(model, data)
         if data.ncon and not contact:
             contact = bool(np.any(data.contact.geom == ground))
@@ -371,8 +445,14 @@ def measure(trace: Trace) -> ManoeuvreMetrics:
     m.peak_command_ratio = float(trace.command.max() / limit)
     m.command_roughness = float(np.sqrt(np.mean(np.diff(trace.command, axis=0) ** 2)) / limit)
     m.min_altitude = float(trace.pos[:, 2].min())
-    if trace.name in ("lateral_step", "climb"):
-        axis = 0 if trace.name == "lateral_step" else 2
+    m.peak_climb = float(max(trace.vel[:, 2].max(), 0.0))
+    m.peak_descent = float(max(-trace.vel[:, 2].min(), 0.0))
+    m.flown_tilt_deg = m.peak_tilt_deg
+    if trace.name == "tilt_recovery":
+        back = np.flatnonzero(trace.tilt <= TILT_DEG / 2)
+        m.flown_tilt_deg = float(trace.tilt[back[0]:].max()) if back.size else m.peak_tilt_deg
+    if trace.name in ("lateral_step", "climb", "noisy_step"):
+        axis = 2 if trace.name == "climb" else 0
         y = trace.pos[:, axis] - trace.start[axis]
         m.rise_time, m.overshoot_pct, m.settling_time = _step_numbers(t, y, STEP)
         m.inside_0p1_time = _last_exit(t, err > 0.1)
@@ -393,6 +473,21 @@ def measure(trace: Trace) -> ManoeuvreMetrics:
         m.position_std = float(np.sqrt(trace.pos.var(axis=0).sum()))
         m.rms_error = float(np.sqrt(np.mean(err ** 2)))
         m.steady_state_error = float(err[last].mean())
+    elif trace.name == "turbulence_hover":
+        settled = t > 2.0
+        m.spread_rms = float(np.sqrt(np.mean(err[settled] ** 2)))
+        m.spread_p95 = float(np.percentile(err[settled], 95))
+        m.position_std = float(np.sqrt(trace.pos[settled].var(axis=0).sum()))
+        m.rms_error = m.spread_rms
+    elif trace.name in ("push", "gust"):
+        onset = PUSH_START if trace.name == "push" else GUST_START
+        m.peak_offset = float(err.max())
+        m.recovery_time = max(0.0, _last_exit(t, err > RECOVERY_BAND) - onset)
+        m.steady_state_error = float(err[last].mean())
+        m.rms_error = float(np.sqrt(np.mean(err ** 2)))
+    elif trace.name in LIMIT_MANOEUVRES:
+        m.rms_error = float(np.sqrt(np.mean(err ** 2)))
+        m.steady_state_error = float(err[last].mean())
     elif trace.name == "tilt_recovery":
         m.level_time = _last_exit(t, trace.tilt > LEVEL_DEG)
         m.final_tilt_deg = float(trace.tilt[-1])
@@ -402,10 +497,13 @@ def measure(trace: Trace) -> ManoeuvreMetrics:
     return m
 
 
-def requirements(metrics: dict[str, ManoeuvreMetrics]) -> list[Requirement]:
-    """The required performance, for the manoeuvres that were flown."""
+def requirements(metrics: dict[str, ManoeuvreMetrics], gains: ControllerGains | None = None) -> list[Requirement]:
+    """The required performance, for the manoeuvres that were flown; with `gains`, also the
+    flight limits as flown (every manoeuvre: climb and descent within 5 % of their rates,
+    tilt within 1 deg of its limit)."""
     out: list[Requirement] = []
-    for name, label in (("lateral_step", "5 m lateral step"), ("climb", "5 m climb")):
+    for name, label in (("lateral_step", "5 m lateral step"), ("climb", "5 m climb"),
+                        ("noisy_step", "5 m lateral step on the noisy estimate")):
         if name in metrics:
             m = metrics[name]
             out.append(Requirement(f"{label} overshoot", m.overshoot_pct, 10.0, "%", m.overshoot_pct <= 10.0))
@@ -418,6 +516,14 @@ def requirements(metrics: dict[str, ManoeuvreMetrics]) -> list[Requirement]:
     if "hover" in metrics:
         m = metrics["hover"]
         out.append(Requirement("hover 10 s position std", m.position_std, 0.02, "m", m.position_std <= 0.02))
+    if "turbulence_hover" in metrics:
+        m = metrics["turbulence_hover"]
+        out.append(Requirement("hover in moderate turbulence: position spread RMS", m.spread_rms, 0.10, "m",
+                               m.spread_rms <= 0.10))
+    if "push" in metrics:
+        m = metrics["push"]
+        out.append(Requirement(f"3 N push: back within {RECOVERY_BAND:g} m after", m.recovery_time, 5.0, "s",
+                               m.recovery_time <= 5.0))
     if "tilt_recovery" in metrics:
         m = metrics["tilt_recovery"]
         out.append(Requirement("45 deg tilt at 5 m: ground contacts", float(m.ground_contact), 0.0, "",
@@ -426,6 +532,19 @@ def requirements(metrics: dict[str, ManoeuvreMetrics]) -> list[Requirement]:
                                m.final_tilt_deg <= LEVEL_DEG))
         out.append(Requirement("45 deg tilt at 5 m: speed at 5 s", m.final_speed, 0.1, "m/s",
                                m.final_speed <= 0.1))
+    if gains is not None and metrics:
+        climb = max(m.peak_climb for m in metrics.values())
+        # the tilted release falls before the controller has it level: a fall, not a descent it flies
+        flown = [m for m in metrics.values() if m.name != "tilt_recovery"]
+        descent = max((m.peak_descent for m in flown), default=0.0)
+        tilt = max(m.flown_tilt_deg for m in metrics.values())
+        out.append(Requirement("flown climb speed, all manoeuvres", climb, 1.05 * gains.climb_rate, "m/s",
+                               climb <= 1.05 * gains.climb_rate))
+        if flown:
+            out.append(Requirement("flown descent speed, all manoeuvres", descent, 1.05 * gains.descent_rate, "m/s",
+                                   descent <= 1.05 * gains.descent_rate))
+        out.append(Requirement("flown tilt, all manoeuvres", tilt, gains.max_tilt_deg + 1.0, "deg",
+                               tilt <= gains.max_tilt_deg + 1.0))
     return out
 
 
@@ -446,7 +565,12 @@ def evaluate(gains: ControllerGains, names: Sequence[str] = MANOEUVRES, robustne
     `flyer` flies each manoeuvre (default `fly`; `eval.tasks.fly_in_task` flies it through
     the flight task's dm_env interface instead).
     """
-    flyer = fly if flyer is None else flyer
+    given = fly if flyer is None else flyer
+
+    def flyer(name: str, g: ControllerGains, lag: float) -> Trace:
+        # the limit and disturbance manoeuvres need the tuner's own loop (wind, push, estimate)
+        return given(name, g, lag) if name in BASE_MANOEUVRES else fly(name, g, lag)
+
     traces = {name: flyer(name, gains, 1.0) for name in names}
     metrics = {name: measure(tr) for name, tr in traces.items()}
     robust: list[Requirement] = []
@@ -455,7 +579,7 @@ def evaluate(gains: ControllerGains, names: Sequence[str] = MANOEUVRES, robustne
         slow = {name: measure(flyer(name, gains, ROBUSTNESS_LAG)) for name in ROBUSTNESS_MANOEUVRES}
         robust = [Requirement(f"{r.name} (motor lag x{ROBUSTNESS_LAG:g})", r.value, r.limit, r.unit, r.passed)
                   for r in requirements(slow)]
-    return Evaluation(gains, traces, metrics, requirements(metrics), robust, slow)
+    return Evaluation(gains, traces, metrics, requirements(metrics, gains), robust, slow)
 
 
 # -- cost and search ----------------------------------------------------------------------
