@@ -586,7 +586,8 @@ def evaluate(gains: ControllerGains, names: Sequence[str] = MANOEUVRES, robustne
 
 # the manoeuvres the search flies (the figure eight is left out: long, and the circle
 # already exercises the same feed-forward path)
-OPTIMIZE_MANOEUVRES = ("hover", "lateral_step", "climb", "yaw_step", "circle", "tilt_recovery")
+OPTIMIZE_MANOEUVRES = ("hover", "lateral_step", "climb", "yaw_step", "circle", "tilt_recovery",
+                       "climb_ramp", "descent_ramp", "turbulence_hover", "push", "gust")
 
 # (field, low, high): the searched gains, each in log space between its bounds; roll and
 # pitch share their gains (the vehicle is symmetric)
@@ -594,10 +595,11 @@ SEARCH_SPACE: tuple[tuple[str, float, float], ...] = (
     ("xy_p", 0.5, 6.0),
     ("xy_acc", 1.0, 5.5),
     ("xy_vel_p", 0.5, 10.0),
-    ("xy_vel_i", 0.01, 3.0),
+    ("xy_vel_i", 0.01, 6.0),
     ("z_p", 0.5, 6.0),
     ("z_acc", 1.0, 8.0),
     ("z_vel_p", 1.0, 12.0),
+    ("z_vel_i", 0.2, 10.0),
     ("xy_jerk", 5.0, 200.0),
     ("z_jerk", 5.0, 200.0),
     ("roll_p", 2.0, 12.0),
@@ -617,6 +619,9 @@ def cost(evaluation: Evaluation) -> float:
         + 0.5 * yaw-step 2 % settling time / 6 s
         + 0.3 * tilt-recovery time to level / 5 s
         + 0.1 * hover std / 0.02 m
+        + hover spread in moderate turbulence / 0.10 m
+        + 3 N push recovery time / 5 s  + 0.5 * gust recovery time / 5 s
+        + 10 * (flown climb, descent speed / its rate - 1, if above) over all manoeuvres
         + 0.5 * mean rotor saturation share
         + 30 * mean command roughness (RMS step-to-step rotor command change / limit;
           keeps the inner loops from buying speed with gains that kick the rotors), over
@@ -644,6 +649,18 @@ def cost(evaluation: Evaluation) -> float:
         j += 0.3 * finite(m["tilt_recovery"].level_time, DURATIONS["tilt_recovery"]) / 5.0
     if "hover" in m:
         j += 0.1 * m["hover"].position_std / 0.02
+    if "turbulence_hover" in m:
+        j += m["turbulence_hover"].spread_rms / 0.10
+    if "push" in m:
+        j += finite(m["push"].recovery_time, DURATIONS["push"]) / 5.0
+    if "gust" in m:
+        j += 0.5 * finite(m["gust"].recovery_time, DURATIONS["gust"]) / 5.0
+    if m:
+        g = evaluation.gains
+        j += 10.0 * max(0.0, max(x.peak_climb for x in m.values()) / g.climb_rate - 1.0)
+        flown = [x.peak_descent for x in m.values() if x.name != "tilt_recovery"]
+        if flown:
+            j += 10.0 * max(0.0, max(flown) / g.descent_rate - 1.0)
     if m:
         j += 0.5 * float(np.mean([x.saturation_fraction for x in m.values()]))
         j += 30.0 * float(np.mean([x.command_roughness for x in m.values()]))

@@ -142,14 +142,36 @@ def shipped_evaluation():
 def test_requirements_with_shipped_gains(shipped_evaluation):
     ev = shipped_evaluation
     lines = [r.line() for r in ev.requirements]
-    assert len(ev.requirements) == 9, lines
+    assert len(ev.requirements) == 16, lines
     assert ev.passed, "\n".join(lines)
     m = ev.metrics
     assert m["lateral_step"].overshoot_pct <= 10 and m["lateral_step"].inside_0p1_time <= 4.0
     assert m["climb"].overshoot_pct <= 10 and m["climb"].inside_0p1_time <= 4.0
     assert m["circle"].rms_error <= 0.25
-    assert m["hover"].position_std <= 0.02
     assert not m["tilt_recovery"].ground_contact and m["tilt_recovery"].final_tilt_deg <= 2.0
+
+
+def test_disturbances_are_rejected(shipped_evaluation):
+    """The hover is disturbed, not merely held from exact equilibrium: moderate turbulence,
+    a 3 N push, a gust and a step on the noisy estimate."""
+    tr, m = shipped_evaluation.traces, shipped_evaluation.metrics
+    hover = m["turbulence_hover"]
+    # the turbulence really moves the drone (it tilts against the gusts) ...
+    assert hover.peak_tilt_deg > 3.0 and hover.spread_rms > 0.005
+    # ... and the loops hold it within the spread target
+    assert hover.spread_rms <= 0.10 and hover.spread_p95 <= 0.25
+    push = m["push"]
+    t, x = tr["push"].t, tr["push"].pos[:, 0] - tr["push"].start[0]
+    # pushed along +x it is carried along +x, then the integrator takes the 3 N over
+    assert x[np.argmax(np.abs(x))] > 0.02 and push.recovery_time <= 5.0
+    # at rest again, the tilt holds the push: tan(tilt) = F / (m g)
+    w = tr["push"]
+    mass = 2.0
+    assert w.tilt[t > t[-1] - 1].mean() == pytest.approx(math.degrees(math.atan(3.0 / (mass * 9.81))), abs=0.3)
+    gust = m["gust"]
+    assert 0.01 < gust.peak_offset and gust.recovery_time <= 5.0
+    noisy = m["noisy_step"]
+    assert noisy.overshoot_pct <= 10 and noisy.inside_0p1_time <= 4.0 and noisy.command_roughness > m["lateral_step"].command_roughness
 
 
 def test_limits_respected_in_flight(shipped_evaluation):
@@ -157,11 +179,19 @@ def test_limits_respected_in_flight(shipped_evaluation):
     lateral = shipped_evaluation.traces["lateral_step"]
     v = np.diff(lateral.pos, axis=0) / np.diff(lateral.t)[:, None]
     assert np.linalg.norm(v[:, :2], axis=1).max() <= g.u_max * 1.1  # the setpoint is limited; the flown speed overshoots it a little
-    climb = shipped_evaluation.traces["climb"]
-    vz = np.diff(climb.pos[:, 2]) / np.diff(climb.t)
-    assert vz.max() <= g.climb_rate * 1.05
-    # the tilt limit holds in steady flight (transients may pass it by the attitude loop's overshoot)
-    assert np.percentile(lateral.tilt, 95) <= g.max_tilt_deg + 1.0
+    # flown vertical speed within 5 % of the rates, for every manoeuvre and for velocity
+    # references of twice the limits (climb_ramp, descent_ramp)
+    for name, tr in shipped_evaluation.traces.items():
+        vz = np.diff(tr.pos[:, 2]) / np.diff(tr.t)
+        assert vz.max() <= g.climb_rate * 1.05, name
+        if name != "tilt_recovery":  # released tilted, it falls before it flies
+            assert -vz.min() <= g.descent_rate * 1.05, name
+        tilt = tr.tilt if name != "tilt_recovery" else tr.tilt[np.argmax(tr.tilt <= 22.5):]
+        assert tilt.max() <= g.max_tilt_deg + 1.0, name
+    # the ramps do reach the limits: the references ask for twice as much
+    up = shipped_evaluation.traces["climb_ramp"].vel[:, 2].max()
+    down = -shipped_evaluation.traces["descent_ramp"].vel[:, 2].min()
+    assert up >= 0.9 * g.climb_rate and down >= 0.9 * g.descent_rate
     assert (lateral.command >= 0).all() and (lateral.command <= lateral.max_rotor + 1e-9).all()
 
 
