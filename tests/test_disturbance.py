@@ -11,7 +11,7 @@ import pytest
 
 from urbansim.actuation import AIR_DENSITY
 from urbansim.city import City
-from urbansim.disturbance import (DRYDEN_MIN_SPEED, FOOT, KNOT, DisturbanceSpec, EstimationNoise, climb_thrust_ratio,
+from urbansim.disturbance import (DRYDEN_MIN_SPEED, FOOT, FRAME, KNOT, DisturbanceSpec, EstimationNoise, climb_thrust_ratio,
                                   downwash_inflow, dryden_autocorrelation, dryden_parameters, ground_effect_ratio,
                                   gust_profile, induced_velocity)
 from urbansim.errors import ConfigError
@@ -192,10 +192,13 @@ def test_estimate_noise_has_its_documented_sigmas_and_sensing_keeps_the_truth():
         da[k] = 2 * (q[:, :1] * e[:, 1:] - e[:, :1] * q[:, 1:] - np.cross(q[:, 1:], e[:, 1:]))
         dr[k] = w.control_qvel[:, 3:] - w.qvel[:, 3:]
     assert w.control_qpos is not w.qpos
-    # successive differences remove the slow bias: sqrt(2) sigma of the white noise
-    for series, sigma in ((dp, noise.position), (da, math.radians(noise.attitude_deg)),
+    # successive differences remove the slow bias: sqrt(2) sigma of the white noise, drawn
+    # at 50 Hz for the pose (held between) and every step for the gyro
+    for series, sigma in ((dp[::FRAME], noise.position), (da[::FRAME], math.radians(noise.attitude_deg)),
                           (dr, math.radians(noise.rate_deg))):
         assert np.diff(series, axis=0).std() == pytest.approx(math.sqrt(2) * sigma, rel=0.05)
+    held = np.diff(dp, axis=0)
+    assert (np.abs(held[(np.arange(len(held)) + 1) % FRAME != 0]) < 1e-3).all()  # held within a frame, bias aside
     # the bias walks: 8 s of drift at position_walk m/sqrt(s) per axis
     bias = w.rotors.air.persistent[:, 6:9]
     assert bias.std() == pytest.approx(noise.position_walk * math.sqrt(steps * w.timestep), rel=0.35)

@@ -18,7 +18,8 @@ import numpy as np
 from urbansim.disturbance import (BLOCK, GROUND_EFFECT_MIN_HEIGHT as GROUND_MIN, H_APEX, H_AREA, H_AXIS, H_BLOCK,
                                    H_CONE_TAN, H_CORE, H_CURSOR, H_DOWNWASH, H_ESTIMATE, H_FILTER, H_GROUND, H_MEAN,
                                    H_N, H_RHO, H_ROTOR_R, H_ROTOR_Z, H_SIGMA, H_WALK_DT, H_WIND, HEADER, NOISE_COLS,
-                                   P_BIAS, P_COLS, P_DOWNWASH, P_TURB, P_WIND, WALK_COLS, AirModel)
+                                   P_BIAS, P_COLS, P_DOWNWASH, P_TURB, P_WIND, WALK_COLS, AirModel, FRAME, FRAME_COLS,
+                                   P_GUSTLESS)
 from urbansim.vehicle import VehicleParams
 
 AIR_DENSITY = 1.225  # kg/m^3, sea level
@@ -101,6 +102,7 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma:
     eq_off = 0
     ev_off = 0
     noise_off = 0
+    frame_off = 0
     walk_off = 0
     if disturbed:
         row = int(air[H_CURSOR])
@@ -110,7 +112,8 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma:
         eq_off = pers_off + n * P_COLS
         ev_off = eq_off + 7 * n
         noise_off = ev_off + 6 * n
-        walk_off = noise_off + block * n * NOISE_COLS
+        frame_off = noise_off + block * n * NOISE_COLS
+        walk_off = frame_off + (block // FRAME) * n * FRAME_COLS
         wind_on = air[H_WIND] > 0.0
         estimate = air[H_ESTIMATE] > 0.0
         ground = air[H_GROUND] > 0.0
@@ -151,7 +154,7 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma:
                 for r in range(6):
                     qvel[i, r] = 0.0
         if estimate:
-            _estimate(qpos, qvel, air, pers, i, ok, row, eq_off, ev_off, noise_off, walk_off)
+            _estimate(qpos, qvel, air, pers, i, ok, row, eq_off, ev_off, noise_off, frame_off, walk_off)
         total = 0.0
         for r in range(4):
             c = 0.0
@@ -216,7 +219,7 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma:
         vy = qvel[i, 1]
         vz = qvel[i, 2]
         if wind_on:
-            wx, wy, wz = _wind(air, pers, i, row, noise_off, n)
+            wx, wy, wz = _wind(air, pers, i, row, frame_off, n)
             vx -= wx
             vy -= wy
             vz -= wz
@@ -239,9 +242,23 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma:
 
 
 @numba.njit(cache=True, inline="always")
-def _wind(air, pers, i, row, noise_off, n):  # pragma: no cover - jitted
-    """Advance drone i's Dryden filters one step; the wind at it now (mean + turbulence + gust)."""
-    base = noise_off + (row * n + i) * NOISE_COLS
+def _wind(air, pers, i, row, frame_off, n):  # pragma: no cover - jitted
+    """Drone i's wind now (mean + turbulence + gust); the Dryden filters advance once a frame."""
+    if row % FRAME == 0:
+        _turbulence(air, pers, i, frame_off + ((row // FRAME) * n + i) * FRAME_COLS)
+    g = HEADER + 3 * row
+    wx = pers[i, P_GUSTLESS] + air[g]
+    wy = pers[i, P_GUSTLESS + 1] + air[g + 1]
+    wz = pers[i, P_GUSTLESS + 2] + air[g + 2]
+    pers[i, P_WIND] = wx
+    pers[i, P_WIND + 1] = wy
+    pers[i, P_WIND + 2] = wz
+    return wx, wy, wz
+
+
+@numba.njit(cache=True, inline="always")
+def _turbulence(air, pers, i, base):  # pragma: no cover - jitted
+    """One frame of drone i's Dryden filters; mean wind + turbulence into its P_GUSTLESS."""
     tu = tv = tw = 0.0
     for k in range(3):
         a = air[H_FILTER + 4 * k]
@@ -261,18 +278,14 @@ def _wind(air, pers, i, row, noise_off, n):  # pragma: no cover - jitted
             tw = yk
     ux = air[H_AXIS]
     uy = air[H_AXIS + 1]
-    g = HEADER + 3 * row
-    wx = air[H_MEAN] + ux * tu - uy * tv + air[g]
-    wy = air[H_MEAN + 1] + uy * tu + ux * tv + air[g + 1]
-    wz = air[H_MEAN + 2] + tw + air[g + 2]
-    pers[i, P_WIND] = wx
-    pers[i, P_WIND + 1] = wy
-    pers[i, P_WIND + 2] = wz
-    return wx, wy, wz
+    pers[i, P_GUSTLESS] = air[H_MEAN] + ux * tu - uy * tv
+    pers[i, P_GUSTLESS + 1] = air[H_MEAN + 1] + uy * tu + ux * tv
+    pers[i, P_GUSTLESS + 2] = air[H_MEAN + 2] + tw
 
 
 @numba.njit(cache=True, inline="always")
-def _estimate(qpos, qvel, air, pers, i, ok, row, eq_off, ev_off, noise_off, walk_off):  # pragma: no cover - jitted
+def _estimate(qpos, qvel, air, pers, i, ok, row, eq_off, ev_off, noise_off, frame_off,
+              walk_off):  # pragma: no cover - jitted
     """Drone i's state estimate from its true state now: truth + bias (random walk) + white
     noise; the controller reads it at the next step (one step of estimator latency)."""
     q0 = eq_off + 7 * i
@@ -283,7 +296,9 @@ def _estimate(qpos, qvel, air, pers, i, ok, row, eq_off, ev_off, noise_off, walk
         for k in range(6):
             air[v0 + k] = qvel[i, k]
         return
-    base = noise_off + (row * int(air[H_N]) + i) * NOISE_COLS + 3
+    n = int(air[H_N])
+    gyro = noise_off + (row * n + i) * NOISE_COLS
+    base = frame_off + ((row // FRAME) * n + i) * FRAME_COLS + 3  # position 0-2, velocity 3-5, attitude 6-8
     share = air[H_WALK_DT]
     for k in range(12):
         pers[i, P_BIAS + k] += air[walk_off + WALK_COLS * i + k] * share
@@ -294,7 +309,7 @@ def _estimate(qpos, qvel, air, pers, i, ok, row, eq_off, ev_off, noise_off, walk
     for k in range(3):
         air[q0 + k] = qpos[i, k] + pers[i, P_BIAS + k] + sp * air[base + k]
         air[v0 + k] = qvel[i, k] + pers[i, P_BIAS + 3 + k] + sv * air[base + 3 + k]
-        air[v0 + 3 + k] = qvel[i, 3 + k] + pers[i, P_BIAS + 9 + k] + sr * air[base + 9 + k]
+        air[v0 + 3 + k] = qvel[i, 3 + k] + pers[i, P_BIAS + 9 + k] + sr * air[gyro + k]
     # attitude: the truth turned by a small body-frame rotation d, q (x) (1, d / 2)
     dx = 0.5 * (pers[i, P_BIAS + 6] + sa * air[base + 6])
     dy = 0.5 * (pers[i, P_BIAS + 7] + sa * air[base + 7])

@@ -23,8 +23,9 @@ Models (SI; ENU world frame):
   V = max(wind_speed, DRYDEN_MIN_SPEED) (Taylor's frozen turbulence; a drone at rest in
   calm air still meets eddies at its patrol speed). h is the mission's sensing altitude
   (or `turbulence_height`); each drone flies through its own realisation.
-  Discretisation: each filter runs per physics step and its white-noise gain is set
-  so the discrete output's stationary variance is exactly sigma^2.
+  Discretisation: each filter advances at 50 Hz (every FRAME physics steps, held between)
+  and its white-noise gain is set so the discrete output's stationary variance is
+  exactly sigma^2.
 * **Discrete gusts** (MIL-F-8785C 3.7.3 "1 - cosine" shape): a gust of peak `gust_speed`
   over `gust_duration`, v(t) = v_m / 2 (1 - cos(2 pi t / d)), horizontal, along the mean
   wind (a random heading when calm); they arrive as a Poisson process with mean
@@ -50,7 +51,9 @@ Models (SI; ENU world frame):
   x = w / v_h(T_c). The strongest wake above counts; the upper drone is unaffected.
 * **State estimation** (`estimation_noise`): the controller flies on an estimate, the
   truth plus a bias (a random walk) plus white noise per physics step, one physics step
-  (4 ms) late as an estimator's output is. Defaults in `EstimationNoise`, from an RTK
+  (4 ms) late as an estimator's output is; position, velocity and attitude are updated at
+  the estimator's 50 Hz output rate (every FRAME physics steps, held between), the body
+  rates at every step as a gyro's. Defaults in `EstimationNoise`, from an RTK
   GNSS receiver fused with a MEMS IMU. Sensing, metrics and the planners keep the truth.
 """
 
@@ -74,6 +77,7 @@ GROUND_EFFECT_MIN_HEIGHT = 0.5    # rotor radii: the Cheeseman-Bennett law is he
 DOWNWASH_HALF_ANGLE_DEG = math.degrees(math.atan(0.188))  # round jet: twice its half-velocity width
 JET_B = 5.8                       # round-jet centreline decay constant (Pope 2000)
 BLOCK = 250                       # physics steps of noise drawn at a time
+FRAME = 5                         # physics steps per update of the turbulence and the pose estimate (50 Hz)
 
 
 @dataclass(frozen=True)
@@ -239,8 +243,10 @@ P_TURB = 0          # x1 u v w, x2 u v w
 P_BIAS = 6          # position 3, velocity 3, attitude 3, rate 3
 P_WIND = 18         # the wind at the drone now (x y z), m/s
 P_DOWNWASH = 21     # the thrust factor downwash gave this step
-P_COLS = 22
-NOISE_COLS = 15     # per drone per step: turbulence 3, estimate 12
+P_GUSTLESS = 22     # mean wind + turbulence at the drone (held between frames), m/s
+P_COLS = 25
+NOISE_COLS = 3      # per drone per step: gyro white noise
+FRAME_COLS = 12     # per drone per frame: turbulence 3, position 3, velocity 3, attitude 3
 WALK_COLS = 12      # per drone per block: bias increments
 
 
@@ -261,7 +267,8 @@ class AirModel:
         self.timestep = timestep
         self.seed = seed
         n = n_agents
-        self._sizes = [HEADER, 3 * BLOCK, n * P_COLS, n * 7, n * 6, BLOCK * n * NOISE_COLS, n * WALK_COLS]
+        self._sizes = [HEADER, 3 * BLOCK, n * P_COLS, n * 7, n * 6, BLOCK * n * NOISE_COLS,
+                       (BLOCK // FRAME) * n * FRAME_COLS, n * WALK_COLS]
         offsets = np.cumsum([0, *self._sizes])
         self.buffer = np.zeros(int(offsets[-1]))
         self.layout = offsets
@@ -271,7 +278,8 @@ class AirModel:
         self.estimate_qpos = b[offsets[3]:offsets[4]].reshape(n, 7)
         self.estimate_qvel = b[offsets[4]:offsets[5]].reshape(n, 6)
         self.noise = b[offsets[5]:offsets[6]].reshape(BLOCK, n, NOISE_COLS)
-        self.walk = b[offsets[6]:offsets[7]].reshape(n, WALK_COLS)
+        self.frame_noise = b[offsets[6]:offsets[7]].reshape(BLOCK // FRAME, n, FRAME_COLS)
+        self.walk = b[offsets[7]:offsets[8]].reshape(n, WALK_COLS)
         self.wind = self.persistent[:, P_WIND:P_WIND + 3]
         self.downwash_factor = self.persistent[:, P_DOWNWASH]
 
@@ -288,7 +296,10 @@ class AirModel:
         self.dryden = (su, sv, sw, lu, lv, lw)
         self.convection = max(spec.wind_speed, DRYDEN_MIN_SPEED)
         for k, (axis, s, length) in enumerate((("u", su, lu), ("v", sv, lv), ("w", sw, lw))):
-            b[H_FILTER + 4 * k:H_FILTER + 4 * k + 4] = dryden_filter(axis, s, length, self.convection, timestep)
+            # advanced once a frame: the shortest filter time constant (L_w / V, 0.2 s at 15 m/s
+            # and 4 m) is ten frames or more
+            b[H_FILTER + 4 * k:H_FILTER + 4 * k + 4] = dryden_filter(axis, s, length, self.convection,
+                                                                     FRAME * timestep)
         b[H_ROTOR_R], b[H_ROTOR_Z], b[H_AREA], b[H_RHO] = rotor_radius, rotor_height, rotor_area, air_density
         b[H_CONE_TAN] = math.tan(math.radians(DOWNWASH_HALF_ANGLE_DEG))
         b[H_APEX] = apex_radius
@@ -355,8 +366,12 @@ class AirModel:
     def refill(self) -> None:
         """Draw the next block of noise and gusts; the kernel reads it from row 0."""
         self.buffer[H_CURSOR] = 0.0
-        if self.spec.turbulence != "none" or self.spec.estimation_noise:
-            self.noise[:] = self.rng.standard_normal(self.noise.shape)
+        turbulent = self.spec.turbulence != "none"
+        if self.spec.estimation_noise:
+            self.rng.standard_normal(out=self.noise)
+            self.rng.standard_normal(out=self.frame_noise)
+        elif turbulent:
+            self.frame_noise[:, :, :3] = self.rng.standard_normal((BLOCK // FRAME, self.n, 3))
         if self.spec.estimation_noise:
             self.walk[:] = self.rng.standard_normal(self.walk.shape) * self._walk_sigma
         self.gust[:] = 0.0
