@@ -1,17 +1,24 @@
-"""Per-tick cost of the air and the estimator: a whole mission in still air against the same
-mission in wind (mean wind, moderate Dryden turbulence, gusts) on the noisy estimate.
+"""CPU cost per mission tick of the air and the estimator: the same mission in still air
+against mean wind + moderate Dryden turbulence + gusts on the noisy estimate (and, apart,
+with downwash and ground effect too).
 
-Both missions are built once, warmed up (kernels compiled), then flown in alternating
-chunks of ticks; each cost is the best chunk (least disturbed by the rest of the
-machine), so the ratio disturbed / still comes from one run on one machine. Target:
-wind + noise cost at most 5 % more per tick. Downwash (O(n^2) pairs) is reported apart.
+Each variant's mission is built and warmed up (kernels compiled) outside the timing, then
+flown for `--ticks` ticks; the variants take turns, `--repeats` times, and each cost is the
+median over its repeats. Time is the process's CPU time (`time.process_time`): the machine
+is shared, so wall time measures the neighbours. Target: wind + noise cost at most 5 %
+more per tick than still air, in light turbulence; moderate turbulence (at the low sensing
+altitude: sigma_u about 3 m/s) blows drones into walls, and a flight with contacts pays
+MuJoCo's contact solver and bookkeeping, which is the flight's cost, not the air's: the
+contact count is printed beside each cost. `--stages` also splits each tick into the simulation's stages
+(on CPU time, which adds the clock reads' cost to every stage).
 
-    .venv/bin/python benchmarks/bench_wind.py [--agents 10] [--ticks 300] [--rounds 6]
+    .venv/bin/python benchmarks/bench_wind.py [--agents 14] [--ticks 1500] [--repeats 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
 import time
 from dataclasses import replace
@@ -22,51 +29,71 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script 
 from eval.mission import MissionConfig, build_mission
 
 TARGET = 1.05
+WINDY = dict(wind_speed=3.0, turbulence="light", gusts=True, gust_interval=10.0, estimation_noise=True)
 VARIANTS = {
     "still air": {},
-    "wind + noise": dict(wind_speed=3.0, turbulence="moderate", gusts=True, gust_interval=10.0,
-                         estimation_noise=True),
-    "wind + noise + downwash + ground": dict(wind_speed=3.0, turbulence="moderate", gusts=True, gust_interval=10.0,
-                                             estimation_noise=True, downwash=True, ground_effect=True),
+    "wind + noise": WINDY,
+    "wind + noise + downwash + ground": dict(WINDY, downwash=True, ground_effect=True),
+    "moderate turbulence + noise": dict(WINDY, turbulence="moderate"),
 }
+
+
+def _fly(config: MissionConfig, ticks: int, stages: bool) -> tuple[float, dict[str, float], int]:
+    mission = build_mission(config, profile=stages)
+    sim = mission.simulation
+    sim.reset()
+    for _ in range(5):  # compile, fill caches
+        sim.step()
+    if stages:
+        sim.times = type(sim.times)()
+    contacts = 0
+    t0 = time.process_time()
+    for _ in range(ticks):
+        contacts += len(sim.step().new_contacts)
+    cost = (time.process_time() - t0) / ticks
+    split = {k: v / ticks for k, v in sim.times.as_dict().items()} if stages else {}
+    return cost, split, contacts
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--agents", type=int, default=10)
-    parser.add_argument("--ticks", type=int, default=300, help="ticks timed per variant, over all rounds")
-    parser.add_argument("--rounds", type=int, default=6)
-    parser.add_argument("--city", default="tall-dense")
+    parser.add_argument("--agents", type=int, default=14)
+    parser.add_argument("--ticks", type=int, default=1500)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--city", default="mixed")
+    parser.add_argument("--planner", default="ergodic")
+    parser.add_argument("--variants", default=",".join(VARIANTS), help="comma separated names of VARIANTS")
+    parser.add_argument("--stages", action="store_true", help="split each tick into stages (CPU time)")
     args = parser.parse_args(argv)
-    base = MissionConfig(city=args.city, agents=args.agents, steps=args.ticks + 50, points=2000)
-    sims = {}
-    for name, kw in VARIANTS.items():
-        sim = build_mission(replace(base, **kw), profile=True).simulation
-        sim.reset()
-        for _ in range(30):  # compile, fill caches
-            sim.step()
-        sims[name] = sim
-    per = max(1, args.ticks // args.rounds)
-    best = {name: float("inf") for name in sims}
-    flight = {name: float("inf") for name in sims}  # controller + rotors (air, estimate) + mj_step
-    for _ in range(args.rounds):
-        for name, sim in sims.items():
-            sim.times = type(sim.times)()
-            t0 = time.perf_counter()
-            for _ in range(per):
-                sim.step()
-            best[name] = min(best[name], (time.perf_counter() - t0) / per)
-            flight[name] = min(flight[name], (sim.times.control + sim.times.physics) / per)
-    still = best["still air"]
-    print(f"{args.agents} drones, {args.city}, best of {args.rounds} chunks of {per} ticks")
-    print(f"  {'':<34} {'whole tick':>15}        {'flight loop':>15}")
-    for name, cost in best.items():
-        print(f"  {name:<34} {1e6 * cost:9.0f} us x{cost / still:.3f}   {1e6 * flight[name]:9.0f} us "
-              f"x{flight[name] / flight['still air']:.3f}")
-    print("(the whole tick includes the planner and sensing, which fly a different path in wind)")
-    ratio = best["wind + noise"] / still
-    loop = flight["wind + noise"] / flight["still air"]
-    print(f"wind + noise: x{ratio:.3f} per tick, x{loop:.3f} per flight loop (target <= x{TARGET:.2f})")
+    if args.stages:
+        import urbansim.sim
+
+        urbansim.sim._time.perf_counter = time.process_time  # type: ignore[attr-defined]
+    names = [v for v in args.variants.split(",") if v]
+    base = MissionConfig(city=args.city, planner=args.planner, agents=args.agents, steps=args.ticks + 10)
+    costs: dict[str, list[float]] = {name: [] for name in names}
+    splits: dict[str, list[dict[str, float]]] = {name: [] for name in names}
+    contacts: dict[str, int] = {}
+    for _ in range(args.repeats):
+        for name in names:
+            cost, split, contacts[name] = _fly(replace(base, **VARIANTS[name]), args.ticks, args.stages)
+            costs[name].append(cost)
+            splits[name].append(split)
+    still = statistics.median(costs[names[0]])
+    print(f"{args.agents} drones, {args.city}, {args.planner}, {args.ticks} ticks, median of {args.repeats} "
+          f"(CPU time per tick)")
+    for name in names:
+        cost = statistics.median(costs[name])
+        spread = (max(costs[name]) - min(costs[name])) / cost
+        line = (f"  {name:<34} {1e3 * cost:8.3f} ms x{cost / still:.3f}  (spread {100 * spread:.1f} %, "
+                f"{contacts[name]} contacts)")
+        if args.stages:
+            stage = {k: statistics.median(s[k] for s in splits[name]) for k in splits[name][0]}
+            line += "  " + " ".join(f"{k} {1e3 * v:.3f}" for k, v in stage.items())
+        print(line)
+    if "wind + noise" in costs and names[0] == "still air":
+        ratio = statistics.median(costs["wind + noise"]) / still
+        print(f"wind + noise: x{ratio:.3f} per tick (target <= x{TARGET:.2f})")
     return 0
 
 

@@ -119,10 +119,11 @@ def test_gust_has_the_one_minus_cosine_shape():
     air.schedule_gust(1.0, math.pi / 2)
     w.reset()
     seen = _record_wind(w, int(4.0 / w.timestep))[:, 0]
-    t = (np.arange(len(seen)) + 1) * w.timestep
+    k = np.arange(len(seen))
+    t = (k // FRAME * FRAME + 1) * w.timestep  # taken at the end of each frame's first step, held
     np.testing.assert_allclose(seen[:, 1], gust_profile(t, 1.0, 4.0, 2.0), atol=1e-9)
-    assert seen[:, 1].max() == pytest.approx(4.0, abs=1e-3) and np.abs(seen[:, 0]).max() < 1e-9
-    assert t[np.argmax(seen[:, 1])] == pytest.approx(2.0, abs=w.timestep)
+    assert seen[:, 1].max() == pytest.approx(4.0, abs=1e-2) and np.abs(seen[:, 0]).max() < 1e-9
+    assert t[np.argmax(seen[:, 1])] == pytest.approx(2.0, abs=FRAME * w.timestep)
 
 
 def test_ground_effect_follows_cheeseman_bennett():
@@ -135,6 +136,7 @@ def test_ground_effect_follows_cheeseman_bennett():
     command = _hold(w, c)
     for body_z in (0.2, 0.4, 0.8, 2.0, 10.0):
         w.qpos[0, 2] = body_z
+        w.rotors.reset(c)  # the factors are renewed at a frame's first step
         w.rotors.apply(command)
         hub = body_z + v.rotor_height
         expected = 4 * c / (1.0 - (v.rotor_radius / (4.0 * max(hub, 0.5 * v.rotor_radius))) ** 2)
@@ -163,6 +165,7 @@ def test_downwash_cuts_the_lower_drones_thrust_inside_the_cone():
     w.qpos[0, :3] = (100.0, 100.0, 10.0)  # lower
     for dz, off in ((1.0, 0.0), (3.0, 0.5), (8.0, 1.0), (20.0, 0.0), (2.0, 3.0), (-2.0, 0.0)):
         w.qpos[1, :3] = (100.0 + off, 100.0, 10.0 + dz)
+        w.rotors.reset(c)  # the factors are renewed at a frame's first step
         w.rotors.apply(command)
         inflow = downwash_inflow(dz, off, 4 * c, v.rotor_area, AIR_DENSITY, v.rotor_span)
         ratio = float(climb_thrust_ratio(inflow / induced_velocity(4 * c, v.rotor_area, AIR_DENSITY)))
@@ -193,12 +196,13 @@ def test_estimate_noise_has_its_documented_sigmas_and_sensing_keeps_the_truth():
         dr[k] = w.control_qvel[:, 3:] - w.qvel[:, 3:]
     assert w.control_qpos is not w.qpos
     # successive differences remove the slow bias: sqrt(2) sigma of the white noise, drawn
-    # at 50 Hz for the pose (held between) and every step for the gyro
+    # at 50 Hz (held between)
     for series, sigma in ((dp[::FRAME], noise.position), (da[::FRAME], math.radians(noise.attitude_deg)),
-                          (dr, math.radians(noise.rate_deg))):
+                          (dr[::FRAME], math.radians(noise.rate_deg))):
         assert np.diff(series, axis=0).std() == pytest.approx(math.sqrt(2) * sigma, rel=0.05)
-    held = np.diff(dp, axis=0)
-    assert (np.abs(held[(np.arange(len(held)) + 1) % FRAME != 0]) < 1e-3).all()  # held within a frame, bias aside
+    for series in (dp, da, dr):
+        held = np.diff(series, axis=0)
+        assert (held[(np.arange(len(held)) + 1) % FRAME != 0] == 0).all()  # held within a frame
     # the bias walks: 8 s of drift at position_walk m/sqrt(s) per axis
     bias = w.rotors.air.persistent[:, 6:9]
     assert bias.std() == pytest.approx(noise.position_walk * math.sqrt(steps * w.timestep), rel=0.35)

@@ -15,11 +15,11 @@ import math
 import numba
 import numpy as np
 
-from urbansim.disturbance import (BLOCK, GROUND_EFFECT_MIN_HEIGHT as GROUND_MIN, H_APEX, H_AREA, H_AXIS, H_BLOCK,
-                                   H_CONE_TAN, H_CORE, H_CURSOR, H_DOWNWASH, H_ESTIMATE, H_FILTER, H_GROUND, H_MEAN,
-                                   H_N, H_RHO, H_ROTOR_R, H_ROTOR_Z, H_SIGMA, H_WALK_DT, H_WIND, HEADER, NOISE_COLS,
-                                   P_BIAS, P_COLS, P_DOWNWASH, P_TURB, P_WIND, WALK_COLS, AirModel, FRAME, FRAME_COLS,
-                                   P_GUSTLESS)
+from urbansim.disturbance import (BLOCK, EST_COLS, FRAME, GROUND_EFFECT_MIN_HEIGHT as GROUND_MIN, H_APEX, H_AREA,
+                                   H_AXIS, H_CONE_TAN, H_CORE, H_CURSOR, H_DOWNWASH, H_EST_NOISE, H_ESTIMATE, H_FILTER,
+                                   H_GROUND, H_MEAN, H_PERS, H_RHO, H_ROTOR_R, H_ROTOR_XY, H_ROTOR_Z, H_SIGMA,
+                                   H_TURB_NOISE, H_TURBULENT, H_WALK, H_WALK_DT, H_WIND, HEADER, P_BIAS, P_COLS,
+                                   P_DOWNWASH, P_ERROR, P_FACTOR, P_TURB, P_TURN, P_WIND, WALK_COLS, AirModel)
 from urbansim.vehicle import VehicleParams
 
 AIR_DENSITY = 1.225  # kg/m^3, sea level
@@ -41,87 +41,126 @@ FAULT_SPEED = 5     # faster than any flight: diverged
 MAX_SPEED = 60.0    # m/s
 
 
-@numba.njit(cache=True, inline="always")
-def _climb_ratio(x):  # pragma: no cover - jitted
-    """T / T_c at still-air power in an axial inflow x = w / v_h: 1 / u, u^3 - x u^2 = 1."""
-    u = 1.0 + x
-    for _ in range(30):
-        f = u * u * u - x * u * u - 1.0
-        if abs(f) < 1e-15:
-            break
-        u = u - f / (3.0 * u * u - 2.0 * x * u)
-    return 1.0 / u
-
-
-@numba.njit(cache=True)
-def _downwash(qpos, state, fault, air, pers):  # pragma: no cover - jitted
-    """Thrust factor of every drone from the strongest wake above it (`urbansim.disturbance`)."""
-    n = qpos.shape[0]
-    two_rho_a = 2.0 * air[H_RHO] * air[H_AREA]
-    tan_cone = air[H_CONE_TAN]
-    apex = air[H_APEX]
-    core = air[H_CORE]
-    for i in range(n):
-        pers[i, P_DOWNWASH] = 1.0
-        if fault[i] != FAULT_NONE:
-            continue
-        w = 0.0
-        for j in range(n):
-            if j == i or fault[j] != FAULT_NONE:
-                continue
-            dz = qpos[j, 2] - qpos[i, 2]
-            if dz <= 0.0:
-                continue
-            dx = qpos[j, 0] - qpos[i, 0]
-            dy = qpos[j, 1] - qpos[i, 1]
-            edge = apex + dz * tan_cone
-            if dx * dx + dy * dy > edge * edge:
-                continue
-            tj = state[j, 0] + state[j, 1] + state[j, 2] + state[j, 3]
-            wj = 2.0 * math.sqrt(max(tj, 0.0) / two_rho_a) * min(1.0, core / dz)
-            w = max(w, wj)
-        if w > 0.0:
-            ti = state[i, 0] + state[i, 1] + state[i, 2] + state[i, 3]
-            vh = math.sqrt(max(ti, 1e-9) / two_rho_a)
-            pers[i, P_DOWNWASH] = _climb_ratio(w / vh)
-
-
 @numba.njit(cache=True, fastmath=False)
-def _rotor_step(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma: no cover - jitted
+def _rotor_step(command, qpos, qvel, xfrc, state, const, fault):  # pragma: no cover - jitted
     # few arguments on purpose: numba's dispatch costs ~0.2 us per array, at 250 Hz
     n = command.shape[0]
     alpha = const[0]
     max_thrust = const[1]
     dt = const[2]
-    disturbed = air.shape[0] > 1
-    wind_on = False
-    estimate = False
-    ground = False
-    row = 0
-    pers_off = 0
-    eq_off = 0
-    ev_off = 0
-    noise_off = 0
-    frame_off = 0
-    walk_off = 0
-    if disturbed:
-        row = int(air[H_CURSOR])
-        air[H_CURSOR] = row + 1
-        block = int(air[H_BLOCK])
-        pers_off = HEADER + 3 * block
-        eq_off = pers_off + n * P_COLS
-        ev_off = eq_off + 7 * n
-        noise_off = ev_off + 6 * n
-        frame_off = noise_off + block * n * NOISE_COLS
-        walk_off = frame_off + (block // FRAME) * n * FRAME_COLS
-        wind_on = air[H_WIND] > 0.0
-        estimate = air[H_ESTIMATE] > 0.0
-        ground = air[H_GROUND] > 0.0
-        pers = air[pers_off:eq_off].reshape((n, P_COLS))
-        if air[H_DOWNWASH] > 0.0:
-            _downwash(qpos, state, fault, air, pers)
-    else:
-        pers = air[0:0].reshape((0, P_COLS))
+    for i in range(n):
+        ok = fault[i] == FAULT_NONE
+        if ok:
+            for r in range(4):
+                if not math.isfinite(command[i, r]):
+                    fault[i] = FAULT_COMMAND
+            # MuJoCo treats |value| > 1e10 as diverged too; stop well before it
+            for r in range(7):
+                if not abs(qpos[i, r]) < STATE_LIMIT:
+                    fault[i] = FAULT_STATE
+            for r in range(6):
+                if not abs(qvel[i, r]) < STATE_LIMIT:
+                    fault[i] = FAULT_STATE
+            if fault[i] == FAULT_NONE:
+                if not (const[CONST_BOX] <= qpos[i, 0] <= const[CONST_BOX + 1]
+                        and const[CONST_BOX + 2] <= qpos[i, 1] <= const[CONST_BOX + 3]
+                        and const[CONST_BOX + 4] <= qpos[i, 2] <= const[CONST_BOX + 5]):
+                    fault[i] = FAULT_OUTSIDE
+                elif qvel[i, 0] ** 2 + qvel[i, 1] ** 2 + qvel[i, 2] ** 2 > const[CONST_BOX + 6]:
+                    fault[i] = FAULT_SPEED
+            ok = fault[i] == FAULT_NONE
+            if fault[i] == FAULT_STATE:
+                # MuJoCo resets the whole world when any state is not finite: park this
+                # drone, at rest, where nothing else flies, so the others fly on
+                for r in range(3):
+                    qpos[i, r] = state[i, STATE_PARK + r]
+                qpos[i, 3] = 1.0
+                for r in range(4, 7):
+                    qpos[i, r] = 0.0
+                for r in range(6):
+                    qvel[i, r] = 0.0
+        total = 0.0
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
+        for r in range(4):
+            c = 0.0
+            if ok:
+                c = min(max(command[i, r], 0.0), max_thrust)
+            f = state[i, r] + alpha * (c - state[i, r])
+            if not ok:
+                f = 0.0  # a failed drone's rotors are cut at once
+            state[i, r] = f
+            total += const[CONST_ALLOC + 0 + r] * f
+            tx += const[CONST_ALLOC + 4 + r] * f
+            ty += const[CONST_ALLOC + 8 + r] * f
+            tz += const[CONST_ALLOC + 12 + r] * f
+        state[i, STATE_IMPULSE] += total * dt
+        if not ok:
+            for k in range(6):
+                xfrc[i, k] = 0.0
+            continue
+        w = qpos[i, 3]
+        x = qpos[i, 4]
+        y = qpos[i, 5]
+        z = qpos[i, 6]
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        w /= norm
+        x /= norm
+        y /= norm
+        z /= norm
+        # rotation matrix columns of body->world
+        r00 = 1 - 2 * (y * y + z * z)
+        r01 = 2 * (x * y - w * z)
+        r02 = 2 * (x * z + w * y)
+        r10 = 2 * (x * y + w * z)
+        r11 = 1 - 2 * (x * x + z * z)
+        r12 = 2 * (y * z - w * x)
+        r20 = 2 * (x * z - w * y)
+        r21 = 2 * (y * z + w * x)
+        r22 = 1 - 2 * (x * x + y * y)
+        # quadratic drag on the hull's three faces, in the body frame: v_b = R^T v
+        vx = qvel[i, 0]
+        vy = qvel[i, 1]
+        vz = qvel[i, 2]
+        bx = r00 * vx + r10 * vy + r20 * vz
+        by = r01 * vx + r11 * vy + r21 * vz
+        bz = r02 * vx + r12 * vy + r22 * vz
+        fx = -const[CONST_DRAG + 0] * abs(bx) * bx
+        fy = -const[CONST_DRAG + 1] * abs(by) * by
+        fz = total - const[CONST_DRAG + 2] * abs(bz) * bz
+        # body rates are already in the body frame (MuJoCo free joint)
+        tx -= const[CONST_ROT_DRAG + 0] * qvel[i, 3]
+        ty -= const[CONST_ROT_DRAG + 1] * qvel[i, 4]
+        tz -= const[CONST_ROT_DRAG + 2] * qvel[i, 5]
+        xfrc[i, 0] = r00 * fx + r01 * fy + r02 * fz
+        xfrc[i, 1] = r10 * fx + r11 * fy + r12 * fz
+        xfrc[i, 2] = r20 * fx + r21 * fy + r22 * fz
+        xfrc[i, 3] = r00 * tx + r01 * ty + r02 * tz
+        xfrc[i, 4] = r10 * tx + r11 * ty + r12 * tz
+        xfrc[i, 5] = r20 * tx + r21 * ty + r22 * tz
+
+
+@numba.njit(cache=True, fastmath=False)
+def _rotor_step_air(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma: no cover - jitted
+    """`_rotor_step` in moving air on a noisy estimate (`urbansim.disturbance`): every FRAME
+    steps the wind, the estimate's errors and the thrust factors are renewed for all drones
+    (`_frame`); every step each drone's estimate is its truth plus the held errors, and its
+    wrench takes the held wind and factors. Kept apart from `_rotor_step` so that still air
+    runs the kernel it always ran."""
+    n = command.shape[0]
+    row = int(air[H_CURSOR])
+    air[H_CURSOR] = row + 1
+    pers_off = int(air[H_PERS])
+    eq_off = pers_off + n * P_COLS
+    ev_off = eq_off + 7 * n
+    pers = air[pers_off:eq_off].reshape((n, P_COLS))
+    if row % FRAME == 0:
+        _frame(qpos, state, fault, air, pers, row // FRAME)
+    estimate = air[H_ESTIMATE] > 0.0
+    alpha = const[0]
+    max_thrust = const[1]
+    dt = const[2]
     for i in range(n):
         ok = fault[i] == FAULT_NONE
         if ok:
@@ -154,8 +193,12 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma:
                 for r in range(6):
                     qvel[i, r] = 0.0
         if estimate:
-            _estimate(qpos, qvel, air, pers, i, ok, row, eq_off, ev_off, noise_off, frame_off, walk_off)
+            _estimate(qpos, qvel, air, pers, i, ok, eq_off + 7 * i, ev_off + 6 * i)
+        impulse = 0.0
         total = 0.0
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
         for r in range(4):
             c = 0.0
             if ok:
@@ -164,9 +207,13 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma:
             if not ok:
                 f = 0.0  # a failed drone's rotors are cut at once
             state[i, r] = f
-            total += f
-        # the impulse is the rotors' effort (what they were commanded to), not the air's answer
-        state[i, STATE_IMPULSE] += total * dt
+            impulse += f
+            f *= pers[i, P_FACTOR + r]  # downwash and ground effect: the air's answer to the effort
+            total += const[CONST_ALLOC + 0 + r] * f
+            tx += const[CONST_ALLOC + 4 + r] * f
+            ty += const[CONST_ALLOC + 8 + r] * f
+            tz += const[CONST_ALLOC + 12 + r] * f
+        state[i, STATE_IMPULSE] += impulse * dt
         if not ok:
             for k in range(6):
                 xfrc[i, k] = 0.0
@@ -190,39 +237,11 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma:
         r20 = 2 * (x * z - w * y)
         r21 = 2 * (y * z + w * x)
         r22 = 1 - 2 * (x * x + y * y)
-        total = 0.0
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
-        wash = 1.0
-        if disturbed:
-            wash = pers[i, P_DOWNWASH]
-        for r in range(4):
-            f = state[i, r]
-            if disturbed:
-                f = f * wash
-                if ground:
-                    # rotor hub height: rotor (x, y) from the allocation's torque rows
-                    hub = (qpos[i, 2] - r20 * const[CONST_ALLOC + 8 + r] + r21 * const[CONST_ALLOC + 4 + r]
-                           + r22 * air[H_ROTOR_Z])
-                    rr = air[H_ROTOR_R]
-                    hub = max(hub, GROUND_MIN * rr)
-                    q = rr / (4.0 * hub)
-                    f = f / (1.0 - q * q)
-            total += const[CONST_ALLOC + 0 + r] * f
-            tx += const[CONST_ALLOC + 4 + r] * f
-            ty += const[CONST_ALLOC + 8 + r] * f
-            tz += const[CONST_ALLOC + 12 + r] * f
         # quadratic drag on the hull's three faces, in the body frame, on the velocity
         # relative to the air: v_b = R^T (v - wind)
-        vx = qvel[i, 0]
-        vy = qvel[i, 1]
-        vz = qvel[i, 2]
-        if wind_on:
-            wx, wy, wz = _wind(air, pers, i, row, frame_off, n)
-            vx -= wx
-            vy -= wy
-            vz -= wz
+        vx = qvel[i, 0] - pers[i, P_WIND]
+        vy = qvel[i, 1] - pers[i, P_WIND + 1]
+        vz = qvel[i, 2] - pers[i, P_WIND + 2]
         bx = r00 * vx + r10 * vy + r20 * vz
         by = r01 * vx + r11 * vy + r21 * vz
         bz = r02 * vx + r12 * vy + r22 * vz
@@ -242,91 +261,168 @@ def _rotor_step(command, qpos, qvel, xfrc, state, const, fault, air):  # pragma:
 
 
 @numba.njit(cache=True, inline="always")
-def _wind(air, pers, i, row, frame_off, n):  # pragma: no cover - jitted
-    """Drone i's wind now (mean + turbulence + gust); the Dryden filters advance once a frame."""
-    if row % FRAME == 0:
-        _turbulence(air, pers, i, frame_off + ((row // FRAME) * n + i) * FRAME_COLS)
-    g = HEADER + 3 * row
-    wx = pers[i, P_GUSTLESS] + air[g]
-    wy = pers[i, P_GUSTLESS + 1] + air[g + 1]
-    wz = pers[i, P_GUSTLESS + 2] + air[g + 2]
-    pers[i, P_WIND] = wx
-    pers[i, P_WIND + 1] = wy
-    pers[i, P_WIND + 2] = wz
-    return wx, wy, wz
-
-
-@numba.njit(cache=True, inline="always")
-def _turbulence(air, pers, i, base):  # pragma: no cover - jitted
-    """One frame of drone i's Dryden filters; mean wind + turbulence into its P_GUSTLESS."""
-    tu = tv = tw = 0.0
-    for k in range(3):
-        a = air[H_FILTER + 4 * k]
-        b = air[H_FILTER + 4 * k + 1]
-        x1 = pers[i, P_TURB + k]
-        x2 = pers[i, P_TURB + 3 + k]
-        n1 = a * x1 + b * air[base + k]
-        n2 = a * x2 + (1.0 - a) * x1
-        pers[i, P_TURB + k] = n1
-        pers[i, P_TURB + 3 + k] = n2
-        yk = air[H_FILTER + 4 * k + 2] * n1 + air[H_FILTER + 4 * k + 3] * n2
-        if k == 0:
-            tu = yk
-        elif k == 1:
-            tv = yk
-        else:
-            tw = yk
-    ux = air[H_AXIS]
-    uy = air[H_AXIS + 1]
-    pers[i, P_GUSTLESS] = air[H_MEAN] + ux * tu - uy * tv
-    pers[i, P_GUSTLESS + 1] = air[H_MEAN + 1] + uy * tu + ux * tv
-    pers[i, P_GUSTLESS + 2] = air[H_MEAN + 2] + tw
-
-
-@numba.njit(cache=True, inline="always")
-def _estimate(qpos, qvel, air, pers, i, ok, row, eq_off, ev_off, noise_off, frame_off,
-              walk_off):  # pragma: no cover - jitted
-    """Drone i's state estimate from its true state now: truth + bias (random walk) + white
-    noise; the controller reads it at the next step (one step of estimator latency)."""
-    q0 = eq_off + 7 * i
-    v0 = ev_off + 6 * i
+def _estimate(qpos, qvel, air, pers, i, ok, q0, v0):  # pragma: no cover - jitted
+    """Drone i's state estimate from its true state now plus the frame's held errors (bias +
+    white noise); the controller reads it at the next step (one step of estimator latency).
+    A failed drone's estimate is its truth."""
     if not ok:
         for k in range(7):
             air[q0 + k] = qpos[i, k]
         for k in range(6):
             air[v0 + k] = qvel[i, k]
         return
-    n = int(air[H_N])
-    gyro = noise_off + (row * n + i) * NOISE_COLS
-    base = frame_off + ((row // FRAME) * n + i) * FRAME_COLS + 3  # position 0-2, velocity 3-5, attitude 6-8
-    share = air[H_WALK_DT]
-    for k in range(12):
-        pers[i, P_BIAS + k] += air[walk_off + WALK_COLS * i + k] * share
-    sp = air[H_SIGMA]
-    sv = air[H_SIGMA + 1]
-    sa = air[H_SIGMA + 2]
-    sr = air[H_SIGMA + 3]
     for k in range(3):
-        air[q0 + k] = qpos[i, k] + pers[i, P_BIAS + k] + sp * air[base + k]
-        air[v0 + k] = qvel[i, k] + pers[i, P_BIAS + 3 + k] + sv * air[base + 3 + k]
-        air[v0 + 3 + k] = qvel[i, 3 + k] + pers[i, P_BIAS + 9 + k] + sr * air[gyro + k]
-    # attitude: the truth turned by a small body-frame rotation d, q (x) (1, d / 2)
-    dx = 0.5 * (pers[i, P_BIAS + 6] + sa * air[base + 6])
-    dy = 0.5 * (pers[i, P_BIAS + 7] + sa * air[base + 7])
-    dz = 0.5 * (pers[i, P_BIAS + 8] + sa * air[base + 8])
+        air[q0 + k] = qpos[i, k] + pers[i, P_ERROR + k]
+        air[v0 + k] = qvel[i, k] + pers[i, P_ERROR + 3 + k]
+        air[v0 + 3 + k] = qvel[i, 3 + k] + pers[i, P_ERROR + 6 + k]
+    # attitude: the truth turned by the held unit body-frame error rotation, q (x) e
     w = qpos[i, 3]
     x = qpos[i, 4]
     y = qpos[i, 5]
     z = qpos[i, 6]
-    ew = w - x * dx - y * dy - z * dz
-    ex = x + w * dx + y * dz - z * dy
-    ey = y + w * dy + z * dx - x * dz
-    ez = z + w * dz + x * dy - y * dx
-    nq = math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
-    air[q0 + 3] = ew / nq
-    air[q0 + 4] = ex / nq
-    air[q0 + 5] = ey / nq
-    air[q0 + 6] = ez / nq
+    ew = pers[i, P_TURN]
+    ex = pers[i, P_TURN + 1]
+    ey = pers[i, P_TURN + 2]
+    ez = pers[i, P_TURN + 3]
+    air[q0 + 3] = w * ew - x * ex - y * ey - z * ez
+    air[q0 + 4] = w * ex + x * ew + y * ez - z * ey
+    air[q0 + 5] = w * ey + y * ew + z * ex - x * ez
+    air[q0 + 6] = w * ez + z * ew + x * ey - y * ex
+
+
+@numba.njit(cache=True, inline="always")
+def _climb_ratio(x):  # pragma: no cover - jitted
+    """T / T_c at still-air power in an axial inflow x = w / v_h: 1 / u, u^3 - x u^2 = 1."""
+    u = 1.0 + x
+    for _ in range(30):
+        f = u * u * u - x * u * u - 1.0
+        if abs(f) < 1e-15:
+            break
+        u = u - f / (3.0 * u * u - 2.0 * x * u)
+    return 1.0 / u
+
+
+@numba.njit(cache=True)
+def _frame(qpos, state, fault, air, pers, frame):  # pragma: no cover - jitted
+    """Renew, for every flying drone, what is held over the next FRAME steps: the wind at it
+    (mean + Dryden + gust), its estimate's errors (the biases walk on) and its rotors'
+    thrust factors (downwash from the strongest wake above, ground effect per rotor)."""
+    n = qpos.shape[0]
+    turb_off = int(air[H_TURB_NOISE]) + frame * n * 3
+    est_off = int(air[H_EST_NOISE]) + frame * n * EST_COLS
+    walk_off = int(air[H_WALK])
+    gust = HEADER + 3 * frame
+    wind = air[H_WIND] > 0.0
+    turbulent = air[H_TURBULENT] > 0.0
+    estimate = air[H_ESTIMATE] > 0.0
+    downwash = air[H_DOWNWASH] > 0.0
+    ground = air[H_GROUND] > 0.0
+    share = air[H_WALK_DT]
+    two_rho_a = 2.0 * air[H_RHO] * air[H_AREA]
+    ux = air[H_AXIS]
+    uy = air[H_AXIS + 1]
+    for i in range(n):
+        if fault[i] != FAULT_NONE:
+            continue
+        if wind:
+            tu = tv = tw = 0.0
+            if turbulent:
+                base = turb_off + 3 * i
+                for k in range(3):
+                    a = air[H_FILTER + 4 * k]
+                    x1 = pers[i, P_TURB + k]
+                    x2 = pers[i, P_TURB + 3 + k]
+                    n1 = a * x1 + air[H_FILTER + 4 * k + 1] * air[base + k]
+                    n2 = a * x2 + (1.0 - a) * x1
+                    pers[i, P_TURB + k] = n1
+                    pers[i, P_TURB + 3 + k] = n2
+                    yk = air[H_FILTER + 4 * k + 2] * n1 + air[H_FILTER + 4 * k + 3] * n2
+                    if k == 0:
+                        tu = yk
+                    elif k == 1:
+                        tv = yk
+                    else:
+                        tw = yk
+            pers[i, P_WIND] = air[H_MEAN] + ux * tu - uy * tv + air[gust]
+            pers[i, P_WIND + 1] = air[H_MEAN + 1] + uy * tu + ux * tv + air[gust + 1]
+            pers[i, P_WIND + 2] = air[H_MEAN + 2] + tw + air[gust + 2]
+        if estimate:
+            base = est_off + EST_COLS * i  # position 0-2, velocity 3-5, attitude 6-8, rate 9-11
+            for k in range(12):
+                pers[i, P_BIAS + k] += air[walk_off + WALK_COLS * i + k] * share
+            for k in range(3):
+                pers[i, P_ERROR + k] = pers[i, P_BIAS + k] + air[H_SIGMA] * air[base + k]
+                pers[i, P_ERROR + 3 + k] = pers[i, P_BIAS + 3 + k] + air[H_SIGMA + 1] * air[base + 3 + k]
+                pers[i, P_ERROR + 6 + k] = pers[i, P_BIAS + 9 + k] + air[H_SIGMA + 3] * air[base + 9 + k]
+            # the attitude error as a unit quaternion (1, d / 2) normalised, d the rotation vector
+            dx = 0.5 * (pers[i, P_BIAS + 6] + air[H_SIGMA + 2] * air[base + 6])
+            dy = 0.5 * (pers[i, P_BIAS + 7] + air[H_SIGMA + 2] * air[base + 7])
+            dz = 0.5 * (pers[i, P_BIAS + 8] + air[H_SIGMA + 2] * air[base + 8])
+            nq = math.sqrt(1.0 + dx * dx + dy * dy + dz * dz)
+            pers[i, P_TURN] = 1.0 / nq
+            pers[i, P_TURN + 1] = dx / nq
+            pers[i, P_TURN + 2] = dy / nq
+            pers[i, P_TURN + 3] = dz / nq
+        if downwash or ground:
+            wash = 1.0
+            if downwash:
+                wash = _downwash(qpos, state, fault, air, i, two_rho_a)
+            pers[i, P_DOWNWASH] = wash
+            for r in range(4):
+                f = wash
+                if ground:
+                    f = f * _ground(qpos, air, i, r)
+                pers[i, P_FACTOR + r] = f
+
+
+@numba.njit(cache=True, inline="always")
+def _downwash(qpos, state, fault, air, i, two_rho_a):  # pragma: no cover - jitted
+    """Drone i's thrust factor from the strongest wake above it (`urbansim.disturbance`)."""
+    n = qpos.shape[0]
+    tan_cone = air[H_CONE_TAN]
+    apex = air[H_APEX]
+    core = air[H_CORE]
+    w = 0.0
+    for j in range(n):
+        if j == i or fault[j] != FAULT_NONE:
+            continue
+        dz = qpos[j, 2] - qpos[i, 2]
+        if not dz > 0.0:  # below, level, or not finite
+            continue
+        dx = qpos[j, 0] - qpos[i, 0]
+        dy = qpos[j, 1] - qpos[i, 1]
+        edge = apex + dz * tan_cone
+        if not dx * dx + dy * dy <= edge * edge:
+            continue
+        tj = state[j, 0] + state[j, 1] + state[j, 2] + state[j, 3]
+        wj = 2.0 * math.sqrt(max(tj, 0.0) / two_rho_a) * min(1.0, core / dz)
+        w = max(w, wj)
+    if w > 0.0:
+        ti = state[i, 0] + state[i, 1] + state[i, 2] + state[i, 3]
+        vh = math.sqrt(max(ti, 1e-9) / two_rho_a)
+        return _climb_ratio(w / vh)
+    return 1.0
+
+
+@numba.njit(cache=True, inline="always")
+def _ground(qpos, air, i, r):  # pragma: no cover - jitted
+    """Rotor r of drone i: T_IGE / T_OGE at its hub's height (Cheeseman-Bennett)."""
+    w = qpos[i, 3]
+    x = qpos[i, 4]
+    y = qpos[i, 5]
+    z = qpos[i, 6]
+    norm2 = w * w + x * x + y * y + z * z
+    r20 = 2 * (x * z - w * y) / norm2
+    r21 = 2 * (y * z + w * x) / norm2
+    r22 = 1 - 2 * (x * x + y * y) / norm2
+    # the rotor's body (x, y) from the allocation's torque rows: tau_x = y f, tau_y = -x f
+    const_x = air[H_ROTOR_XY + 2 * r]
+    const_y = air[H_ROTOR_XY + 2 * r + 1]
+    hub = qpos[i, 2] + r20 * const_x + r21 * const_y + r22 * air[H_ROTOR_Z]
+    rr = air[H_ROTOR_R]
+    hub = max(hub, GROUND_MIN * rr)
+    q = rr / (4.0 * hub)
+    return 1.0 / (1.0 - q * q)
 
 
 class RotorBank:
@@ -374,10 +470,11 @@ class RotorBank:
         self._qpos = qpos
         self._qvel = qvel
         self._xfrc = xfrc
-        # the air and the estimator (urbansim.disturbance): a one-word buffer switches them off
+        # the air and the estimator (urbansim.disturbance) run in their own kernel, so still air
+        # pays nothing for them
         self.air = air
-        self._air = air.buffer if air is not None else np.zeros(1)
         if air is not None:
+            self._air = air.buffer
             self.apply = self._apply_air  # type: ignore[method-assign]
 
     def reset(self, thrust: float = 0.0) -> None:
@@ -394,11 +491,11 @@ class RotorBank:
         return self.fault != FAULT_NONE
 
     def apply(self, command: np.ndarray) -> None:
-        _rotor_step(command, self._qpos, self._qvel, self._xfrc, self._state, self._const, self.fault, self._air)
+        _rotor_step(command, self._qpos, self._qvel, self._xfrc, self._state, self._const, self.fault)
 
     def _apply_air(self, command: np.ndarray) -> None:
         """`apply` with the air and the estimator on: a new block of noise every BLOCK steps."""
         air = self._air
         if air[0] >= BLOCK:
             self.air.refill()  # type: ignore[union-attr]
-        _rotor_step(command, self._qpos, self._qvel, self._xfrc, self._state, self._const, self.fault, air)
+        _rotor_step_air(command, self._qpos, self._qvel, self._xfrc, self._state, self._const, self.fault, air)

@@ -23,13 +23,13 @@ Models (SI; ENU world frame):
   V = max(wind_speed, DRYDEN_MIN_SPEED) (Taylor's frozen turbulence; a drone at rest in
   calm air still meets eddies at its patrol speed). h is the mission's sensing altitude
   (or `turbulence_height`); each drone flies through its own realisation.
-  Discretisation: each filter advances at 50 Hz (every FRAME physics steps, held between)
-  and its white-noise gain is set so the discrete output's stationary variance is
-  exactly sigma^2.
+  Discretisation: each filter advances once a frame (50 Hz, held between) and its
+  white-noise gain is set so the discrete output's stationary variance is exactly sigma^2.
 * **Discrete gusts** (MIL-F-8785C 3.7.3 "1 - cosine" shape): a gust of peak `gust_speed`
   over `gust_duration`, v(t) = v_m / 2 (1 - cos(2 pi t / d)), horizontal, along the mean
   wind (a random heading when calm); they arrive as a Poisson process with mean
   interval `gust_interval` and hit every drone at once (a gust front wider than the map).
+  Sampled at the end of each frame's first physics step and held over the frame.
 * All of the wind reaches the vehicle only through the hull's drag: the rotor kernel
   evaluates the quadratic face drag on the air-relative velocity v - wind, so drag,
   tilt and energy respond.
@@ -50,11 +50,18 @@ Models (SI; ENU world frame):
   sec. 2.8) gives it the thrust T = T_c / u, u the real root of u^3 - x u^2 = 1 with
   x = w / v_h(T_c). The strongest wake above counts; the upper drone is unaffected.
 * **State estimation** (`estimation_noise`): the controller flies on an estimate, the
-  truth plus a bias (a random walk) plus white noise per physics step, one physics step
-  (4 ms) late as an estimator's output is; position, velocity and attitude are updated at
-  the estimator's 50 Hz output rate (every FRAME physics steps, held between), the body
-  rates at every step as a gyro's. Defaults in `EstimationNoise`, from an RTK
-  GNSS receiver fused with a MEMS IMU. Sensing, metrics and the planners keep the truth.
+  truth plus a bias (a random walk) plus white noise, one physics step (4 ms) late as an
+  estimator's output is. The errors (position, velocity, attitude and body rate) are
+  drawn at the estimator's 50 Hz output rate and held over the frame's FRAME physics
+  steps, while the truth under them moves every step. Defaults in `EstimationNoise`, from
+  an RTK GNSS receiver fused with a MEMS IMU. Sensing, metrics and the planners keep the
+  truth.
+* **Frames** (cost): everything the air and the estimator add is renewed once a frame
+  (FRAME physics steps, 50 Hz: the wind at each drone, the estimate's errors, each rotor's
+  downwash and ground-effect thrust factor) in one compiled pass over all drones and held
+  between, so a physics step pays a handful of additions per drone for it. The still-air
+  kernel (`urbansim.actuation._rotor_step`) is another compiled function, untouched by
+  any of it.
 """
 
 from __future__ import annotations
@@ -217,8 +224,8 @@ def slipstream_diameter(rotor_area: float) -> float:
 # -- the state the rotor kernel advances --------------------------------------------------------
 
 # header of the air buffer (float64 words); the kernel reads these by index
-H_CURSOR = 0        # row of the current noise block
-H_WIND = 1          # 1.0: mean wind, turbulence and gusts on
+H_CURSOR = 0        # physics step within the current noise block
+H_WIND = 1          # 1.0: mean wind, turbulence or gusts on
 H_ESTIMATE = 2      # 1.0: write the estimate
 H_DOWNWASH = 3
 H_GROUND = 4
@@ -233,20 +240,26 @@ H_CONE_TAN = 26
 H_APEX = 27
 H_CORE = 28         # B D: length of the jet's constant-speed core, m
 H_SIGMA = 29        # white noise sigmas: position, velocity, attitude (rad), rate (rad/s)
-H_WALK_DT = 33      # 1.0 / BLOCK: share of a block's bias increment per step
-H_BLOCK = 34
-H_N = 35
-HEADER = 40
+H_WALK_DT = 33      # 1 / FRAMES: share of a block's bias increment per frame
+H_TURBULENT = 34    # 1.0: Dryden turbulence on
+H_PERS = 35         # offsets of the persistent columns, the turbulence noise, the estimate
+H_TURB_NOISE = 36   # noise and the bias increments
+H_EST_NOISE = 37
+H_WALK = 38
+H_ROTOR_XY = 40     # each rotor's body (x, y), m
+HEADER = 48
 
 # per-drone persistent columns
-P_TURB = 0          # x1 u v w, x2 u v w
+P_TURB = 0          # Dryden filter states: x1 u v w, x2 u v w
 P_BIAS = 6          # position 3, velocity 3, attitude 3, rate 3
-P_WIND = 18         # the wind at the drone now (x y z), m/s
-P_DOWNWASH = 21     # the thrust factor downwash gave this step
-P_GUSTLESS = 22     # mean wind + turbulence at the drone (held between frames), m/s
-P_COLS = 25
-NOISE_COLS = 3      # per drone per step: gyro white noise
-FRAME_COLS = 12     # per drone per frame: turbulence 3, position 3, velocity 3, attitude 3
+P_WIND = 18         # the wind at the drone this frame (x y z), m/s
+P_DOWNWASH = 21     # the thrust factor downwash gives this frame
+P_FACTOR = 22       # each rotor's thrust factor this frame (downwash x ground effect)
+P_ERROR = 26        # the estimate's errors this frame: position 3, velocity 3, rate 3
+P_TURN = 35         # the estimate's attitude error this frame, a unit quaternion (w x y z)
+P_COLS = 39
+FRAMES = BLOCK // FRAME
+EST_COLS = 12       # per drone per frame: position 3, velocity 3, attitude 3, rate 3
 WALK_COLS = 12      # per drone per block: bias increments
 
 
@@ -255,35 +268,37 @@ class AirModel:
 
     `buffer` is the flat float64 array the kernel takes; `estimate_qpos` (n, 7) and
     `estimate_qvel` (n, 6) are views of it holding what the controller should read when
-    `estimating`, and `wind` (n, 3) the wind at each drone at the last step.
+    `estimating`, and `wind` (n, 3) the wind at each drone this frame.
     """
 
     def __init__(self, spec: DisturbanceSpec, n_agents: int, timestep: float, height: float,
                  rotor_radius: float, rotor_height: float, rotor_area: float, apex_radius: float,
-                 air_density: float, seed: int) -> None:
+                 air_density: float, seed: int,
+                 rotor_positions: tuple[tuple[float, float], ...] = ((0.0, 0.0),) * 4) -> None:
         spec.validate()
         self.spec = spec
         self.n = n_agents
         self.timestep = timestep
         self.seed = seed
         n = n_agents
-        self._sizes = [HEADER, 3 * BLOCK, n * P_COLS, n * 7, n * 6, BLOCK * n * NOISE_COLS,
-                       (BLOCK // FRAME) * n * FRAME_COLS, n * WALK_COLS]
-        offsets = np.cumsum([0, *self._sizes])
+        sizes = [HEADER, 3 * FRAMES, n * P_COLS, n * 7, n * 6, FRAMES * n * 3, FRAMES * n * EST_COLS,
+                 n * WALK_COLS]
+        offsets = np.cumsum([0, *sizes])
         self.buffer = np.zeros(int(offsets[-1]))
-        self.layout = offsets
         b = self.buffer
-        self.gust = b[offsets[1]:offsets[2]].reshape(BLOCK, 3)
+        self.gust = b[offsets[1]:offsets[2]].reshape(FRAMES, 3)
         self.persistent = b[offsets[2]:offsets[3]].reshape(n, P_COLS)
         self.estimate_qpos = b[offsets[3]:offsets[4]].reshape(n, 7)
         self.estimate_qvel = b[offsets[4]:offsets[5]].reshape(n, 6)
-        self.noise = b[offsets[5]:offsets[6]].reshape(BLOCK, n, NOISE_COLS)
-        self.frame_noise = b[offsets[6]:offsets[7]].reshape(BLOCK // FRAME, n, FRAME_COLS)
+        self.turbulence_noise = b[offsets[5]:offsets[6]].reshape(FRAMES, n, 3)
+        self.estimate_noise = b[offsets[6]:offsets[7]].reshape(FRAMES, n, EST_COLS)
         self.walk = b[offsets[7]:offsets[8]].reshape(n, WALK_COLS)
         self.wind = self.persistent[:, P_WIND:P_WIND + 3]
         self.downwash_factor = self.persistent[:, P_DOWNWASH]
+        b[H_PERS], b[H_TURB_NOISE], b[H_EST_NOISE], b[H_WALK] = offsets[2], offsets[5], offsets[6], offsets[7]
 
         b[H_WIND] = 1.0 if spec.windy else 0.0
+        b[H_TURBULENT] = 1.0 if spec.turbulence != "none" else 0.0
         b[H_ESTIMATE] = 1.0 if spec.estimation_noise else 0.0
         b[H_DOWNWASH] = 1.0 if spec.downwash else 0.0
         b[H_GROUND] = 1.0 if spec.ground_effect else 0.0
@@ -301,6 +316,7 @@ class AirModel:
             b[H_FILTER + 4 * k:H_FILTER + 4 * k + 4] = dryden_filter(axis, s, length, self.convection,
                                                                      FRAME * timestep)
         b[H_ROTOR_R], b[H_ROTOR_Z], b[H_AREA], b[H_RHO] = rotor_radius, rotor_height, rotor_area, air_density
+        b[H_ROTOR_XY:H_ROTOR_XY + 8] = np.asarray(rotor_positions, dtype=float).ravel()
         b[H_CONE_TAN] = math.tan(math.radians(DOWNWASH_HALF_ANGLE_DEG))
         b[H_APEX] = apex_radius
         b[H_CORE] = JET_B * slipstream_diameter(rotor_area)
@@ -311,9 +327,9 @@ class AirModel:
         self._walk_sigma = on * math.sqrt(BLOCK * timestep) * np.repeat(
             [noise.position_walk, noise.velocity_walk, math.radians(noise.attitude_walk_deg),
              math.radians(noise.rate_walk_deg)], 3)
-        b[H_WALK_DT] = 1.0 / BLOCK
-        b[H_BLOCK] = BLOCK
-        b[H_N] = n
+        b[H_WALK_DT] = 1.0 / FRAMES
+        # the end of each frame's first step, from the block's start: when a frame's gust is taken
+        self._frame_end = (np.arange(FRAMES) * FRAME + 1) * timestep
         self._scheduled: list[tuple[float, float]] = []
         self.reset()
 
@@ -327,6 +343,8 @@ class AirModel:
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xA1B]))
         self.persistent[:] = 0.0
         self.persistent[:, P_DOWNWASH] = 1.0
+        self.persistent[:, P_FACTOR:P_FACTOR + 4] = 1.0
+        self.persistent[:, P_TURN] = 1.0
         self.time = 0.0  # s, start of the next block
         self._next_gust = self._draw_interval() if self.spec.gusts else math.inf
         self._gusts: list[tuple[float, float]] = list(self._scheduled)  # (start, heading)
@@ -364,25 +382,23 @@ class AirModel:
             self.persistent[:, P_TURB + 3 + k] = z[:, 1]
 
     def refill(self) -> None:
-        """Draw the next block of noise and gusts; the kernel reads it from row 0."""
+        """Draw the next block of noise and gusts in place; the kernel reads it from step 0.
+        Only what is on is drawn: still parts cost no random numbers."""
         self.buffer[H_CURSOR] = 0.0
-        turbulent = self.spec.turbulence != "none"
+        if self.spec.turbulence != "none":
+            self.rng.standard_normal(out=self.turbulence_noise)
         if self.spec.estimation_noise:
-            self.rng.standard_normal(out=self.noise)
-            self.rng.standard_normal(out=self.frame_noise)
-        elif turbulent:
-            self.frame_noise[:, :, :3] = self.rng.standard_normal((BLOCK // FRAME, self.n, 3))
-        if self.spec.estimation_noise:
-            self.walk[:] = self.rng.standard_normal(self.walk.shape) * self._walk_sigma
-        self.gust[:] = 0.0
+            self.rng.standard_normal(out=self.estimate_noise)
+            self.rng.standard_normal(out=self.walk)
+            self.walk *= self._walk_sigma
         if self._gusts or self.spec.gusts:
+            self.gust[:] = 0.0
             self._fill_gusts()
         self.time += BLOCK * self.timestep
 
     def _fill_gusts(self) -> None:
-        dt = self.timestep
-        t = self.time + (np.arange(BLOCK) + 1) * dt  # the kernel's step ends
-        end = self.time + BLOCK * dt
+        t = self.time + self._frame_end  # when each frame's gust is taken
+        end = self.time + BLOCK * self.timestep
         while self.spec.gusts and self._next_gust <= end:
             heading = self.heading if self.spec.wind_speed > 0 else float(self.rng.uniform(-math.pi, math.pi))
             self._gusts.append((self._next_gust, heading))

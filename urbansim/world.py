@@ -301,7 +301,8 @@ def air_model(spec: MissionSpec, config: WorldConfig) -> AirModel | None:
     v = spec.vehicle
     return AirModel(d, config.n_agents, spec.timestep, spec.altitude, rotor_radius=v.rotor_radius,
                     rotor_height=v.rotor_height, rotor_area=v.rotor_area, apex_radius=v.rotor_span,
-                    air_density=AIR_DENSITY, seed=config.seed)
+                    air_density=AIR_DENSITY, seed=config.seed,
+                    rotor_positions=tuple(map(tuple, v.rotor_positions)))
 
 
 def build_world(spec: MissionSpec, config: WorldConfig = WorldConfig(), keep_spec: bool = True) -> World:
