@@ -5,7 +5,8 @@ import shapely
 
 from controllers import CascadeController
 from urbansim.city import Building, City
-from urbansim.clearance import A_MAX, ClearanceField, clear_of_contact, NEAR, SLACK
+from urbansim.clearance import A_MAX, GROUND_EFFECT_MAX, ClearanceField, clear_of_contact, motion_bound, NEAR, SLACK
+from urbansim.disturbance import DisturbanceSpec, ground_effect_ratio
 from urbansim.protocols import Targets
 from urbansim.sim import Simulation
 from urbansim.spec import MissionSpec
@@ -53,16 +54,19 @@ class Cut:
         return out
 
 
-def fly(gate: bool, ticks: int = 60):
+def fly(gate: bool, ticks: int = 60, disturbance: DisturbanceSpec | None = None, cut_after: int = 40):
     """Four drones: two flown head on into each other, one into the tall tower's wall, one
     held in the open; then every rotor is cut and they all fall onto the ground."""
-    world = build_world(MissionSpec(city=two_towers()), WorldConfig(n_agents=4, seed=1))
+    spec = MissionSpec(city=two_towers(), disturbance=disturbance if disturbance is not None else DisturbanceSpec())
+    world = build_world(spec, WorldConfig(n_agents=4, seed=1))
     world.start_positions[:] = [[4.0, 25.0, 4.0], [9.0, 25.0, 4.0], [5.0, 15.0, 4.0], [34.0, 24.0, 4.0]]
     goals = [[12.0, 25.0, 4.0], [1.0, 25.0, 4.0], [14.0, 15.0, 4.0], [34.0, 24.0, 4.0]]
-    controller = Cut(CascadeController(), after=40 * 25)
+    controller = Cut(CascadeController(), after=cut_after * 25)
     sim = Simulation(world, Scripted(goals), controller, rng=np.random.default_rng(0), contact_gate=gate)
     sim.reset()
-    states, contacts, gated = [], [], []
+    if sim.gate is not None:
+        assert sim.gate.active == (motion_bound(2.0, spec.disturbance) is not None)
+    states, contacts, gated = [np.concatenate([world.data.qpos, world.data.qvel])], [], []
     for _ in range(ticks):
         s = sim.step()
         states.append(np.concatenate([world.data.qpos, world.data.qvel]))
@@ -80,6 +84,58 @@ def test_gated_flight_is_bit_identical_and_keeps_every_contact():
     assert np.array_equal(plain, gated)
     assert plain_contacts == gated_contacts
     assert clear.any() and not clear.all()                # the gate did leave drones out, not all
+
+
+def test_gated_flight_in_a_steady_wind_with_ground_effect_is_bit_identical():
+    # everything the gate's bound must cover: a mean wind through the drag, ground effect's
+    # extra thrust next to the ground, downwash between the colliding pair, a noisy estimate
+    air = DisturbanceSpec(wind_speed=5.0, wind_direction_deg=30.0, ground_effect=True, downwash=True,
+                          estimation_noise=True)
+    plain, plain_contacts, _ = fly(gate=False, disturbance=air)
+    gated, gated_contacts, clear = fly(gate=True, disturbance=air)
+    assert {c[2] for c in plain_contacts} == {"agent", "building", "ground"}
+    assert np.array_equal(plain, gated)
+    assert plain_contacts == gated_contacts
+    assert clear.any() and not clear.all()
+
+
+def test_gate_is_off_in_turbulence_and_gusts_and_the_flight_unchanged():
+    for air in (DisturbanceSpec(turbulence="severe"), DisturbanceSpec(gusts=True, gust_interval=1.0)):
+        plain, plain_contacts, _ = fly(gate=False, ticks=45, disturbance=air)
+        gated, gated_contacts, clear = fly(gate=True, ticks=45, disturbance=air)
+        assert not clear.any()                          # no bound in this air: every drone stays in
+        assert np.array_equal(plain, gated) and plain_contacts == gated_contacts
+        assert plain_contacts                           # and contacts do happen there
+
+
+def test_motion_bound_covers_a_strong_wind_and_ground_effect():
+    # drones held, then cut and blown down through a 20 m/s wind onto the ground: over every
+    # tick each one moves less than the bound's reach (without the sphere)
+    a_max, extra = motion_bound(2.0, DisturbanceSpec(wind_speed=20.0, ground_effect=True))
+    assert extra == 40.0 and np.isclose(a_max, (2.0 * GROUND_EFFECT_MAX + 1.0) * 9.81)
+    assert np.isclose(GROUND_EFFECT_MAX, float(ground_effect_ratio(0.0, 0.2)))  # the law's held maximum
+    states, _, _ = fly(gate=False, ticks=40, cut_after=10,
+                       disturbance=DisturbanceSpec(wind_speed=20.0, wind_direction_deg=200.0, ground_effect=True))
+    n = 4
+    pos = states[:, :7 * n].reshape(-1, n, 7)[:, :, :3]
+    vel = states[:, 7 * n:].reshape(-1, n, 6)[:, :, :3]
+    moved = np.linalg.norm(pos[1:] - pos[:-1], axis=2)
+    speed = np.linalg.norm(vel[:-1], axis=2)
+    assert (moved <= (speed + extra) * TICK + 0.5 * a_max * TICK ** 2 + SLACK).all()
+    assert moved.max() > 0.5                               # they do move, blown and falling
+    # the gate reads that bound: 2 m from a wall a resting drone is clear in still air,
+    # not in a 5 m/s wind (reach + 2 * 5 m/s * 0.1 s)
+    field = ClearanceField(two_towers())
+    pos = np.array([[8.0, 15.0, 4.0]])                     # 2 m west of the 12 m tower
+    clear = []
+    for air in (DisturbanceSpec(), DisturbanceSpec(wind_speed=5.0), DisturbanceSpec(ground_effect=True)):
+        a, e = motion_bound(2.0, air)
+        out = np.zeros(1, dtype=bool)
+        clear_of_contact(pos, np.zeros((1, 3)), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, a, e)
+        clear.append(bool(out[0]))
+    assert clear == [True, False, True]
+    assert motion_bound(2.0, DisturbanceSpec(turbulence="light")) is None
+    assert motion_bound(2.0, DisturbanceSpec(gusts=True)) is None
 
 
 def test_a_drone_marked_clear_is_out_of_reach_of_everything():

@@ -11,12 +11,24 @@ anyway: the flight, the contacts and every metric are bit-identical with the gat
 off (tested), only cheaper.
 
 "Provably" is a bound on how far a drone can move in one tick: its bounding sphere
-(radius `sphere`, from the compiled hull) grows by the reach `|v| T + a_max T^2 / 2 + 5 cm`,
-`a_max` the 2:1 thrust-to-weight vehicle's largest acceleration with gravity (3 g). A drone
-is clear when that grown sphere is off the ground, off every other drone's grown sphere, and
-off every building: either horizontally further from every footprint than the reach, or
-above every roof within `NEAR` metres. Both building tests read precomputed rasters
-(`ClearanceField`), so a tick's test costs O(n^2) for the pairs plus O(n) lookups.
+(radius `sphere`, from the compiled hull) grows by the reach `(|v| + 2 |w|) T + a_max T^2 / 2
++ 5 cm`. `a_max` is the largest acceleration thrust and gravity can give, (k + 1) g for a
+vehicle of thrust-to-weight k (3 g for the 2:1 quadrotor); the hull's drag is left out
+because it only ever slows the drone relative to the air (it opposes the air-relative
+velocity u = v - w face by face, so d|u|/dt <= a_max). In still air that bounds the speed
+by |v| + a_max t. In a steady mean wind w, |u| <= |u_0| + a_max t gives
+|v| <= |v_0| + 2 |w| + a_max t: the `2 |w|` term. Ground effect raises each rotor's thrust
+by at most its held Cheeseman-Bennett factor (4/3 at half a rotor radius), so with it on
+a_max becomes (4/3 k + 1) g; downwash only lowers thrust and the estimation noise changes
+the commands, not what the rotors can give, so neither needs a term. Dryden turbulence is
+Gaussian (no bound on its speed) and gusts arrive at random and add up, so with either on
+no bound holds and the gate stays off: every drone stays in the collision pass every tick
+(`ContactGate.active` is False), which is always exact.
+
+A drone is clear when that grown sphere is off the ground, off every other drone's grown
+sphere, and off every building: either horizontally further from every footprint than the
+reach, or above every roof within `NEAR` metres. Both building tests read precomputed
+rasters (`ClearanceField`), so a tick's test costs O(n^2) for the pairs plus O(n) lookups.
 """
 
 from __future__ import annotations
@@ -29,8 +41,12 @@ import numpy as np
 import shapely
 
 from urbansim.city import City
+from urbansim.disturbance import GROUND_EFFECT_MIN_HEIGHT, DisturbanceSpec
 
-A_MAX = 3.0 * 9.81   # m/s^2, bound on a drone's acceleration (2 g of thrust, gravity)
+G = 9.81
+A_MAX = 3.0 * G      # m/s^2, bound on a 2:1 drone's acceleration in still air (2 g of thrust, gravity)
+#: the largest Cheeseman-Bennett thrust ratio, held below GROUND_EFFECT_MIN_HEIGHT rotor radii
+GROUND_EFFECT_MAX = 1.0 / (1.0 - (1.0 / (4.0 * GROUND_EFFECT_MIN_HEIGHT)) ** 2)
 SLACK = 0.05         # m, added to every reach
 NEAR = 3.0           # m, horizontal radius of the "above every roof nearby" raster
 MAX_CELLS = 1_000_000
@@ -66,16 +82,28 @@ class ClearanceField:
         self.tallest = np.ascontiguousarray(tallest.reshape(nx, ny))     # m
 
 
+def motion_bound(thrust_to_weight: float, disturbance: DisturbanceSpec | None = None) -> tuple[float, float] | None:
+    """(a_max m/s^2, extra speed m/s) bounding a drone's motion over a tick in this air (see
+    the module docstring), or None where no bound holds (turbulence or gusts on)."""
+    d = disturbance if disturbance is not None else DisturbanceSpec()
+    if d.turbulence != "none" or d.gusts:
+        return None
+    thrust = thrust_to_weight * (GROUND_EFFECT_MAX if d.ground_effect else 1.0)
+    return (thrust + 1.0) * G, 2.0 * d.wind_speed
+
+
 @numba.njit(cache=True)
-def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out):  # pragma: no cover - jitted
+def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out,
+                     a_max=A_MAX, extra_speed=0.0):  # pragma: no cover - jitted
     """out[i] = True where drone i cannot touch the ground, a building or another drone
-    within the next `tick` seconds (see the module docstring)."""
+    within the next `tick` seconds, accelerating at most `a_max` and moving at most
+    `extra_speed` faster than its speed now plus a_max t (see the module docstring)."""
     n = pos.shape[0]
     nx, ny = distance.shape
     reach = np.empty(n)
     for i in range(n):
-        speed = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
-        reach[i] = sphere + speed * tick + 0.5 * A_MAX * tick * tick + SLACK
+        speed = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2) + extra_speed
+        reach[i] = sphere + speed * tick + 0.5 * a_max * tick * tick + SLACK
     for i in range(n):
         r = reach[i]
         ok = pos[i, 2] - r > 0.0 and math.isfinite(r)
@@ -98,10 +126,17 @@ def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out):
 
 
 class ContactGate:
-    """Switches drones out of the collision pass for a tick when they are clear of contact."""
+    """Switches drones out of the collision pass for a tick when they are clear of contact.
+
+    `thrust_to_weight` and `disturbance` give the motion bound (`motion_bound`); where the
+    air allows none, `active` is False and `update` leaves every drone in.
+    """
 
     def __init__(self, model: mujoco.MjModel, city: City, body_ids: np.ndarray, geom_ids: np.ndarray,
-                 tick: float) -> None:
+                 tick: float, thrust_to_weight: float = 2.0, disturbance: DisturbanceSpec | None = None) -> None:
+        bound = motion_bound(thrust_to_weight, disturbance)
+        self.active = bound is not None
+        self.a_max, self.extra_speed = bound if bound is not None else (math.inf, math.inf)
         self.model = model
         self.body_ids = np.asarray(body_ids)
         self.geom_ids = np.asarray(geom_ids)
@@ -127,8 +162,10 @@ class ContactGate:
         self._write(self.enabled.copy())
 
     def update(self, positions: np.ndarray, velocities: np.ndarray) -> None:
+        if not self.active:
+            return  # no bound in this air: every enabled drone stays in (clear stays all False)
         clear_of_contact(positions, velocities, self.tick, self.sphere, self.field.distance,
-                         self.field.tallest, self.field.res, NEAR, self.clear)
+                         self.field.tallest, self.field.res, NEAR, self.clear, self.a_max, self.extra_speed)
         self._write(self.enabled & ~self.clear)
 
     def _write(self, collide: np.ndarray) -> None:

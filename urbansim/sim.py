@@ -117,7 +117,8 @@ class Simulation:
         self.contacts = ContactMonitor(world)
         # drones that cannot touch anything this tick skip the collision pass; the flight is
         # bit-identical without the gate (urbansim.clearance)
-        self.gate = (ContactGate(world.model, world.city, world.drone_body_ids, world.drone_geom_ids, self.tick)
+        self.gate = (ContactGate(world.model, world.city, world.drone_body_ids, world.drone_geom_ids, self.tick,
+                                 world.vehicle.thrust_to_weight, world.spec.disturbance)
                      if contact_gate else None)
         self.failures: list[FailureEvent] = []
         self.ticks = 0  # completed
