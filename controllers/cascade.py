@@ -54,7 +54,10 @@ Between inner updates the last command is held.
 Saturation and anti-windup: speed, climb and descent rates, tilt, collective thrust and
 body rates are clamped; the velocity integrators stop integrating in the direction of a
 thrust or tilt saturation, the rate integrators in the direction of a mixer saturation
-reported by the previous mixer run; all integrators are clamped.
+reported by the previous mixer run; all integrators are clamped. The horizontal velocity
+integrator is scheduled: `xy_vel_i` near a held setpoint (small velocity setpoint and
+error: `xy_vel_i_speed`, `xy_vel_i_error`), `xy_vel_i_track` elsewhere
+(`_velocity_integrators` says why).
 
 Mixer priorities: collective thrust and roll/pitch first (roll/pitch torque is scaled
 down only if no collective can fit it; the collective is shifted only as far as needed to
@@ -102,6 +105,8 @@ PARAMS = np.dtype([
     ("xy_vel_p", "f8"), ("xy_vel_i", "f8"), ("xy_vel_d", "f8"),
     ("z_vel_p", "f8"), ("z_vel_i", "f8"), ("z_vel_d", "f8"),
     ("xy_int_lim", "f8"), ("z_int_lim", "f8"),     # m/s^2
+    ("xy_int_speed", "f8"), ("xy_int_err", "f8"),  # m/s, the horizontal integrator runs at xy_vel_i below both (setpoint, error)
+    ("xy_vel_i_track", "f8"),                      # 1/s^2, its gain outside them (tracking)
     # thrust vector
     ("tan_tilt", "f8"),
     ("f_min", "f8"), ("f_max", "f8"),              # specific collective thrust floor and ceiling, m/s^2
@@ -164,6 +169,8 @@ def pack_params(gains: ControllerGains, vehicle: VehicleParams, timestep: float)
     max_specific = 4.0 * vehicle.max_rotor_thrust / vehicle.mass
     p["f_min"], p["f_max"] = g.thrust_min * max_specific, g.thrust_max * max_specific
     p["xy_int_lim"], p["z_int_lim"] = g.xy_vel_int_lim, g.z_vel_int_lim
+    p["xy_int_speed"], p["xy_int_err"] = g.xy_vel_i_speed, g.xy_vel_i_error
+    p["xy_vel_i_track"] = g.xy_vel_i_track
     p["rate_int_lim"] = g.rate_int_lim, g.rate_int_lim, g.yaw_rate_int_lim
     p["land_speed"], p["land_cut"] = g.land_speed, g.land_cut_height
     p["mass"] = vehicle.mass
@@ -358,17 +365,31 @@ def _thrust_vector(p, ax, ay, az):  # pragma: no cover - jitted
 
 
 @numba.njit(cache=True, inline="always")
-def _velocity_integrators(p, s, evx, evy, evz, sat_z, sat_xy, dt):  # pragma: no cover - jitted
-    """Conditional integration (not into a saturation), then clamp."""
+def _velocity_integrators(p, s, vsx, vsy, vsz, evx, evy, evz, sat_z, sat_xy, dt):  # pragma: no cover - jitted
+    """Conditional integration (not into a saturation), then clamp.
+
+    The horizontal integrators run at `xy_vel_i` only near a held setpoint: while the
+    velocity setpoint (vsx, vsy, vsz), vertical part included, and the horizontal velocity
+    error are both small (`xy_int_speed`, `xy_int_err`). There a steady push, a wind or a
+    gust is what the error is made of. While tracking, climbing or descending it is mostly
+    the loops' lag, the hull's drag along the path and the coupling of a changing thrust
+    into the horizontal, which a strong integrator would store and spend as overshoot,
+    lateral drift and extra tilt when the drone turns, stops or levels off; there they run
+    at `xy_vel_i_track`, enough to take up the drag of a long leg.
+    """
     vi = s.vel_int
     lim = p.z_int_lim
     if not ((sat_z > 0.0 and evz > 0.0) or (sat_z < 0.0 and evz < 0.0)):
         vi[2] = _clip(vi[2] + p.z_vel_i * evz * dt, -lim, lim)
     lim = p.xy_int_lim
+    ki = p.xy_vel_i_track
+    if (vsx * vsx + vsy * vsy + vsz * vsz <= p.xy_int_speed * p.xy_int_speed
+            and evx * evx + evy * evy <= p.xy_int_err * p.xy_int_err):
+        ki = p.xy_vel_i
     if (not sat_xy) or evx * vi[0] < 0.0:
-        vi[0] = _clip(vi[0] + p.xy_vel_i * evx * dt, -lim, lim)
+        vi[0] = _clip(vi[0] + ki * evx * dt, -lim, lim)
     if (not sat_xy) or evy * vi[1] < 0.0:
-        vi[1] = _clip(vi[1] + p.xy_vel_i * evy * dt, -lim, lim)
+        vi[1] = _clip(vi[1] + ki * evy * dt, -lim, lim)
 
 
 @numba.njit(cache=True, inline="always")
@@ -464,7 +485,7 @@ def _outer(p, s, qpos, qvel, i):  # pragma: no cover - jitted
     # velocity PID plus acceleration feed-forward, then the thrust vector
     ax, ay, az, evx, evy, evz = _velocity_pid(p, s, vsx, vsy, vsz, vx, vy, vz, fax, fay, faz, dt)
     ax, ay, fz, sat_z, sat_xy = _thrust_vector(p, ax, ay, az)
-    _velocity_integrators(p, s, evx, evy, evz, sat_z, sat_xy, dt)
+    _velocity_integrators(p, s, vsx, vsy, vsz, evx, evy, evz, sat_z, sat_xy, dt)
 
     qw, qx, qy, qz, norm = _attitude_setpoint(ax, ay, fz, yaw_sp)
     q_sp = s.q_sp

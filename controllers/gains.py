@@ -70,6 +70,13 @@ class ControllerGains(Config):
     z_vel_p: float = _g("velocity", 2.0, "1/s", 0.0, low_open=True, doc="MPC_Z_VEL_P_ACC")
     z_vel_i: float = _g("velocity", 2.0, "1/s^2", 0.0, doc="MPC_Z_VEL_I_ACC")
     z_vel_d: float = _g("velocity", 0.0, "-", 0.0, doc="MPC_Z_VEL_D_ACC, on the measured velocity")
+    xy_vel_i_speed: float = _g("velocity", 1.0, "m/s", 0.0, 30.0,
+                               doc="xy_vel_i applies only while the velocity setpoint (vertical part "
+                                   "included) is at most this (near a held setpoint)")
+    xy_vel_i_error: float = _g("velocity", 1.0, "m/s", 0.0, 30.0,
+                               doc="... and the horizontal velocity error at most this")
+    xy_vel_i_track: float = _g("velocity", 0.2, "1/s^2", 0.0,
+                               doc="horizontal velocity integrator gain outside those (tracking)")
     # -- attitude: quaternion-error P -------------------------------------------------------
     roll_p: float = _g("attitude", 10.0, "1/s", 0.0, low_open=True, doc="MC_ROLL_P")
     pitch_p: float = _g("attitude", 10.0, "1/s", 0.0, low_open=True, doc="MC_PITCH_P")

@@ -252,9 +252,15 @@ class ReferenceController:
         # anti-windup
         if not ((sat_z > 0 and ev[2] > 0) or (sat_z < 0 and ev[2] < 0)):
             d.vel_int[2] = clamp(d.vel_int[2] + g.z_vel_i * ev[2] * dt, -g.z_vel_int_lim, g.z_vel_int_lim)
+        # the horizontal integrators run at xy_vel_i near a held setpoint (small velocity
+        # setpoint, vertical included, and small horizontal error), at xy_vel_i_track elsewhere
+        ki = g.xy_vel_i_track
+        if (v_sp[0] ** 2 + v_sp[1] ** 2 + v_sp[2] ** 2 <= g.xy_vel_i_speed ** 2
+                and ev[0] ** 2 + ev[1] ** 2 <= g.xy_vel_i_error ** 2):
+            ki = g.xy_vel_i
         for k in range(2):
             if (not sat_xy) or ev[k] * d.vel_int[k] < 0:
-                d.vel_int[k] = clamp(d.vel_int[k] + g.xy_vel_i * ev[k] * dt, -g.xy_vel_int_lim, g.xy_vel_int_lim)
+                d.vel_int[k] = clamp(d.vel_int[k] + ki * ev[k] * dt, -g.xy_vel_int_lim, g.xy_vel_int_lim)
 
         # attitude setpoint
         f = np.array([acc[0], acc[1], fz])

@@ -103,6 +103,38 @@ def test_batched_matches_reference(near_hover):
         assert (ctrl.state["sat"] == 0).all(axis=1).sum() > n // 3
 
 
+def test_batched_matches_reference_on_both_sides_of_the_integrator_gate():
+    # gates set inside the spread of the random states, so drones fall on both sides; the
+    # same states flown with the gate shut (0) and wide open (30 m/s) show that both did
+    n = 40
+    world = _world(n)
+    rng = np.random.default_rng(11)
+    gains = load_gains().replace(xy_vel_i=2.5, xy_vel_i_track=0.4, xy_vel_i_speed=4.5, xy_vel_i_error=5.0)
+    runs = {}
+    for label, g in (("mid", gains), ("shut", gains.replace(xy_vel_i_speed=0.0)),
+                     ("open", gains.replace(xy_vel_i_speed=30.0, xy_vel_i_error=30.0))):
+        ctrl = CascadeController(g)
+        ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+        r = np.random.default_rng(11)
+        base = _random_state(ctrl, r, near_hover=False)
+        ctrl.state["mode"][:] = c.MODE_TRACK
+        ref = ReferenceController.from_controller(ctrl, world.vehicle, world.timestep)
+        qpos = np.empty((n, 7))
+        qpos[:, :3] = base + r.normal(0, 1.0, (n, 3))
+        qpos[:, 3:] = [1.0, 0.0, 0.0, 0.0]
+        qvel = r.normal(0, 2.0, (n, 6))
+        qvel[:, 3:] = 0.0
+        a = ctrl.step(0, qpos, qvel).copy()                   # one outer update
+        np.testing.assert_allclose(a, ref.step(0, qpos, qvel), rtol=0, atol=1e-9)
+        _assert_states_close(ctrl.state, ref.state_table(), atol=1e-9)
+        runs[label] = ctrl.state["vel_int"][:, :2].copy()
+    strong = np.isclose(runs["mid"], runs["open"], rtol=0, atol=1e-12).all(axis=1)
+    weak = np.isclose(runs["mid"], runs["shut"], rtol=0, atol=1e-12).all(axis=1)
+    moved = ~np.isclose(runs["open"], runs["shut"], rtol=0, atol=1e-12).all(axis=1)
+    assert (strong & moved).sum() >= 5 and (weak & moved).sum() >= 5
+    assert (strong | weak).all()                              # nothing else in between
+
+
 def test_protocol_and_schedule():
     ctrl = CascadeController()
     assert isinstance(ctrl, FlightController)
@@ -465,6 +497,43 @@ def test_tilt_and_body_rates_stay_within_their_limits_when_demanded_beyond_them(
     assert tilt.max() <= g.max_tilt_deg + 2.0                  # ...and the tilt limit holds it there
     assert rates[:, :2].max() >= 0.9 * roll_pitch_limit        # the rate limit is reached...
     assert rates[:, :2].max() <= 1.15 * roll_pitch_limit       # ...and held, up to the rate loop's overshoot
+
+
+def _lateral_move(gains, distance=20.0, seconds=12.0):
+    """A drone sent `distance` m along x to a held point: (position error, x integrator) per step."""
+    world = _world(1)
+    ctrl = CascadeController(gains)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+    goal = world.positions[0] + [distance, 0.0, 0.0]
+    ctrl.set_targets(Targets(position=goal[None]))
+    err, vi = [], []
+    for k in range(int(seconds / world.timestep)):
+        world.rotors.apply(ctrl.step(k, world.qpos, world.qvel))
+        mujoco.mj_step(world.model, world.data)
+        err.append(np.linalg.norm(world.positions[0] - goal))
+        vi.append(ctrl.state["vel_int"][0, 0])
+    return np.array(err), np.array(vi)
+
+
+def test_horizontal_integrator_is_strong_only_near_a_held_setpoint():
+    from controllers.tuning import PUSH_START, RECOVERY_BAND, fly, measure
+
+    g = load_gains()
+    assert g.xy_vel_i > 5 * g.xy_vel_i_track                  # the shipped schedule is a real one
+    strong = g.replace(xy_vel_i_speed=30.0, xy_vel_i_error=30.0)
+    weak = g.replace(xy_vel_i_speed=0.0)
+    # cruising 20 m at 3 m/s: the drag along the leg winds the integrator up at the tracking
+    # gain only, less than half as far as the hold gain would; at the hold the strong gain
+    # takes the rest of the lag up, which the tracking gain alone leaves
+    err, vi = _lateral_move(g)
+    err_strong, vi_strong = _lateral_move(strong)
+    err_weak, _ = _lateral_move(weak)
+    assert np.abs(vi).max() < 0.6 * np.abs(vi_strong).max()
+    assert err[-1] < 0.01 and err_weak[-1] > 0.02
+    # a 3 N push on a held drone is removed by the hold gain; the tracking gain alone does not
+    assert measure(fly("push", g)).recovery_time <= 5.0
+    weak_push = measure(fly("push", weak))
+    assert weak_push.recovery_time > 5.0 and weak_push.peak_offset > RECOVERY_BAND and PUSH_START > 0
 
 
 def test_held_drone_winds_up_no_more_than_the_saturation_allows_and_overshoots_little():
