@@ -170,7 +170,7 @@ def pack_params(gains: ControllerGains, vehicle: VehicleParams, timestep: float)
     p["f_min"], p["f_max"] = g.thrust_min * max_specific, g.thrust_max * max_specific
     p["xy_int_lim"], p["z_int_lim"] = g.xy_vel_int_lim, g.z_vel_int_lim
     p["xy_int_speed"], p["xy_int_err"] = g.xy_vel_i_speed, g.xy_vel_i_error
-    p["xy_vel_i_track"] = g.xy_vel_i_track
+    p["xy_vel_i_track"] = g.xy_vel_i_tracking
     p["rate_int_lim"] = g.rate_int_lim, g.rate_int_lim, g.yaw_rate_int_lim
     p["land_speed"], p["land_cut"] = g.land_speed, g.land_cut_height
     p["mass"] = vehicle.mass

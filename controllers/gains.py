@@ -75,8 +75,9 @@ class ControllerGains(Config):
                                    "included) is at most this (near a held setpoint)")
     xy_vel_i_error: float = _g("velocity", 1.0, "m/s", 0.0, 30.0,
                                doc="... and the horizontal velocity error at most this")
-    xy_vel_i_track: float = _g("velocity", 0.2, "1/s^2", 0.0,
-                               doc="horizontal velocity integrator gain outside those (tracking)")
+    xy_vel_i_track: float | None = param(None, "1/s^2", low=0.0, optional=True, kind="float", section="velocity",
+                                         doc="horizontal velocity integrator gain outside those (tracking); "
+                                             "none (left out of the file): xy_vel_i, no schedule")
     # -- attitude: quaternion-error P -------------------------------------------------------
     roll_p: float = _g("attitude", 10.0, "1/s", 0.0, low_open=True, doc="MC_ROLL_P")
     pitch_p: float = _g("attitude", 10.0, "1/s", 0.0, low_open=True, doc="MC_PITCH_P")
@@ -167,8 +168,15 @@ class ControllerGains(Config):
     def to_sections(self) -> dict[str, dict[str, float]]:
         out: dict[str, dict[str, float]] = {}
         for f in fields(self):
-            out.setdefault(f.metadata["section"], {})[f.name] = float(getattr(self, f.name))
+            value = getattr(self, f.name)
+            if value is not None:  # TOML has no none: an optional gain left out takes its default
+                out.setdefault(f.metadata["section"], {})[f.name] = float(value)
         return out
+
+    @property
+    def xy_vel_i_tracking(self) -> float:
+        """The horizontal velocity integrator gain the loops use outside the hold gate."""
+        return self.xy_vel_i if self.xy_vel_i_track is None else self.xy_vel_i_track
 
     @classmethod
     def from_sections(cls, data: dict[str, Any], where: str = "gains") -> "ControllerGains":

@@ -254,7 +254,7 @@ class ReferenceController:
             d.vel_int[2] = clamp(d.vel_int[2] + g.z_vel_i * ev[2] * dt, -g.z_vel_int_lim, g.z_vel_int_lim)
         # the horizontal integrators run at xy_vel_i near a held setpoint (small velocity
         # setpoint, vertical included, and small horizontal error), at xy_vel_i_track elsewhere
-        ki = g.xy_vel_i_track
+        ki = g.xy_vel_i_tracking
         if (v_sp[0] ** 2 + v_sp[1] ** 2 + v_sp[2] ** 2 <= g.xy_vel_i_speed ** 2
                 and ev[0] ** 2 + ev[1] ** 2 <= g.xy_vel_i_error ** 2):
             ki = g.xy_vel_i

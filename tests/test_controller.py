@@ -256,6 +256,30 @@ def test_gains_cross_checks():
     assert err.value.field == "position.xy_p"
 
 
+def test_a_gains_file_without_the_schedule_flies_unscheduled(tmp_path):
+    # a file written before the integrator schedule existed: one xy_vel_i everywhere, so
+    # the same states give the same integrators whatever the gates say
+    g = load_gains()
+    path = tmp_path / "old.toml"
+    save_gains(g.replace(xy_vel_i_track=None), path)
+    assert "xy_vel_i_track" not in path.read_text()
+    old = load_gains(path)
+    assert old.xy_vel_i_track is None and old.xy_vel_i_tracking == old.xy_vel_i
+    world = _world(6)
+    ints = []
+    for gains in (old, old.replace(xy_vel_i_speed=30.0, xy_vel_i_error=30.0), g):
+        ctrl = CascadeController(gains)
+        ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+        base = _random_state(ctrl, np.random.default_rng(3), near_hover=False)
+        ctrl.state["mode"][:] = c.MODE_TRACK
+        qpos = np.zeros((6, 7))
+        qpos[:, :3], qpos[:, 3] = base, 1.0
+        ctrl.step(0, qpos, np.full((6, 6), 2.0))
+        ints.append(ctrl.state["vel_int"].copy())
+    assert np.array_equal(ints[0], ints[1])
+    assert not np.array_equal(ints[0], ints[2])       # while the shipped schedule does differ
+
+
 def test_gains_toml_round_trip_and_unknown_keys(tmp_path):
     g = load_gains()
     path = tmp_path / "g.toml"
