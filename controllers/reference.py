@@ -211,11 +211,22 @@ class ReferenceController:
         d.corr_acc = np.array([a_xy[0], a_xy[1], a_z])
         d.corr = d.corr + d.corr_acc * dt
         a_ff = a_ff + d.corr_acc
-        v_sp = v_ff + d.corr
+        wanted = v_ff + d.corr
+        v_sp = wanted.copy()
         h = math.sqrt(v_sp[0] ** 2 + v_sp[1] ** 2)
         if h > g.xy_vel_max:
             v_sp[:2] = v_sp[:2] * (g.xy_vel_max / h)
         v_sp[2] = clamp(v_sp[2], -g.descent_rate, g.climb_rate)
+        # no feed-forward past a clipped limit
+        if (wanted[2] > g.climb_rate and a_ff[2] > 0) or (wanted[2] < -g.descent_rate and a_ff[2] < 0):
+            a_ff[2] = 0.0
+        if wanted[0] ** 2 + wanted[1] ** 2 > g.xy_vel_max ** 2:
+            h = math.sqrt(v_sp[0] ** 2 + v_sp[1] ** 2)
+            if h > 0:
+                unit = v_sp[:2] / h
+                along = float(a_ff[:2] @ unit)
+                if along > 0:
+                    a_ff[:2] = a_ff[:2] - along * unit
 
         # velocity PID
         ev = v_sp - v
@@ -241,9 +252,15 @@ class ReferenceController:
         # anti-windup
         if not ((sat_z > 0 and ev[2] > 0) or (sat_z < 0 and ev[2] < 0)):
             d.vel_int[2] = clamp(d.vel_int[2] + g.z_vel_i * ev[2] * dt, -g.z_vel_int_lim, g.z_vel_int_lim)
+        # the horizontal integrators run at xy_vel_i near a held setpoint (small velocity
+        # setpoint, vertical included, and small horizontal error), at xy_vel_i_track elsewhere
+        ki = g.xy_vel_i_tracking
+        if (v_sp[0] ** 2 + v_sp[1] ** 2 + v_sp[2] ** 2 <= g.xy_vel_i_speed ** 2
+                and ev[0] ** 2 + ev[1] ** 2 <= g.xy_vel_i_error ** 2):
+            ki = g.xy_vel_i
         for k in range(2):
             if (not sat_xy) or ev[k] * d.vel_int[k] < 0:
-                d.vel_int[k] = clamp(d.vel_int[k] + g.xy_vel_i * ev[k] * dt, -g.xy_vel_int_lim, g.xy_vel_int_lim)
+                d.vel_int[k] = clamp(d.vel_int[k] + ki * ev[k] * dt, -g.xy_vel_int_lim, g.xy_vel_int_lim)
 
         # attitude setpoint
         f = np.array([acc[0], acc[1], fz])

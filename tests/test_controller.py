@@ -103,6 +103,38 @@ def test_batched_matches_reference(near_hover):
         assert (ctrl.state["sat"] == 0).all(axis=1).sum() > n // 3
 
 
+def test_batched_matches_reference_on_both_sides_of_the_integrator_gate():
+    # gates set inside the spread of the random states, so drones fall on both sides; the
+    # same states flown with the gate shut (0) and wide open (30 m/s) show that both did
+    n = 40
+    world = _world(n)
+    rng = np.random.default_rng(11)
+    gains = load_gains().replace(xy_vel_i=2.5, xy_vel_i_track=0.4, xy_vel_i_speed=4.5, xy_vel_i_error=5.0)
+    runs = {}
+    for label, g in (("mid", gains), ("shut", gains.replace(xy_vel_i_speed=0.0)),
+                     ("open", gains.replace(xy_vel_i_speed=30.0, xy_vel_i_error=30.0))):
+        ctrl = CascadeController(g)
+        ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+        r = np.random.default_rng(11)
+        base = _random_state(ctrl, r, near_hover=False)
+        ctrl.state["mode"][:] = c.MODE_TRACK
+        ref = ReferenceController.from_controller(ctrl, world.vehicle, world.timestep)
+        qpos = np.empty((n, 7))
+        qpos[:, :3] = base + r.normal(0, 1.0, (n, 3))
+        qpos[:, 3:] = [1.0, 0.0, 0.0, 0.0]
+        qvel = r.normal(0, 2.0, (n, 6))
+        qvel[:, 3:] = 0.0
+        a = ctrl.step(0, qpos, qvel).copy()                   # one outer update
+        np.testing.assert_allclose(a, ref.step(0, qpos, qvel), rtol=0, atol=1e-9)
+        _assert_states_close(ctrl.state, ref.state_table(), atol=1e-9)
+        runs[label] = ctrl.state["vel_int"][:, :2].copy()
+    strong = np.isclose(runs["mid"], runs["open"], rtol=0, atol=1e-12).all(axis=1)
+    weak = np.isclose(runs["mid"], runs["shut"], rtol=0, atol=1e-12).all(axis=1)
+    moved = ~np.isclose(runs["open"], runs["shut"], rtol=0, atol=1e-12).all(axis=1)
+    assert (strong & moved).sum() >= 5 and (weak & moved).sum() >= 5
+    assert (strong | weak).all()                              # nothing else in between
+
+
 def test_protocol_and_schedule():
     ctrl = CascadeController()
     assert isinstance(ctrl, FlightController)
@@ -142,14 +174,36 @@ def shipped_evaluation():
 def test_requirements_with_shipped_gains(shipped_evaluation):
     ev = shipped_evaluation
     lines = [r.line() for r in ev.requirements]
-    assert len(ev.requirements) == 9, lines
+    assert len(ev.requirements) == 16, lines
     assert ev.passed, "\n".join(lines)
     m = ev.metrics
     assert m["lateral_step"].overshoot_pct <= 10 and m["lateral_step"].inside_0p1_time <= 4.0
     assert m["climb"].overshoot_pct <= 10 and m["climb"].inside_0p1_time <= 4.0
     assert m["circle"].rms_error <= 0.25
-    assert m["hover"].position_std <= 0.02
     assert not m["tilt_recovery"].ground_contact and m["tilt_recovery"].final_tilt_deg <= 2.0
+
+
+def test_disturbances_are_rejected(shipped_evaluation):
+    """The hover is disturbed, not merely held from exact equilibrium: moderate turbulence,
+    a 3 N push, a gust and a step on the noisy estimate."""
+    tr, m = shipped_evaluation.traces, shipped_evaluation.metrics
+    hover = m["turbulence_hover"]
+    # the turbulence really moves the drone (it tilts against the gusts) ...
+    assert hover.peak_tilt_deg > 3.0 and hover.spread_rms > 0.005
+    # ... and the loops hold it within the spread target
+    assert hover.spread_rms <= 0.10 and hover.spread_p95 <= 0.25
+    push = m["push"]
+    t, x = tr["push"].t, tr["push"].pos[:, 0] - tr["push"].start[0]
+    # pushed along +x it is carried along +x, then the integrator takes the 3 N over
+    assert x[np.argmax(np.abs(x))] > 0.02 and push.recovery_time <= 5.0
+    # at rest again, the tilt holds the push: tan(tilt) = F / (m g)
+    w = tr["push"]
+    mass = 2.0
+    assert w.tilt[t > t[-1] - 1].mean() == pytest.approx(math.degrees(math.atan(3.0 / (mass * 9.81))), abs=0.3)
+    gust = m["gust"]
+    assert 0.01 < gust.peak_offset and gust.recovery_time <= 5.0
+    noisy = m["noisy_step"]
+    assert noisy.overshoot_pct <= 10 and noisy.inside_0p1_time <= 4.0 and noisy.command_roughness > m["lateral_step"].command_roughness
 
 
 def test_limits_respected_in_flight(shipped_evaluation):
@@ -157,11 +211,19 @@ def test_limits_respected_in_flight(shipped_evaluation):
     lateral = shipped_evaluation.traces["lateral_step"]
     v = np.diff(lateral.pos, axis=0) / np.diff(lateral.t)[:, None]
     assert np.linalg.norm(v[:, :2], axis=1).max() <= g.u_max * 1.1  # the setpoint is limited; the flown speed overshoots it a little
-    climb = shipped_evaluation.traces["climb"]
-    vz = np.diff(climb.pos[:, 2]) / np.diff(climb.t)
-    assert vz.max() <= g.climb_rate * 1.05
-    # the tilt limit holds in steady flight (transients may pass it by the attitude loop's overshoot)
-    assert np.percentile(lateral.tilt, 95) <= g.max_tilt_deg + 1.0
+    # flown vertical speed within 5 % of the rates, for every manoeuvre and for velocity
+    # references of twice the limits (climb_ramp, descent_ramp)
+    for name, tr in shipped_evaluation.traces.items():
+        vz = np.diff(tr.pos[:, 2]) / np.diff(tr.t)
+        assert vz.max() <= g.climb_rate * 1.05, name
+        if name != "tilt_recovery":  # released tilted, it falls before it flies
+            assert -vz.min() <= g.descent_rate * 1.05, name
+        tilt = tr.tilt if name != "tilt_recovery" else tr.tilt[np.argmax(tr.tilt <= 22.5):]
+        assert tilt.max() <= g.max_tilt_deg + 1.0, name
+    # the ramps do reach the limits: the references ask for twice as much
+    up = shipped_evaluation.traces["climb_ramp"].vel[:, 2].max()
+    down = -shipped_evaluation.traces["descent_ramp"].vel[:, 2].min()
+    assert up >= 0.9 * g.climb_rate and down >= 0.9 * g.descent_rate
     assert (lateral.command >= 0).all() and (lateral.command <= lateral.max_rotor + 1e-9).all()
 
 
@@ -192,6 +254,30 @@ def test_gains_cross_checks():
     with pytest.raises(ConfigError) as err:
         CascadeController(ControllerGains(xy_p=-2.0))
     assert err.value.field == "position.xy_p"
+
+
+def test_a_gains_file_without_the_schedule_flies_unscheduled(tmp_path):
+    # a file written before the integrator schedule existed: one xy_vel_i everywhere, so
+    # the same states give the same integrators whatever the gates say
+    g = load_gains()
+    path = tmp_path / "old.toml"
+    save_gains(g.replace(xy_vel_i_track=None), path)
+    assert "xy_vel_i_track" not in path.read_text()
+    old = load_gains(path)
+    assert old.xy_vel_i_track is None and old.xy_vel_i_tracking == old.xy_vel_i
+    world = _world(6)
+    ints = []
+    for gains in (old, old.replace(xy_vel_i_speed=30.0, xy_vel_i_error=30.0), g):
+        ctrl = CascadeController(gains)
+        ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+        base = _random_state(ctrl, np.random.default_rng(3), near_hover=False)
+        ctrl.state["mode"][:] = c.MODE_TRACK
+        qpos = np.zeros((6, 7))
+        qpos[:, :3], qpos[:, 3] = base, 1.0
+        ctrl.step(0, qpos, np.full((6, 6), 2.0))
+        ints.append(ctrl.state["vel_int"].copy())
+    assert np.array_equal(ints[0], ints[1])
+    assert not np.array_equal(ints[0], ints[2])       # while the shipped schedule does differ
 
 
 def test_gains_toml_round_trip_and_unknown_keys(tmp_path):
@@ -435,6 +521,43 @@ def test_tilt_and_body_rates_stay_within_their_limits_when_demanded_beyond_them(
     assert tilt.max() <= g.max_tilt_deg + 2.0                  # ...and the tilt limit holds it there
     assert rates[:, :2].max() >= 0.9 * roll_pitch_limit        # the rate limit is reached...
     assert rates[:, :2].max() <= 1.15 * roll_pitch_limit       # ...and held, up to the rate loop's overshoot
+
+
+def _lateral_move(gains, distance=20.0, seconds=12.0):
+    """A drone sent `distance` m along x to a held point: (position error, x integrator) per step."""
+    world = _world(1)
+    ctrl = CascadeController(gains)
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+    goal = world.positions[0] + [distance, 0.0, 0.0]
+    ctrl.set_targets(Targets(position=goal[None]))
+    err, vi = [], []
+    for k in range(int(seconds / world.timestep)):
+        world.rotors.apply(ctrl.step(k, world.qpos, world.qvel))
+        mujoco.mj_step(world.model, world.data)
+        err.append(np.linalg.norm(world.positions[0] - goal))
+        vi.append(ctrl.state["vel_int"][0, 0])
+    return np.array(err), np.array(vi)
+
+
+def test_horizontal_integrator_is_strong_only_near_a_held_setpoint():
+    from controllers.tuning import PUSH_START, RECOVERY_BAND, fly, measure
+
+    g = load_gains()
+    assert g.xy_vel_i > 5 * g.xy_vel_i_track                  # the shipped schedule is a real one
+    strong = g.replace(xy_vel_i_speed=30.0, xy_vel_i_error=30.0)
+    weak = g.replace(xy_vel_i_speed=0.0)
+    # cruising 20 m at 3 m/s: the drag along the leg winds the integrator up at the tracking
+    # gain only, less than half as far as the hold gain would; at the hold the strong gain
+    # takes the rest of the lag up, which the tracking gain alone leaves
+    err, vi = _lateral_move(g)
+    err_strong, vi_strong = _lateral_move(strong)
+    err_weak, _ = _lateral_move(weak)
+    assert np.abs(vi).max() < 0.6 * np.abs(vi_strong).max()
+    assert err[-1] < 0.01 and err_weak[-1] > 0.02
+    # a 3 N push on a held drone is removed by the hold gain; the tracking gain alone does not
+    assert measure(fly("push", g)).recovery_time <= 5.0
+    weak_push = measure(fly("push", weak))
+    assert weak_push.recovery_time > 5.0 and weak_push.peak_offset > RECOVERY_BAND and PUSH_START > 0
 
 
 def test_held_drone_winds_up_no_more_than_the_saturation_allows_and_overshoots_little():

@@ -151,7 +151,8 @@ class Simulation:
         self.contacts = ContactMonitor(world)
         # drones that cannot touch anything this tick skip the collision pass; the flight is
         # bit-identical without the gate (urbansim.clearance)
-        self.gate = (ContactGate(world.model, world.city, world.drone_body_ids, world.drone_geom_ids, self.tick)
+        self.gate = (ContactGate(world.model, world.city, world.drone_body_ids, world.drone_geom_ids, self.tick,
+                                 world.vehicle.thrust_to_weight, world.spec.disturbance)
                      if contact_gate else None)
         self.failures: list[FailureEvent] = []
         self.ticks = 0  # completed
@@ -186,7 +187,8 @@ class Simulation:
         self.warnings = {}
         self.warning_texts = []
         self._texts_seen = len(_WARNING_LOG)
-        self.controller.reset(w.vehicle, w.timestep, w.qpos, w.qvel)
+        # the controller flies on the estimate where estimation noise is on; all else sees the truth
+        self.controller.reset(w.vehicle, w.timestep, w.control_qpos, w.control_qvel)
         self.planner.reset(w.spec, w.positions.copy(), self.rng)
         self._started = True
 
@@ -246,7 +248,7 @@ class Simulation:
     def _fly_tick(self, contacts: list[ContactEvent]) -> None:
         """The hot path: `substeps` of controller, rotors and physics."""
         w = self.world
-        model, data, qpos, qvel = w.model, w.data, w.qpos, w.qvel
+        model, data, qpos, qvel = w.model, w.data, w.control_qpos, w.control_qvel
         controller_step = self.controller.step
         apply = w.rotors.apply
         step = mujoco.mj_step
@@ -266,7 +268,7 @@ class Simulation:
         and branches, and benchmarks pay for their own timers.
         """
         w = self.world
-        model, data, qpos, qvel = w.model, w.data, w.qpos, w.qvel
+        model, data, qpos, qvel = w.model, w.data, w.control_qpos, w.control_qvel
         controller_step = self.controller.step
         apply = w.rotors.apply
         step = mujoco.mj_step
