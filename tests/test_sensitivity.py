@@ -248,7 +248,8 @@ def test_the_shipped_sensitivity_file_plans_the_runs_its_header_says():
     assert {r.agents for r in experiment.runs} == {4, 10, 20}
     assert {r.config.steps for r in experiment.runs} == {15000}
     assert dict(experiment.axes) == {"altitude": (4.0, 6.0, 8.0), "clearance": (2.0, 1.0),
-                                     "height_profile": ("uniform", "skewed"), "climb_scale": (1.0, 2.0)}
+                                     "height_profile": ("uniform", "skewed"), "climb_scale": (1.0, 2.0),
+                                     "turbulence": ("none", "light")}
 
 
 BAD_AXES = [
