@@ -10,6 +10,13 @@ import time
 import pytest
 
 
+def interruptible() -> None:
+    """`preexec_fn` for a child that a test stops with SIGINT: a shell that starts the test
+    run in the background leaves SIGINT ignored, and Python installs its handler only over
+    the default, so restore the default before the child's Python starts."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def wait_for_group_gone(pgid: int, what: str, timeout: float = 30.0) -> None:
     """Wait until no process of group `pgid` is left (a sweep's workers follow their
     parent); kill what remains and fail the test if they outlive `timeout`."""

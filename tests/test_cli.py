@@ -13,7 +13,7 @@ import pytest
 
 from eval.cli import main
 from eval.mission import MissionConfig
-from helpers import help_entries
+from helpers import help_entries, interruptible
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -210,7 +210,8 @@ def test_city_from_explicit_parameters(tmp_path):
 def test_a_signal_stops_a_run_with_one_line_and_no_results(tmp_path, sig, code, word):
     out = tmp_path / "stopped"
     proc = subprocess.Popen([sys.executable, "-m", "eval.cli", "run", "--steps", "100000", "--out", str(out)],
-                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=interruptible)
     try:
         deadline = time.time() + 120
         while time.time() < deadline and not ((tmp_path / ".stopped.writing").exists() and proc.poll() is None):

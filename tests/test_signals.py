@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers import wait_for_group_gone
+from helpers import interruptible, wait_for_group_gone
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -64,7 +64,7 @@ def test_a_signal_stops_a_sweep_with_one_line_and_no_partial_run(tmp_path, sig, 
     runs = out / "runs"
     proc = subprocess.Popen([sys.executable, "-m", "eval.cli", "sweep", str(experiment), "--out", str(out),
                              "--workers", "2", "--quiet"], cwd=ROOT, env=ENV, start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            preexec_fn=interruptible, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     # signalled while runs are in flight: their staging folders exist
     _, err = _stop(proc, sig, lambda: runs.is_dir() and any(p.name.startswith(".") for p in runs.iterdir()))
     assert proc.returncode == code, err
@@ -92,7 +92,8 @@ def test_a_signal_stops_a_render_with_one_line_and_no_video(tmp_path, logged_run
     video = tmp_path / "v" / "run.mp4"
     proc = subprocess.Popen([sys.executable, "-m", "eval.cli", "render", str(logged_run), "--out", str(video),
                              "--quality", "fast", "--speed", "1"], cwd=ROOT, env={**ENV, "MUJOCO_GL": "egl"},
-                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            start_new_session=True, preexec_fn=interruptible, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
     # signalled while frames are encoded: the hidden video is growing
     _, err = _stop(proc, sig, lambda: video.parent.is_dir() and any(p.suffix == ".mp4" for p in video.parent.iterdir()))
     lines = [line for line in _lines(err) if "frame/s" not in line]   # the progress bar's own lines

@@ -114,7 +114,30 @@ def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     n = workers if workers is not None else (os.cpu_count() or 1)
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                            dashboard_address=None, silence_logs=logging.ERROR)
-    return Client(cluster, set_as_default=False), cluster
+    client = Client(cluster, set_as_default=False)
+    client.register_plugin(_ignore_interrupts(), name="urbansim-ignore-sigint")
+    return client, cluster
+
+
+def _ignore_interrupts() -> Any:
+    """A worker plugin for the embedded cluster: its workers ignore SIGINT. Ctrl-C reaches the
+    terminal's whole process group; the sweep itself stops the workers and says so in one
+    line, where each worker left to itself would print a KeyboardInterrupt traceback.
+    (Defined here, not at module level: distributed is imported lazily; cloudpickle ships the
+    class by value.)"""
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class IgnoreInterrupts(WorkerPlugin):
+        idempotent = True
+
+        def setup(self, worker: Any) -> None:
+            import signal
+            import threading
+
+            if threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    return IgnoreInterrupts()
 
 
 def _manifest(experiment: Experiment) -> str:

@@ -7,6 +7,7 @@ so a failed or interrupted render leaves no partial video.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -40,6 +41,9 @@ def check_output(out: str | Path, suffix: str = ".mp4") -> Path:
     return check_file(path, "--out")
 
 
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
 def render_video(log: Any, out: str | Path, config: RenderConfig = RenderConfig(),
                  progress: Callable[[int, int], None] | None = None) -> int:
     """Render every frame of `log` (an `eval.logs.reader.RunLog`) into the MP4 `out`; returns the frame count.
@@ -63,7 +67,14 @@ def render_video(log: Any, out: str | Path, config: RenderConfig = RenderConfig(
                                              output_params=["-preset", X264_PRESET[config.quality]])
         writer.send(None)  # start ffmpeg
         for j, k in enumerate(ticks):
-            writer.send(np.ascontiguousarray(replay.frame(int(k))))
+            frame = np.ascontiguousarray(replay.frame(int(k)))
+            # a stop (SIGINT, SIGTERM) waits for the frame on its way to ffmpeg: cut inside
+            # it, ffmpeg reads a short frame and prints a decoder error beside our one line
+            held = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+            try:
+                writer.send(frame)
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, held)
             if progress is not None:
                 progress(j + 1, len(ticks))
         writer.close()
