@@ -152,7 +152,9 @@ def _rotor_step_air(command, qpos, qvel, xfrc, state, const, fault, air):  # pra
     steps the wind, the estimate's errors and the thrust factors are renewed for all drones
     (`_frame`); every step each drone's estimate is its truth plus the held errors, and its
     wrench takes the held wind and factors. Kept apart from `_rotor_step` so that still air
-    runs the kernel it always ran."""
+    runs the kernel it always ran; the fault checks and the wrench are written out in both
+    because folding them into shared `inline="always"` helpers measured the still-air step
+    1.11 -> 1.84 us at 14 drones (CPU time, best of 7 x 20000 calls), the outputs unchanged."""
     n = command.shape[0]
     row = int(air[H_CURSOR])
     air[H_CURSOR] = row + 1
