@@ -161,6 +161,11 @@ class Requirement:
         return f"{verdict}  {self.name}: {self.value:.4g} {self.unit} (limit {self.limit:g} {self.unit})"
 
 
+def at_most(name: str, value: float, limit: float, unit: str) -> Requirement:
+    """A requirement that `value` stays at or under `limit`."""
+    return Requirement(name, value, limit, unit, value <= limit)
+
+
 @dataclass
 class Evaluation:
     gains: ControllerGains
@@ -506,45 +511,36 @@ def requirements(metrics: dict[str, ManoeuvreMetrics], gains: ControllerGains | 
                         ("noisy_step", "5 m lateral step on the noisy estimate")):
         if name in metrics:
             m = metrics[name]
-            out.append(Requirement(f"{label} overshoot", m.overshoot_pct, 10.0, "%", m.overshoot_pct <= 10.0))
-            out.append(Requirement(f"{label} inside 0.1 m after", m.inside_0p1_time, 4.0, "s",
-                                   m.inside_0p1_time <= 4.0))
+            out.append(at_most(f"{label} overshoot", m.overshoot_pct, 10.0, "%"))
+            out.append(at_most(f"{label} inside 0.1 m after", m.inside_0p1_time, 4.0, "s"))
     if "circle" in metrics:
         m = metrics["circle"]
-        out.append(Requirement("circle r=5 m at 3 m/s RMS error after lap 1", m.rms_error, 0.25, "m",
-                               m.rms_error <= 0.25))
+        out.append(at_most("circle r=5 m at 3 m/s RMS error after lap 1", m.rms_error, 0.25, "m"))
     if "hover" in metrics:
         m = metrics["hover"]
-        out.append(Requirement("hover 10 s position std", m.position_std, 0.02, "m", m.position_std <= 0.02))
+        out.append(at_most("hover 10 s position std", m.position_std, 0.02, "m"))
     if "turbulence_hover" in metrics:
         m = metrics["turbulence_hover"]
-        out.append(Requirement("hover in moderate turbulence: position spread RMS", m.spread_rms, 0.10, "m",
-                               m.spread_rms <= 0.10))
+        out.append(at_most("hover in moderate turbulence: position spread RMS", m.spread_rms, 0.10, "m"))
     if "push" in metrics:
         m = metrics["push"]
-        out.append(Requirement(f"3 N push: back within {RECOVERY_BAND:g} m after", m.recovery_time, 5.0, "s",
-                               m.recovery_time <= 5.0))
+        out.append(at_most(f"3 N push: back within {RECOVERY_BAND:g} m after", m.recovery_time, 5.0, "s"))
     if "tilt_recovery" in metrics:
         m = metrics["tilt_recovery"]
         out.append(Requirement("45 deg tilt at 5 m: ground contacts", float(m.ground_contact), 0.0, "",
                                not m.ground_contact))
-        out.append(Requirement("45 deg tilt at 5 m: tilt at 5 s", m.final_tilt_deg, LEVEL_DEG, "deg",
-                               m.final_tilt_deg <= LEVEL_DEG))
-        out.append(Requirement("45 deg tilt at 5 m: speed at 5 s", m.final_speed, 0.1, "m/s",
-                               m.final_speed <= 0.1))
+        out.append(at_most("45 deg tilt at 5 m: tilt at 5 s", m.final_tilt_deg, LEVEL_DEG, "deg"))
+        out.append(at_most("45 deg tilt at 5 m: speed at 5 s", m.final_speed, 0.1, "m/s"))
     if gains is not None and metrics:
         climb = max(m.peak_climb for m in metrics.values())
         # the tilted release falls before the controller has it level: a fall, not a descent it flies
         flown = [m for m in metrics.values() if m.name != "tilt_recovery"]
         descent = max((m.peak_descent for m in flown), default=0.0)
         tilt = max(m.flown_tilt_deg for m in metrics.values())
-        out.append(Requirement("flown climb speed, all manoeuvres", climb, 1.05 * gains.climb_rate, "m/s",
-                               climb <= 1.05 * gains.climb_rate))
+        out.append(at_most("flown climb speed, all manoeuvres", climb, 1.05 * gains.climb_rate, "m/s"))
         if flown:
-            out.append(Requirement("flown descent speed, all manoeuvres", descent, 1.05 * gains.descent_rate, "m/s",
-                                   descent <= 1.05 * gains.descent_rate))
-        out.append(Requirement("flown tilt, all manoeuvres", tilt, gains.max_tilt_deg + 1.0, "deg",
-                               tilt <= gains.max_tilt_deg + 1.0))
+            out.append(at_most("flown descent speed, all manoeuvres", descent, 1.05 * gains.descent_rate, "m/s"))
+        out.append(at_most("flown tilt, all manoeuvres", tilt, gains.max_tilt_deg + 1.0, "deg"))
     return out
 
 

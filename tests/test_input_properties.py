@@ -44,6 +44,11 @@ def outcome(build, *args, **kwargs):
         return None
 
 
+
+def chance(draw, k, n) -> bool:
+    """True in k of n draws: how often a generator includes an optional key (shrinks to False)."""
+    return draw(st.integers(0, n - 1)) >= n - k
+
 @st.composite
 def footprints(draw):
     """Mostly near-valid footprints (boxes, triangles, in and out of the map), some garbage."""
@@ -68,7 +73,7 @@ def buildings(draw):
     building = {"footprint": draw(footprints()), "height": draw(mostly(st.floats(1, 60), loose_number))}
     if draw(st.booleans()):
         building["complex_id"] = draw(st.integers(0, 3) | scalars)
-    if draw(st.sampled_from(range(29 + 1))) == 29:
+    if chance(draw, 1, 30):
         building[draw(st.text(max_size=6))] = draw(scalars)
     return building
 
@@ -82,9 +87,9 @@ def city_specs(draw):
                        ("name", mostly(st.text(max_size=8), scalars)),
                        ("seed", mostly(st.integers(0, 10**12), st.integers(-3, 0) | scalars)),
                        ("params", json_values)):
-        if draw(st.sampled_from(range(9 + 1))) < (1 if key == "params" else 4):
+        if chance(draw, 1 if key == "params" else 4, 10):
             spec[key] = draw(value)
-    if draw(st.sampled_from(range(19 + 1))) == 19:
+    if chance(draw, 1, 20):
         spec[draw(st.text(max_size=6))] = draw(json_values)
     return spec
 
@@ -150,7 +155,7 @@ def mission_dicts(draw):
     data = {}
     for key in draw(st.lists(st.sampled_from(MISSION_FIELDS), max_size=7, unique=True)):
         data[key] = draw(mostly(SANE_MISSION.get(key, field_values), field_values))
-    if draw(st.sampled_from(range(20))) == 19:
+    if chance(draw, 1, 20):
         data[draw(st.text(max_size=6))] = draw(field_values)
     return data
 
@@ -210,9 +215,9 @@ def experiments(draw):
     data = {}
     for key, values in experiment_values.items():
         # the required keys are usually there, so that the deeper checks are reached
-        if draw(st.sampled_from(range(19 + 1))) < (19 if key in ("cities", "planners", "agents") else 4):
+        if chance(draw, 19 if key in ("cities", "planners", "agents") else 4, 20):
             data[key] = draw(values)
-    if draw(st.sampled_from(range(49 + 1))) == 49:
+    if chance(draw, 1, 50):
         data[draw(st.text(max_size=5))] = draw(scalars)
     return data
 

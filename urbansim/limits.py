@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from urbansim.errors import ConfigError
 
@@ -47,28 +47,26 @@ def decode(data: bytes, where: str, what: str) -> str:
                                  f"(a {what} must be UTF-8)") from None
 
 
-def parse_json(text: str, where: str) -> Any:
-    """`json.loads(text)`, bounded in nesting; ConfigError(where) when it is not JSON."""
+def _parse(text: str, where: str, loads: Callable[[str], Any], error: type[Exception], kind: str) -> Any:
+    """`loads(text)`, bounded in nesting; ConfigError(where) when it is not `kind`."""
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(where, f"is not valid JSON: {exc}") from None
+        data = loads(text)
+    except error as exc:
+        raise ConfigError(where, f"is not valid {kind}: {exc}") from None
     except RecursionError:
         raise _too_deep(where, None) from None
     check_nesting(data, where)
     return data
+
+
+def parse_json(text: str, where: str) -> Any:
+    """`json.loads(text)`, bounded in nesting; ConfigError(where) when it is not JSON."""
+    return _parse(text, where, json.loads, json.JSONDecodeError, "JSON")
 
 
 def parse_toml(text: str, where: str) -> dict[str, Any]:
     """`tomllib.loads(text)`, bounded in nesting; ConfigError(where) when it is not TOML."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(where, f"is not valid TOML: {exc}") from None
-    except RecursionError:
-        raise _too_deep(where, None) from None
-    check_nesting(data, where)
-    return data
+    return _parse(text, where, tomllib.loads, tomllib.TOMLDecodeError, "TOML")
 
 
 def load_json(path: str | Path, what: str) -> Any:
