@@ -330,3 +330,16 @@ def test_finding_6_tells_a_line_from_a_saturating_curve():
     assert F.finding_6(F.Cells(_rows(linear)), []).verdict == F.HOLDS
     saturating = {("mixed", p, n): 100.0 * (1 - math.exp(-n / 1.5)) for p in F.STATIC for n in (2, 4, 6, 8, 10)}
     assert F.finding_6(F.Cells(_rows(saturating)), []).verdict == F.FAILS
+
+
+def test_a_sweep_submits_every_cells_first_trial_before_any_second():
+    from eval.experiments.sweep import submission_order
+
+    runs = load_experiment(Path("experiments/paper.toml")).runs
+    order = submission_order(list(runs))
+    assert sorted(r.run_id for r in order) == sorted(r.run_id for r in runs)
+    trials = [r.trial for r in order]
+    assert trials == sorted(trials)
+    cells = {(r.city, r.planner, r.agents) for r in runs}
+    first = order[:len(cells)]
+    assert {(r.city, r.planner, r.agents) for r in first} == cells and {r.trial for r in first} == {0}

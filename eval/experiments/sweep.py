@@ -172,6 +172,11 @@ def clear_staging(out: Path) -> None:
         shutil.rmtree(stale, ignore_errors=True)
 
 
+def submission_order(runs: list[Run]) -> list[Run]:
+    """Every cell's first trial before any cell's second: a sweep cut short still covers the grid."""
+    return sorted(runs, key=lambda r: r.trial)   # stable: city, planner and n keep the file's order
+
+
 def run_sweep(experiment: Experiment, out: str | Path, workers: int | None = None,
               scheduler: str | None = None, progress: bool = True) -> SweepSummary:
     """Run every unfinished run of `experiment` into `out`; returns what happened."""
@@ -184,7 +189,7 @@ def run_sweep(experiment: Experiment, out: str | Path, workers: int | None = Non
     start = time.perf_counter()
     try:
         prepare(experiment, out)
-        pending = [r for r in experiment.runs if not is_done(out, r.run_id)]
+        pending = submission_order([r for r in experiment.runs if not is_done(out, r.run_id)])
         summary = SweepSummary(total=len(experiment.runs), skipped=len(experiment.runs) - len(pending))
         bar = _Bar(summary, enabled=progress)
         by_id = {r.run_id: r for r in pending}
