@@ -3,8 +3,9 @@ against mean wind + moderate Dryden turbulence + gusts on the noisy estimate (an
 with downwash and ground effect too).
 
 Each variant's mission is built and warmed up (kernels compiled) outside the timing, then
-flown for `--ticks` ticks; the variants take turns, `--repeats` times, and each cost is the
-median over its repeats. Time is the process's CPU time (`time.process_time`): the machine
+all are flown `--ticks` ticks taking turns `--chunk` ticks at a time, so load from
+neighbours falls on every variant alike; that is repeated `--repeats` times, and each cost
+is the median over its repeats. Time is the process's CPU time (`time.process_time`): the machine
 is shared, so wall time measures the neighbours. Target: wind + noise cost at most 5 %
 more per tick than still air, in light turbulence; moderate turbulence (at the low sensing
 altitude: sigma_u about 3 m/s) blows drones into walls, and a flight with contacts pays
@@ -38,21 +39,40 @@ VARIANTS = {
 }
 
 
-def _fly(config: MissionConfig, ticks: int, stages: bool) -> tuple[float, dict[str, float], int]:
-    mission = build_mission(config, profile=stages)
-    sim = mission.simulation
-    sim.reset()
-    for _ in range(5):  # compile, fill caches
-        sim.step()
-    if stages:
-        sim.times = type(sim.times)()
-    contacts = 0
-    t0 = time.process_time()
-    for _ in range(ticks):
-        contacts += len(sim.step().new_contacts)
-    cost = (time.process_time() - t0) / ticks
-    split = {k: v / ticks for k, v in sim.times.as_dict().items()} if stages else {}
-    return cost, split, contacts
+class _Flight:
+    """One variant's mission, built and warmed up (kernels compiled) outside the timing."""
+
+    def __init__(self, config: MissionConfig, stages: bool) -> None:
+        self.sim = build_mission(config, profile=stages).simulation
+        self.sim.reset()
+        for _ in range(5):  # compile, fill caches
+            self.sim.step()
+        if stages:
+            self.sim.times = type(self.sim.times)()
+        self.cpu = 0.0
+        self.ticks = 0
+        self.contacts = 0
+
+    def fly(self, ticks: int) -> None:
+        t0 = time.process_time()
+        for _ in range(ticks):
+            self.contacts += len(self.sim.step().new_contacts)
+        self.cpu += time.process_time() - t0
+        self.ticks += ticks
+
+    def split(self) -> dict[str, float]:
+        times = self.sim.times
+        return {k: v / self.ticks for k, v in times.as_dict().items()} if times is not None else {}
+
+
+def _fly_interleaved(configs: list[MissionConfig], ticks: int, chunk: int, stages: bool) -> list[_Flight]:
+    """Fly every variant `ticks` ticks, taking turns `chunk` ticks at a time (the order
+    rotating each round), so a neighbour's load falls on all variants alike."""
+    flights = [_Flight(c, stages) for c in configs]
+    for k, start in enumerate(range(0, ticks, chunk)):
+        for i in range(len(flights)):
+            flights[(i + k) % len(flights)].fly(min(chunk, ticks - start))
+    return flights
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--agents", type=int, default=14)
     parser.add_argument("--ticks", type=int, default=1500)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--chunk", type=int, default=50, help="ticks each variant flies in its turn")
     parser.add_argument("--city", default="mixed")
     parser.add_argument("--planner", default="ergodic")
     parser.add_argument("--variants", default=",".join(VARIANTS), help="comma separated names of VARIANTS")
@@ -75,10 +96,12 @@ def main(argv: list[str] | None = None) -> int:
     splits: dict[str, list[dict[str, float]]] = {name: [] for name in names}
     contacts: dict[str, int] = {}
     for _ in range(args.repeats):
-        for name in names:
-            cost, split, contacts[name] = _fly(replace(base, **VARIANTS[name]), args.ticks, args.stages)
-            costs[name].append(cost)
-            splits[name].append(split)
+        flights = _fly_interleaved([replace(base, **VARIANTS[name]) for name in names], args.ticks, args.chunk,
+                                   args.stages)
+        for name, flight in zip(names, flights):
+            costs[name].append(flight.cpu / flight.ticks)
+            splits[name].append(flight.split())
+            contacts[name] = flight.contacts
     still = statistics.median(costs[names[0]])
     print(f"{args.agents} drones, {args.city}, {args.planner}, {args.ticks} ticks, median of {args.repeats} "
           f"(CPU time per tick)")
@@ -92,8 +115,10 @@ def main(argv: list[str] | None = None) -> int:
             line += "  " + " ".join(f"{k} {1e3 * v:.3f}" for k, v in stage.items())
         print(line)
     if "wind + noise" in costs and names[0] == "still air":
-        ratio = statistics.median(costs["wind + noise"]) / still
-        print(f"wind + noise: x{ratio:.3f} per tick (target <= x{TARGET:.2f})")
+        # paired: each repeat's variants flew side by side, so their ratio shares its load
+        ratios = [w / s for w, s in zip(costs["wind + noise"], costs["still air"])]
+        print(f"wind + noise: x{statistics.median(ratios):.3f} per tick, median of the repeats' ratios "
+              f"{', '.join(f'x{r:.3f}' for r in ratios)} (target <= x{TARGET:.2f})")
     return 0
 
 

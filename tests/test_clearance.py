@@ -1,11 +1,12 @@
 """Contact gating: drones that cannot touch anything skip the collision pass, and nothing changes."""
 
 import numpy as np
+import pytest
 import shapely
 
 from controllers import CascadeController
 from urbansim.city import Building, City
-from urbansim.clearance import A_MAX, GROUND_EFFECT_MAX, ClearanceField, clear_of_contact, motion_bound, NEAR, SLACK
+from urbansim.clearance import A_MAX, GROUND_EFFECT_MAX, NEAR, SLACK, ClearanceField, clear_of_contact, max_acceleration
 from urbansim.disturbance import DisturbanceSpec, ground_effect_ratio
 from urbansim.protocols import Targets
 from urbansim.sim import Simulation
@@ -64,8 +65,6 @@ def fly(gate: bool, ticks: int = 60, disturbance: DisturbanceSpec | None = None,
     controller = Cut(CascadeController(), after=cut_after * 25)
     sim = Simulation(world, Scripted(goals), controller, rng=np.random.default_rng(0), contact_gate=gate)
     sim.reset()
-    if sim.gate is not None:
-        assert sim.gate.active == (motion_bound(2.0, spec.disturbance) is not None)
     states, contacts, gated = [np.concatenate([world.data.qpos, world.data.qvel])], [], []
     for _ in range(ticks):
         s = sim.step()
@@ -100,61 +99,117 @@ def test_gated_flight_in_a_steady_wind_with_ground_effect_is_bit_identical():
     assert clear.any() and not clear.all()
 
 
-def test_gate_is_off_in_turbulence_and_gusts_and_the_flight_unchanged():
-    for air in (DisturbanceSpec(turbulence="severe"), DisturbanceSpec(gusts=True, gust_interval=1.0)):
+GUSTY = DisturbanceSpec(wind_speed=4.0, turbulence="severe", gusts=True, gust_interval=1.0, gust_speed=8.0)
+
+
+def test_gated_flight_in_turbulence_and_gusts_is_bit_identical():
+    for air in (DisturbanceSpec(turbulence="severe"), DisturbanceSpec(gusts=True, gust_interval=1.0), GUSTY):
         plain, plain_contacts, _ = fly(gate=False, ticks=45, disturbance=air)
         gated, gated_contacts, clear = fly(gate=True, ticks=45, disturbance=air)
-        assert not clear.any()                          # no bound in this air: every drone stays in
         assert np.array_equal(plain, gated) and plain_contacts == gated_contacts
-        assert plain_contacts                           # and contacts do happen there
+        assert plain_contacts                           # contacts do happen there
+        assert clear.any() and not clear.all()          # and the gate still leaves drones out
 
 
-def test_motion_bound_covers_a_strong_wind_and_ground_effect():
-    # drones held, then cut and blown down through a 20 m/s wind onto the ground: over every
-    # tick each one moves less than the bound's reach (without the sphere)
-    a_max, extra = motion_bound(2.0, DisturbanceSpec(wind_speed=20.0, ground_effect=True))
-    assert extra == 40.0 and np.isclose(a_max, (2.0 * GROUND_EFFECT_MAX + 1.0) * 9.81)
-    assert np.isclose(GROUND_EFFECT_MAX, float(ground_effect_ratio(0.0, 0.2)))  # the law's held maximum
-    states, _, _ = fly(gate=False, ticks=40, cut_after=10,
-                       disturbance=DisturbanceSpec(wind_speed=20.0, wind_direction_deg=200.0, ground_effect=True))
-    n = 4
-    pos = states[:, :7 * n].reshape(-1, n, 7)[:, :, :3]
-    vel = states[:, 7 * n:].reshape(-1, n, 6)[:, :, :3]
-    moved = np.linalg.norm(pos[1:] - pos[:-1], axis=2)
-    speed = np.linalg.norm(vel[:-1], axis=2)
-    assert (moved <= (speed + extra) * TICK + 0.5 * a_max * TICK ** 2 + SLACK).all()
-    assert moved.max() > 0.5                               # they do move, blown and falling
-    # the gate reads that bound: 2 m from a wall a resting drone is clear in still air,
-    # not in a 5 m/s wind (reach + 2 * 5 m/s * 0.1 s)
-    field = ClearanceField(two_towers())
-    pos = np.array([[8.0, 15.0, 4.0]])                     # 2 m west of the 12 m tower
-    clear = []
-    for air in (DisturbanceSpec(), DisturbanceSpec(wind_speed=5.0), DisturbanceSpec(ground_effect=True)):
-        a, e = motion_bound(2.0, air)
-        out = np.zeros(1, dtype=bool)
-        clear_of_contact(pos, np.zeros((1, 3)), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, a, e)
-        clear.append(bool(out[0]))
-    assert clear == [True, False, True]
-    assert motion_bound(2.0, DisturbanceSpec(turbulence="light")) is None
-    assert motion_bound(2.0, DisturbanceSpec(gusts=True)) is None
+class Recording:
+    """A controller that keeps the wind at every drone each physics step (the step before's)."""
+
+    def __init__(self, inner, world):
+        self.inner, self.world, self.winds = inner, world, []
+
+    def reset(self, vehicle, timestep, qpos, qvel):
+        self.inner.reset(vehicle, timestep, qpos, qvel)
+
+    def set_targets(self, targets):
+        self.inner.set_targets(targets)
+
+    def step(self, step_index, qpos, qvel):
+        self.winds.append(self.world.rotors.air.wind.copy())
+        return self.inner.step(step_index, qpos, qvel)
+
+
+def test_wind_read_ahead_is_the_wind_the_drones_then_meet():
+    spec = MissionSpec(city=two_towers(), disturbance=GUSTY)
+    world = build_world(spec, WorldConfig(n_agents=4, seed=3))
+    controller = Recording(CascadeController(), world)
+    sim = Simulation(world, Scripted(world.start_positions.copy()), controller, rng=np.random.default_rng(0))
+    sim.reset()
+    steps = spec.steps_per_tick
+    ahead, met = [], []
+    for _ in range(30):
+        controller.winds.clear()
+        before = world.rotors.air.wind.copy()
+        predicted = world.rotors.wind_ahead(steps).copy()
+        sim.step()
+        winds = np.array([before, *controller.winds[1:], world.rotors.air.wind.copy()])   # (steps + 1, n, 3)
+        speed = np.linalg.norm(winds, axis=2)
+        jumps = np.linalg.norm(np.diff(winds, axis=0), axis=2).sum(axis=0)
+        ahead.append(predicted)
+        met.append(np.column_stack([before, speed[0] + speed.max(axis=0) + jumps, jumps]))
+    assert np.allclose(np.array(ahead), np.array(met), rtol=1e-12, atol=1e-12)
+    assert np.array(met)[:, :, 3].max() > 8.0           # gusts and severe turbulence: a real range
+
+
+def pushed(vel, wind, a_max, drag_per_mass):
+    """The two bounds on what the wind adds to a tick's reach (m), written out per drone."""
+    by_wind = wind[:, 3] * TICK
+    u = np.linalg.norm(vel - wind[:, :3], axis=1) + a_max * TICK + wind[:, 4]
+    by_drag = 0.5 * drag_per_mass * u ** 2 * TICK ** 2
+    return by_wind, by_drag
+
+
+@pytest.mark.parametrize("air", [GUSTY, DisturbanceSpec(wind_speed=20.0, wind_direction_deg=200.0, ground_effect=True)],
+                         ids=["turbulence-gusts", "strong-wind-ground-effect"])
+def test_motion_bound_holds_for_drones_blown_and_falling(air):
+    # drones held, then cut and blown down onto the ground: over every tick each one moves
+    # less than either bound's reach (without the sphere)
+    spec = MissionSpec(city=two_towers(), disturbance=air)
+    world = build_world(spec, WorldConfig(n_agents=4, seed=1))
+    world.start_positions[:] = [[4.0, 25.0, 9.0], [9.0, 25.0, 9.0], [34.0, 15.0, 9.0], [34.0, 24.0, 9.0]]
+    sim = Simulation(world, Scripted(world.start_positions.copy()), Cut(CascadeController(), after=10 * 25),
+                     rng=np.random.default_rng(0), contact_gate=False)
+    sim.reset()
+    a_max = max_acceleration(2.0, air)
+    k = world.rotors.drag_per_mass
+    assert np.isclose(k, 0.5 * 1.225 * 1.0 * 1.0 / 2.0)   # rho Cd A_top / 2 over the 2 kg mass
+    moved_most, drag_smaller = 0.0, 0
+    for _ in range(40):
+        pos, vel = world.positions.copy(), world.velocities.copy()
+        by_wind, by_drag = pushed(vel, world.rotors.wind_ahead(spec.steps_per_tick), a_max, k)
+        sim.step()
+        moved = np.linalg.norm(world.positions - pos, axis=1)
+        still = np.linalg.norm(vel, axis=1) * TICK + 0.5 * a_max * TICK ** 2 + SLACK
+        assert (moved <= still + by_wind).all() and (moved <= still + by_drag).all()
+        moved_most = max(moved_most, float((moved / (still + np.minimum(by_wind, by_drag))).max()))
+        drag_smaller += int((by_drag < by_wind).sum())
+    assert moved_most > 0.3 and drag_smaller > 40        # neither bound is vacuous, the drag's is used
+    if air.ground_effect:
+        assert np.isclose(a_max, (2.0 * GROUND_EFFECT_MAX + 1.0) * 9.81)
+        assert np.isclose(GROUND_EFFECT_MAX, float(ground_effect_ratio(0.0, 0.2)))  # the law's held maximum
 
 
 def test_a_drone_marked_clear_is_out_of_reach_of_everything():
-    # an independent check of the bound: exact distances from shapely, per drone
+    # an independent check of the bound: exact distances from shapely, per drone, in random wind
     city = two_towers()
     field = ClearanceField(city)
     rng = np.random.default_rng(7)
     n = 4000
     pos = np.column_stack([rng.uniform(-1, 41, n), rng.uniform(-1, 31, n), rng.uniform(-0.5, 16, n)])
     vel = rng.normal(0.0, 3.0, (n, 3))
-    sphere = 0.73
+    w0 = rng.normal(0.0, 3.0, (n, 3))
+    jumps = rng.exponential(1.0, n)
+    wind = np.column_stack([w0, 2 * np.linalg.norm(w0, axis=1) + jumps + rng.exponential(1.0, n), jumps])
+    wind[: n // 4] = 0.0                                    # a quarter in still air
+    sphere, k = 0.73, 0.306
     clear = np.zeros(n, dtype=bool)
     # one drone at a time, so pairs do not interfere with the building test
     for i in range(n):
         out = np.zeros(1, dtype=bool)
-        clear_of_contact(pos[i:i + 1], vel[i:i + 1], TICK, sphere, field.distance, field.tallest, field.res, NEAR, out)
+        clear_of_contact(pos[i:i + 1], vel[i:i + 1], TICK, sphere, field.distance, field.tallest, field.res, NEAR,
+                         out, A_MAX, wind[i:i + 1], k)
         clear[i] = out[0]
-    reach = sphere + np.linalg.norm(vel, axis=1) * TICK + 0.5 * A_MAX * TICK ** 2 + SLACK
+    reach = (sphere + np.linalg.norm(vel, axis=1) * TICK + 0.5 * A_MAX * TICK ** 2 + SLACK
+             + np.minimum(*pushed(vel, wind, A_MAX, k)))
     points = shapely.points(pos[:, 0], pos[:, 1])
     for b in city.buildings:
         horizontal = shapely.distance(b.polygon, points)
@@ -163,17 +218,18 @@ def test_a_drone_marked_clear_is_out_of_reach_of_everything():
         assert out_of_reach[clear].all()
     assert (pos[clear, 2] > reach[clear]).all()            # and off the ground
     assert 0.3 < clear.mean() < 0.95                        # neither always nor never
+    assert clear[: n // 4].mean() > clear[n // 4:].mean()   # the wind does widen the reach
 
 
 def test_close_pairs_are_never_clear():
     field = ClearanceField(City("empty", (40.0, 30.0), ()))
     pos = np.array([[10.0, 10.0, 8.0], [11.7, 10.0, 8.0], [30.0, 20.0, 8.0]])   # spheres + reach overlap
     out = np.zeros(3, dtype=bool)
-    clear_of_contact(pos, np.zeros((3, 3)), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out)
+    clear_of_contact(pos, np.zeros((3, 3)), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 5)), 0.306)
     assert out.tolist() == [False, False, True]
     # at speed, the reach grows: a pair 3.5 m apart closing at 10 m/s each may touch within a tick
     pos = np.array([[10.0, 10.0, 8.0], [13.5, 10.0, 8.0]])
     vel = np.array([[10.0, 0.0, 0.0], [-10.0, 0.0, 0.0]])
     out = np.zeros(2, dtype=bool)
-    clear_of_contact(pos, vel, TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out)
+    clear_of_contact(pos, vel, TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 5)), 0.306)
     assert not out.any()

@@ -309,6 +309,80 @@ def _climb_ratio(x):  # pragma: no cover - jitted
     return 1.0 / u
 
 
+@numba.njit(cache=True, inline="always")
+def _dryden_advance(air, x, noise):  # pragma: no cover - jitted
+    """One frame of the three Dryden filters: states x = (x1 u v w, x2 u v w) advanced in place
+    on the noise at air[noise:noise + 3]; returns the turbulence (u, v, w), m/s."""
+    tu = tv = tw = 0.0
+    for k in range(3):
+        a = air[H_FILTER + 4 * k]
+        x1 = x[k]
+        x2 = x[3 + k]
+        n1 = a * x1 + air[H_FILTER + 4 * k + 1] * air[noise + k]
+        n2 = a * x2 + (1.0 - a) * x1
+        x[k] = n1
+        x[3 + k] = n2
+        yk = air[H_FILTER + 4 * k + 2] * n1 + air[H_FILTER + 4 * k + 3] * n2
+        if k == 0:
+            tu = yk
+        elif k == 1:
+            tv = yk
+        else:
+            tw = yk
+    return tu, tv, tw
+
+
+@numba.njit(cache=True, inline="always")
+def _wind_vector(air, tu, tv, tw, gust):  # pragma: no cover - jitted
+    """The world-frame wind: mean + turbulence (u along the mean wind, v its left normal) +
+    the frame's gust at air[gust:gust + 3]."""
+    ux = air[H_AXIS]
+    uy = air[H_AXIS + 1]
+    return (air[H_MEAN] + ux * tu - uy * tv + air[gust],
+            air[H_MEAN + 1] + uy * tu + ux * tv + air[gust + 1],
+            air[H_MEAN + 2] + tw + air[gust + 2])
+
+
+@numba.njit(cache=True)
+def _wind_ahead(fault, air, steps, out):  # pragma: no cover - jitted
+    """The wind drone i will meet over the next `steps` physics steps, from the block's drawn
+    noise, without changing anything: out[i] = (w_0 x y z, |w_0| + max |w| + sum |jumps|,
+    sum |jumps|), w_0 the wind held now (`urbansim.clearance` bounds the motion with it)."""
+    n = fault.shape[0]
+    row0 = int(air[H_CURSOR])
+    pers_off = int(air[H_PERS])
+    pers = air[pers_off:pers_off + n * P_COLS].reshape((n, P_COLS))
+    turbulent = air[H_TURBULENT] > 0.0
+    windy = air[H_WIND] > 0.0
+    x = np.empty(6)
+    for i in range(n):
+        wx = pers[i, P_WIND]
+        wy = pers[i, P_WIND + 1]
+        wz = pers[i, P_WIND + 2]
+        out[i, 0] = wx
+        out[i, 1] = wy
+        out[i, 2] = wz
+        first = math.sqrt(wx * wx + wy * wy + wz * wz)
+        largest = first
+        jumps = 0.0
+        if windy and fault[i] == FAULT_NONE:   # a failed drone's wind is held
+            for k in range(6):
+                x[k] = pers[i, P_TURB + k]
+            for row in range(row0, row0 + steps):
+                if row % FRAME != 0:
+                    continue
+                frame = row // FRAME
+                tu = tv = tw = 0.0
+                if turbulent:
+                    tu, tv, tw = _dryden_advance(air, x, int(air[H_TURB_NOISE]) + frame * n * 3 + 3 * i)
+                nx, ny, nz = _wind_vector(air, tu, tv, tw, HEADER + 3 * frame)
+                jumps += math.sqrt((nx - wx) ** 2 + (ny - wy) ** 2 + (nz - wz) ** 2)
+                wx, wy, wz = nx, ny, nz
+                largest = max(largest, math.sqrt(wx * wx + wy * wy + wz * wz))
+        out[i, 3] = first + largest + jumps
+        out[i, 4] = jumps
+
+
 @numba.njit(cache=True)
 def _frame(qpos, state, fault, air, pers, frame):  # pragma: no cover - jitted
     """Renew, for every flying drone, what is held over the next FRAME steps: the wind at it
@@ -326,33 +400,14 @@ def _frame(qpos, state, fault, air, pers, frame):  # pragma: no cover - jitted
     ground = air[H_GROUND] > 0.0
     share = air[H_WALK_DT]
     two_rho_a = 2.0 * air[H_RHO] * air[H_AREA]
-    ux = air[H_AXIS]
-    uy = air[H_AXIS + 1]
     for i in range(n):
         if fault[i] != FAULT_NONE:
             continue
         if wind:
             tu = tv = tw = 0.0
             if turbulent:
-                base = turb_off + 3 * i
-                for k in range(3):
-                    a = air[H_FILTER + 4 * k]
-                    x1 = pers[i, P_TURB + k]
-                    x2 = pers[i, P_TURB + 3 + k]
-                    n1 = a * x1 + air[H_FILTER + 4 * k + 1] * air[base + k]
-                    n2 = a * x2 + (1.0 - a) * x1
-                    pers[i, P_TURB + k] = n1
-                    pers[i, P_TURB + 3 + k] = n2
-                    yk = air[H_FILTER + 4 * k + 2] * n1 + air[H_FILTER + 4 * k + 3] * n2
-                    if k == 0:
-                        tu = yk
-                    elif k == 1:
-                        tv = yk
-                    else:
-                        tw = yk
-            pers[i, P_WIND] = air[H_MEAN] + ux * tu - uy * tv + air[gust]
-            pers[i, P_WIND + 1] = air[H_MEAN + 1] + uy * tu + ux * tv + air[gust + 1]
-            pers[i, P_WIND + 2] = air[H_MEAN + 2] + tw + air[gust + 2]
+                tu, tv, tw = _dryden_advance(air, pers[i, P_TURB:P_TURB + 6], turb_off + 3 * i)
+            pers[i, P_WIND], pers[i, P_WIND + 1], pers[i, P_WIND + 2] = _wind_vector(air, tu, tv, tw, gust)
         if estimate:
             base = est_off + EST_COLS * i  # position 0-2, velocity 3-5, attitude 6-8, rate 9-11
             for k in range(12):
@@ -469,6 +524,7 @@ class RotorBank:
                                       self.rotational_drag, self.allocation.ravel(), world_box,
                                       [MAX_SPEED ** 2]])
         assert len(self._const) == CONST_BOX + 7
+        self._wind_ahead = np.zeros((n_agents, 5))
         self._state = np.zeros((n_agents, STATE_PARK + 3))
         self._state[:, STATE_PARK:] = park  # (n, 3) where a diverged drone is put
         self.thrust = self._state[:, :4]  # (n, 4) view, N, current rotor thrusts
@@ -500,6 +556,28 @@ class RotorBank:
 
     def apply(self, command: np.ndarray) -> None:
         _rotor_step(command, self._qpos, self._qvel, self._xfrc, self._state, self._const, self.fault)
+
+    def wind_ahead(self, steps: int) -> np.ndarray | None:
+        """(n, 5): for each drone the wind it holds now w_0 (x y z, m/s), then |w_0| + max |w|
+        + the summed |jumps| of the wind it will meet over the next `steps` physics steps, and
+        those summed |jumps| alone, read from the noise already drawn; None where those steps
+        run past the drawn block. Still air: zeros. The array is reused by the next call."""
+        out = self._wind_ahead
+        if self.air is None:
+            return out
+        air = self._air
+        if air[H_CURSOR] >= BLOCK:
+            self.air.refill()   # what the next step would do first: the same draws, in the same order
+        if air[H_CURSOR] + steps > BLOCK:
+            return None
+        _wind_ahead(self.fault, air, steps, out)
+        return out
+
+    @property
+    def drag_per_mass(self) -> float:
+        """1/m: the hull's largest face drag constant over the mass, bounding the drag's
+        acceleration by drag_per_mass |v - w|^2."""
+        return float(np.max(self.drag)) / self.params.mass
 
     def _apply_air(self, command: np.ndarray) -> None:
         """`apply` with the air and the estimator on: a new block of noise every BLOCK steps."""

@@ -13,19 +13,27 @@ switched off for the tick (`mjDSBL_CONTACT`), which also skips sorting the stati
 bodies: on a large imported city that sort is most of a physics step.
 
 "Provably" is a bound on how far a drone can move in one tick: its bounding sphere
-(radius `sphere`, from the compiled hull) grows by the reach `(|v| + 2 |w|) T + a_max T^2 / 2
-+ 5 cm`. `a_max` is the largest acceleration thrust and gravity can give, (k + 1) g for a
+(radius `sphere`, from the compiled hull) grows by the reach `|v| T + a_max T^2 / 2 + 5 cm`
+plus what the wind adds (below). `a_max` is the largest acceleration thrust and gravity can give, (k + 1) g for a
 vehicle of thrust-to-weight k (3 g for the 2:1 quadrotor); the hull's drag is left out
 because it only ever slows the drone relative to the air (it opposes the air-relative
 velocity u = v - w face by face, so d|u|/dt <= a_max). In still air that bounds the speed
-by |v| + a_max t. In a steady mean wind w, |u| <= |u_0| + a_max t gives
-|v| <= |v_0| + 2 |w| + a_max t: the `2 |w|` term. Ground effect raises each rotor's thrust
+by |v| + a_max t. In wind the drag pushes: it opposes u = v - w, the velocity relative to
+the air, so between changes of the wind |u| still grows at most at a_max, and when the wind
+changes (turbulence and gusts do, once a frame: `urbansim.disturbance`) u jumps by the
+wind's change. Over the tick, then, |u| <= U = |u_0| + a_max T + J, J the summed |jumps|,
+and two bounds hold; each drone takes the smaller:
+  * the wind's: |v| <= |u| + |w| <= |v_0| + |w_0| + max|w| + J + a_max t, an extra speed
+    E = |w_0| + max|w| + J (2 |w| in a steady wind);
+  * the drag's: the drag's acceleration is at most k U^2 (k the largest face drag constant
+    over the mass: |F|^2 = sum_i (c_i u_i^2)^2 <= (max c)^2 |u|^4), an extra reach k U^2 T^2 / 2.
+Dryden turbulence is Gaussian and gusts arrive at random, so no constant bounds their wind;
+but each tick's wind is a function of the noise block already drawn, and the rotor bank reads
+it ahead without changing anything (`RotorBank.wind_ahead`). A tick that runs past the drawn
+block keeps every drone in, which is always exact. Ground effect raises each rotor's thrust
 by at most its held Cheeseman-Bennett factor (4/3 at half a rotor radius), so with it on
 a_max becomes (4/3 k + 1) g; downwash only lowers thrust and the estimation noise changes
-the commands, not what the rotors can give, so neither needs a term. Dryden turbulence is
-Gaussian (no bound on its speed) and gusts arrive at random and add up, so with either on
-no bound holds and the gate stays off: every drone stays in the collision pass every tick
-(`ContactGate.active` is False), which is always exact.
+the commands, not what the rotors can give, so neither needs a term.
 
 A drone is clear when that grown sphere is off the ground, off every other drone's grown
 sphere, and off every building: either horizontally further from every footprint than the
@@ -84,28 +92,30 @@ class ClearanceField:
         self.tallest = np.ascontiguousarray(tallest.reshape(nx, ny))     # m
 
 
-def motion_bound(thrust_to_weight: float, disturbance: DisturbanceSpec | None = None) -> tuple[float, float] | None:
-    """(a_max m/s^2, extra speed m/s) bounding a drone's motion over a tick in this air (see
-    the module docstring), or None where no bound holds (turbulence or gusts on)."""
+def max_acceleration(thrust_to_weight: float, disturbance: DisturbanceSpec | None = None) -> float:
+    """m/s^2: the most thrust and gravity can accelerate a drone in this air (ground effect's
+    held factor included; see the module docstring)."""
     d = disturbance if disturbance is not None else DisturbanceSpec()
-    if d.turbulence != "none" or d.gusts:
-        return None
     thrust = thrust_to_weight * (GROUND_EFFECT_MAX if d.ground_effect else 1.0)
-    return (thrust + 1.0) * G, 2.0 * d.wind_speed
+    return (thrust + 1.0) * G
 
 
 @numba.njit(cache=True)
 def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out,
-                     a_max=A_MAX, extra_speed=0.0):  # pragma: no cover - jitted
+                     a_max, wind, drag_per_mass):  # pragma: no cover - jitted
     """out[i] = True where drone i cannot touch the ground, a building or another drone
-    within the next `tick` seconds, accelerating at most `a_max` and moving at most
-    `extra_speed` faster than its speed now plus a_max t (see the module docstring)."""
+    within the next `tick` seconds, accelerating at most `a_max` (m/s^2) in the wind
+    `wind[i]` = (w_0 x y z, extra speed E, summed jumps J) (`RotorBank.wind_ahead`) with a
+    drag of at most `drag_per_mass` |u|^2 (see the module docstring)."""
     n = pos.shape[0]
     nx, ny = distance.shape
     reach = np.empty(n)
     for i in range(n):
-        speed = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2) + extra_speed
-        reach[i] = sphere + speed * tick + 0.5 * a_max * tick * tick + SLACK
+        speed = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
+        air = math.sqrt((vel[i, 0] - wind[i, 0]) ** 2 + (vel[i, 1] - wind[i, 1]) ** 2
+                        + (vel[i, 2] - wind[i, 2]) ** 2) + a_max * tick + wind[i, 4]
+        pushed = min(wind[i, 3] * tick, 0.5 * drag_per_mass * air * air * tick * tick)
+        reach[i] = sphere + speed * tick + 0.5 * a_max * tick * tick + pushed + SLACK
     for i in range(n):
         r = reach[i]
         ok = pos[i, 2] - r > 0.0 and math.isfinite(r)
@@ -130,15 +140,15 @@ def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out,
 class ContactGate:
     """Switches drones out of the collision pass for a tick when they are clear of contact.
 
-    `thrust_to_weight` and `disturbance` give the motion bound (`motion_bound`); where the
-    air allows none, `active` is False and `update` leaves every drone in.
+    `thrust_to_weight` and `disturbance` bound the acceleration (`max_acceleration`),
+    `drag_per_mass` the drag's (`RotorBank.drag_per_mass`; inf: the wind's bound alone).
     """
 
     def __init__(self, model: mujoco.MjModel, city: City, body_ids: np.ndarray, geom_ids: np.ndarray,
-                 tick: float, thrust_to_weight: float = 2.0, disturbance: DisturbanceSpec | None = None) -> None:
-        bound = motion_bound(thrust_to_weight, disturbance)
-        self.active = bound is not None
-        self.a_max, self.extra_speed = bound if bound is not None else (math.inf, math.inf)
+                 tick: float, thrust_to_weight: float = 2.0, disturbance: DisturbanceSpec | None = None,
+                 drag_per_mass: float = math.inf) -> None:
+        self.a_max = max_acceleration(thrust_to_weight, disturbance)
+        self.drag_per_mass = float(drag_per_mass)
         self.model = model
         self.body_ids = np.asarray(body_ids)
         self.geom_ids = np.asarray(geom_ids)
@@ -165,11 +175,15 @@ class ContactGate:
         self._in = ~self.enabled   # every drone written, whatever the model held before
         self._write(self.enabled.copy())
 
-    def update(self, positions: np.ndarray, velocities: np.ndarray) -> None:
-        if not self.active:
-            return  # no bound in this air: every enabled drone stays in (clear stays all False)
-        clear_of_contact(positions, velocities, self.tick, self.sphere, self.field.distance,
-                         self.field.tallest, self.field.res, NEAR, self.clear, self.a_max, self.extra_speed)
+    def update(self, positions: np.ndarray, velocities: np.ndarray, wind: np.ndarray | None) -> None:
+        """Decide this tick's drones. `wind`: what each drone meets over the tick
+        (`RotorBank.wind_ahead`); None (not known) keeps every drone in."""
+        if wind is None:
+            self.clear[:] = False
+        else:
+            clear_of_contact(positions, velocities, self.tick, self.sphere, self.field.distance,
+                             self.field.tallest, self.field.res, NEAR, self.clear, self.a_max, wind,
+                             self.drag_per_mass)
         self._write(self.enabled & ~self.clear)
 
     def _write(self, collide: np.ndarray) -> None:

@@ -152,7 +152,7 @@ class Simulation:
         # drones that cannot touch anything this tick skip the collision pass; the flight is
         # bit-identical without the gate (urbansim.clearance)
         self.gate = (ContactGate(world.model, world.city, world.drone_body_ids, world.drone_geom_ids, self.tick,
-                                 world.vehicle.thrust_to_weight, world.spec.disturbance)
+                                 world.vehicle.thrust_to_weight, world.spec.disturbance, world.rotors.drag_per_mass)
                      if contact_gate else None)
         self.failures: list[FailureEvent] = []
         self.ticks = 0  # completed
@@ -206,7 +206,7 @@ class Simulation:
         targets = self.planner.plan(self.time, w.positions.copy(), w.velocities.copy())
         self.controller.set_targets(targets)
         if self.gate is not None:
-            self.gate.update(w.positions, w.velocities)
+            self.gate.update(w.positions, w.velocities, w.rotors.wind_ahead(self.substeps))
         contacts: list[ContactEvent] = []
         np.copyto(self._snap_qpos, w.qpos)   # where to come back to if MuJoCo resets the world
         np.copyto(self._snap_qvel, w.qvel)
