@@ -153,8 +153,11 @@ def test_wind_read_ahead_is_the_wind_the_drones_then_meet():
 def pushed(vel, wind, a_max, drag_per_mass):
     """The two bounds on what the wind adds to a tick's reach (m), written out per drone."""
     by_wind = wind[:, 3] * TICK
-    u = np.linalg.norm(vel - wind[:, :3], axis=1) + a_max * TICK + wind[:, 4]
-    by_drag = 0.5 * drag_per_mass * u ** 2 * TICK ** 2
+    # the drag's acceleration at time s is at most k (c + a s)^2; its reach, integrated
+    # numerically here: the integral of (T - s) k (c + a s)^2 ds over the tick
+    c = np.linalg.norm(vel - wind[:, :3], axis=1) + wind[:, 4]
+    s = np.linspace(0.0, TICK, 2001)
+    by_drag = drag_per_mass * np.trapezoid((TICK - s) * (c[:, None] + a_max * s) ** 2, s, axis=1)
     return by_wind, by_drag
 
 

@@ -21,12 +21,14 @@ velocity u = v - w face by face, so d|u|/dt <= a_max). In still air that bounds 
 by |v| + a_max t. In wind the drag pushes: it opposes u = v - w, the velocity relative to
 the air, so between changes of the wind |u| still grows at most at a_max, and when the wind
 changes (turbulence and gusts do, once a frame: `urbansim.disturbance`) u jumps by the
-wind's change. Over the tick, then, |u| <= U = |u_0| + a_max T + J, J the summed |jumps|,
-and two bounds hold; each drone takes the smaller:
+wind's change. By time s, then, |u| <= |u_0| + J + a_max s, J the summed |jumps| over the
+tick, and two bounds hold; each drone takes the smaller:
   * the wind's: |v| <= |u| + |w| <= |v_0| + |w_0| + max|w| + J + a_max t, an extra speed
     E = |w_0| + max|w| + J (2 |w| in a steady wind);
-  * the drag's: the drag's acceleration is at most k U^2 (k the largest face drag constant
-    over the mass: |F|^2 = sum_i (c_i u_i^2)^2 <= (max c)^2 |u|^4), an extra reach k U^2 T^2 / 2.
+  * the drag's: the drag's acceleration at time s is at most k (c + a_max s)^2, c = |u_0| + J
+    (k the largest face drag constant over the mass: |F|^2 = sum_i (c_i u_i^2)^2 <=
+    (max c_i)^2 |u|^4), so it adds at most the integral of (T - s) k (c + a_max s)^2 over
+    the tick: k (c^2 T^2 / 2 + c a_max T^3 / 3 + a_max^2 T^4 / 12).
 Dryden turbulence is Gaussian and gusts arrive at random, so no constant bounds their wind;
 but each tick's wind is a function of the noise block already drawn, and the rotor bank reads
 it ahead without changing anything (`RotorBank.wind_ahead`). A tick that runs past the drawn
@@ -112,9 +114,11 @@ def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out,
     reach = np.empty(n)
     for i in range(n):
         speed = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
-        air = math.sqrt((vel[i, 0] - wind[i, 0]) ** 2 + (vel[i, 1] - wind[i, 1]) ** 2
-                        + (vel[i, 2] - wind[i, 2]) ** 2) + a_max * tick + wind[i, 4]
-        pushed = min(wind[i, 3] * tick, 0.5 * drag_per_mass * air * air * tick * tick)
+        c = math.sqrt((vel[i, 0] - wind[i, 0]) ** 2 + (vel[i, 1] - wind[i, 1]) ** 2
+                      + (vel[i, 2] - wind[i, 2]) ** 2) + wind[i, 4]
+        by_drag = drag_per_mass * tick * tick * (0.5 * c * c + c * a_max * tick / 3.0
+                                                 + (a_max * tick) ** 2 / 12.0)
+        pushed = min(wind[i, 3] * tick, by_drag)
         reach[i] = sphere + speed * tick + 0.5 * a_max * tick * tick + pushed + SLACK
     for i in range(n):
         r = reach[i]
