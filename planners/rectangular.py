@@ -41,7 +41,8 @@ class RectangularConfig(FlyoverConfig):
 
 
 def rows_for(n: int, extent: tuple[float, float]) -> list[int]:
-    """Column counts per row (bottom to top) of the squarest equal-area split into n."""
+    """Column counts per row (bottom to top) of the squarest equal-area split into n; of
+    splits as square as each other, the one with fewer rows."""
     l1, l2 = extent
     best: tuple[float, list[int]] | None = None
     for r in range(1, n + 1):

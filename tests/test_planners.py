@@ -464,6 +464,48 @@ def test_rectangles_partition_the_map(extent):
         assert sum(cols) == n and max(cols) - min(cols) <= 1
 
 
+@pytest.mark.parametrize("extent, n", [((60.0, 60.0), k * k) for k in range(1, 6)]
+                         + [((200.0, 100.0), 2), ((200.0, 100.0), 8), ((300.0, 100.0), 3), ((100.0, 300.0), 12)])
+def test_rectangles_are_squares_wherever_the_map_allows(extent, n):
+    rects = rectangles(n, extent)
+    side = math.sqrt(extent[0] * extent[1] / n)
+    assert np.allclose(rects[:, 2] - rects[:, 0], side, rtol=1e-9)
+    assert np.allclose(rects[:, 3] - rects[:, 1], side, rtol=1e-9)
+
+
+def test_rectangle_rows_tie_to_fewer_rows():
+    # two drones on a square map: two columns (1:2 each) or two rows (2:1 each) are as square;
+    # the fewer rows win
+    assert rows_for(2, (50.0, 50.0)) == [2]
+    assert rows_for(2, (50.0, 100.0)) == [1, 1]                  # two squares, one above the other
+
+
+@pytest.mark.parametrize("extent", [(50.96, 39.33), (56.25, 53.03), (20.0, 80.0), (100.3, 70.7)])
+def test_rectangles_end_exactly_on_the_map_edges(extent):
+    # summed row heights can miss the top edge by rounding; the last row and column end on it
+    for n in range(1, 26):
+        rects = rectangles(n, extent)
+        assert rects[:, 3].max() == extent[1] and rects[:, 2].max() == extent[0]
+        assert rects[:, 1].min() == 0.0 and rects[:, 0].min() == 0.0
+
+
+def test_rectangular_free_space_goal_lies_in_the_drones_own_rectangle():
+    city = preset_city("tall-dense", 0)
+    n = 10
+    planner = make_planner("rectangular", free_space_targets=True)
+    fly(planner, city, starts(city, n, seed=2), 1)
+    core = planner.core
+    cells = shapely.box(core.rects[:, 0], core.rects[:, 1], core.rects[:, 2], core.rects[:, 3])
+    goals = shapely.points(core.goals[:, 0], core.goals[:, 1])
+    own = cells[core.assignment]
+    assert (shapely.distance(own, goals) < 1e-9).all()
+    footprints = shapely.union_all([b.polygon for b in city.buildings])
+    moved = ~np.isclose(core.goals, np.column_stack([(core.rects[core.assignment, 0] + core.rects[core.assignment, 2]) / 2,
+                                                     (core.rects[core.assignment, 1] + core.rects[core.assignment, 3]) / 2])).all(axis=1)
+    assert moved.any()                                          # some centre was in a building
+    assert not shapely.contains(footprints, goals).any()        # no goal is
+
+
 def test_rectangular_assigns_one_rectangle_each_and_holds_its_centre():
     city = empty_city((50.0, 40.0))
     n = 7
