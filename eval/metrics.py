@@ -203,7 +203,6 @@ class CoverageMetrics:
         self._no_failures = np.zeros(n, dtype=np.bool_)
         self._impulse = np.zeros(n)
         self._mode_ticks = np.zeros((n, len(MODES)), dtype=np.int64)
-        self._mode_reported = 0   # ticks whose targets carried modes
         self._ring = np.zeros((self.window_ticks + 1, n))
         self._slowest = np.full(n, np.inf)
         self._slowest_end = np.zeros(n)
@@ -253,7 +252,6 @@ class CoverageMetrics:
         if mode is not None:
             _modes_step(np.asarray(mode, dtype=np.int64), self._no_failures if failed is None else failed,
                         self._mode_ticks)
-            self._mode_reported += 1
         if impulse is not None:
             np.copyto(self._impulse, impulse)
         for c in new_contacts:

@@ -402,3 +402,125 @@ def test_slowest_window_waits_for_the_first_minute():
     assert metrics.final()["slowest_window_speed"] == [None]
     metrics.on_tick(tick_state(1200, np.zeros(1, dtype=bool), positions=[[0.0, 0.0, 4.0]]))
     assert metrics.final()["slowest_window_speed"] == [0.0]
+
+
+# -- per-drone accounting against sums written out -------------------------------------------
+
+def test_five_drones_distance_observing_and_energy_against_hand_sums():
+    n, ticks = 5, 40
+    rng = np.random.default_rng(11)
+    path = np.cumsum(rng.normal(0.0, 0.7, (ticks, n, 3)), axis=0) + [10.0, 10.0, 4.0]
+    path[17, 3, 0] = np.nan                      # a drone's x not finite for a tick: that tick is skipped
+    observing = rng.random((ticks, n)) < 0.4
+    impulse = np.cumsum(rng.uniform(0.0, 3.0, (ticks, n)), axis=0)
+    metrics = CoverageMetrics(np.zeros((2, 2)), SPEC, n_agents=n, log_every=100)
+    for k in range(ticks):
+        metrics.on_tick(tick_state(k + 1, np.zeros(2, dtype=bool), n=n, positions=path[k],
+                                   observing=observing[k], impulse=impulse[k]))
+    out = metrics.final()
+    expected = []
+    for i in range(n):
+        finite = path[np.isfinite(path[:, i]).all(axis=1), i]
+        expected.append(np.linalg.norm(np.diff(finite, axis=0), axis=1).sum())
+    assert out["distance_flown"] == pytest.approx(expected, rel=1e-12)
+    assert math.isfinite(out["distance_flown"][3])
+    assert out["time_observing_mean"] == pytest.approx(observing.sum() * DT / n, rel=1e-12)
+    assert out["observing_share_by_agent"] == pytest.approx(observing.mean(axis=0).tolist(), rel=1e-12)
+    assert out["energy_proxy_mean"] == pytest.approx(impulse[-1].sum() / n, rel=1e-12)
+
+
+def modes_state(tick, modes, failed):
+    state = tick_state(tick, np.zeros(1, dtype=bool), n=len(modes), failed=failed)
+    state.targets.mode = np.asarray(modes)
+    return state
+
+
+def test_failed_drones_and_unknown_modes_are_not_counted():
+    from urbansim.protocols import MODES
+
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=3)
+    free, crossing = MODES.index("free"), MODES.index("crossing")
+    for k in range(1, 11):
+        # drone 0 free, with no mode (-1) on odd ticks; drone 1 crossing, failed from tick 6;
+        # drone 2 a mode past the known ones every tick
+        metrics.on_tick(modes_state(k, [free if k % 2 == 0 else -1, crossing, len(MODES)], [False, k >= 6, False]))
+    agent = metrics.final()["mode_share_by_agent"]
+    assert agent[0][free] == 1.0 and sum(agent[0]) == 1.0      # 5 counted ticks, all free
+    assert agent[1][crossing] == 1.0 and sum(agent[1]) == 1.0
+    assert sum(agent[2]) == 0.0                                 # never counted
+    counted = metrics._mode_ticks.sum(axis=1)
+    assert counted.tolist() == [5, 5, 0]
+    # without failures given, every drone's known mode counts
+    plain = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=2)
+    plain.update(1, DT, None, mode=np.array([free, crossing]))
+    assert plain.final()["mode_share"]["free"] == 0.5
+
+
+def test_one_counted_drone_tick_gives_shares():
+    from urbansim.protocols import MODES
+
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=2)
+    metrics.on_tick(modes_state(1, [MODES.index("raised"), -1], [False, False]))
+    agent = metrics.final()["mode_share_by_agent"]
+    assert agent[0][MODES.index("raised")] == 1.0 and sum(agent[1]) == 0.0
+
+
+def test_final_before_any_tick_is_finite_json_without_row_columns():
+    metrics = CoverageMetrics(np.zeros((3, 2)), SPEC, n_agents=2)
+    out = metrics.final()
+    assert out["observing_share_by_agent"] == [0.0, 0.0]
+    assert out["mode_share_by_agent"] is None
+    json.dumps(out, allow_nan=False)
+    # the final record holds the mode shares as one dict, not the time series' columns
+    assert {k for k in out if k.startswith("mode_")} == {"mode_names", "mode_share", "mode_share_by_agent"}
+
+
+def test_slowest_window_against_brute_force():
+    n, ticks, w, settle = 12, 240, 20, 7          # window 2 s, settle 0.7 s
+    rng = np.random.default_rng(5)
+    speed = rng.uniform(0.0, 3.0, (ticks, n)) * (rng.random((ticks, n)) < 0.8)
+    start = np.zeros((n, 3))
+    x = np.cumsum(speed * DT, axis=0)
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=n, window=w * DT, settle=settle * DT,
+                              start_positions=start)
+    for k in range(ticks):
+        pos = np.column_stack([x[k], np.zeros(n), np.full(n, 4.0)])
+        metrics.on_tick(tick_state(k + 1, np.zeros(1, dtype=bool), n=n, positions=pos))
+    d = np.vstack([np.zeros(n), x])               # distance after tick t, t = 0..ticks
+    t = np.arange(w + settle, ticks + 1)           # windows (t - w, t] starting after the settle
+    mean_speed = (d[t] - d[t - w]) / (w * DT)
+    out = metrics.final()
+    assert out["slowest_window_speed"] == pytest.approx(mean_speed.min(axis=0).tolist(), rel=1e-9)
+    worst = int(np.argmin(mean_speed.min(axis=0)))
+    assert out["slowest_window_speed_min"]["agent"] == worst
+    assert out["slowest_window_speed_min"]["window_end_time"] == pytest.approx(t[np.argmin(mean_speed[:, worst])] * DT)
+
+
+@pytest.mark.parametrize("kwargs, field", [(dict(window=0.0), "window"), (dict(window=-1.0), "window"),
+                                           (dict(settle=-1.0), "settle"), (dict(settle=-0.01), "settle"),
+                                           (dict(settle=float("nan")), "settle")])
+def test_window_and_settle_out_of_range_are_refused(kwargs, field):
+    with pytest.raises(ConfigError) as err:
+        CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=1, **kwargs)
+    assert err.value.field == field
+
+
+def test_settle_may_be_zero_or_under_a_second_and_a_window_under_a_tick_is_one_tick():
+    for settle in (0.0, 0.5):
+        assert CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=1, settle=settle).settle_ticks == round(settle / DT)
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=1, window=0.01, settle=0.0,
+                              start_positions=np.zeros((1, 3)))
+    for k, x in enumerate([1.0, 1.5, 3.5], start=1):     # 10, 5, 20 m/s
+        metrics.on_tick(tick_state(k, np.zeros(1, dtype=bool), positions=[[x, 0.0, 4.0]]))
+    out = metrics.final()
+    assert out["slowest_window_speed_min"]["window_s"] == pytest.approx(DT)
+    assert out["slowest_window_speed"] == [pytest.approx(5.0)]
+
+
+def test_seen_given_as_integers_counts_like_booleans():
+    metrics = CoverageMetrics(np.zeros((2, 2)), SPEC, n_agents=1)
+    for k, seen in enumerate([[0, 2], [2, 2], [2, 0], [0, 3]], start=1):
+        metrics.on_tick(tick_state(k, np.array(seen)))
+    per = metrics.per_point()
+    assert per["visits"].tolist() == [1, 2]
+    assert per["time_spent"] == pytest.approx([0.2, 0.3])
