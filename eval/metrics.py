@@ -33,8 +33,8 @@ Modes are counted only on ticks whose targets carry them, so their shares are of
 
 Pinned drones: `slowest_window_speed` is, per drone, the lowest mean speed (path length /
 `window`, 60 s) over any window that starts after `settle` (60 s), None until one has
-passed (or for a failed drone); `slowest_window_speed_min` the team's worst, with the drone
-and the window's end time.
+passed (or for a drone failed before one did); `slowest_window_speed_min` the team's worst,
+with the drone and the end time of the first window that slow.
 
 All reported values are plain Python floats, ints, None and lists (JSON-ready).
 """
@@ -157,7 +157,7 @@ class CoverageMetrics:
     `n_agents` the team size, `log_every` the ticks between rows of `timeseries`.
     """
 
-    def __init__(self, points: np.ndarray, spec: MissionSpec, n_agents: int = 1, log_every: int = 10,
+    def __init__(self, points: np.ndarray, spec: MissionSpec, n_agents: int, log_every: int,
                  start_positions: np.ndarray | None = None, window: float = 60.0, settle: float = 60.0) -> None:
         points = np.asarray(points, dtype=float)
         if points.ndim != 2 or points.shape[1] != 2 or len(points) < 1:

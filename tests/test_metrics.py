@@ -127,7 +127,7 @@ def test_nothing_seen_yet():
     assert out["coverage_percent"] == 0.0 and out["visits_mean"] == 0.0
     assert out["revisit_time_mean_paper"] == 0.0
     assert out["revisit_time_mean"] is None and out["revisit_time_std"] is None
-    metrics = CoverageMetrics(np.zeros((3, 2)), SPEC, n_agents=2)
+    metrics = CoverageMetrics(np.zeros((3, 2)), SPEC, log_every=10, n_agents=2)
     metrics.on_tick(tick_state(1, None, n=2))  # no sensor: nothing seen
     assert metrics.final()["coverage_percent"] == 0.0
 
@@ -246,7 +246,7 @@ def test_contacts_failures_distance_time_above_band_and_energy():
 
 
 def test_start_positions_count_the_first_tick():
-    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=1, start_positions=np.zeros((1, 3)))
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=1, start_positions=np.zeros((1, 3)))
     metrics.on_tick(tick_state(1, np.zeros(1, dtype=bool), positions=[[0.0, 0.0, 2.0]]))
     assert metrics.final()["distance_flown"] == [2.0]
 
@@ -263,7 +263,7 @@ def test_reset_forgets_everything():
                                            (dict(points=np.zeros((0, 2))), "points"),
                                            (dict(points=np.zeros(5)), "points")])
 def test_bad_config_is_a_config_error(kwargs, field):
-    args = dict(points=np.zeros((3, 2)), spec=SPEC, n_agents=2)
+    args = dict(points=np.zeros((3, 2)), spec=SPEC, n_agents=2, log_every=10)
     args.update(kwargs)
     with pytest.raises(ConfigError) as err:
         CoverageMetrics(**args)
@@ -271,7 +271,7 @@ def test_bad_config_is_a_config_error(kwargs, field):
 
 
 def test_seen_of_the_wrong_size_is_refused():
-    metrics = CoverageMetrics(np.zeros((3, 2)), SPEC, n_agents=1)
+    metrics = CoverageMetrics(np.zeros((3, 2)), SPEC, log_every=10, n_agents=1)
     with pytest.raises(ValueError):
         metrics.on_tick(tick_state(1, np.zeros(4, dtype=bool)))
 
@@ -396,12 +396,13 @@ def test_mode_shares_observing_share_and_slowest_window():
 
 
 def test_slowest_window_waits_for_the_first_minute():
-    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=1, window=60.0, settle=60.0)
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=1)   # the 60 s defaults
     for k in range(1, 1200):   # still at rest, but no window starts after 60 s and ends by 119.9 s
         metrics.on_tick(tick_state(k, np.zeros(1, dtype=bool), positions=[[0.0, 0.0, 4.0]]))
     assert metrics.final()["slowest_window_speed"] == [None]
     metrics.on_tick(tick_state(1200, np.zeros(1, dtype=bool), positions=[[0.0, 0.0, 4.0]]))
     assert metrics.final()["slowest_window_speed"] == [0.0]
+    assert metrics.final()["slowest_window_speed_min"]["window_s"] == pytest.approx(60.0)
 
 
 # -- per-drone accounting against sums written out -------------------------------------------
@@ -438,20 +439,20 @@ def modes_state(tick, modes, failed):
 def test_failed_drones_and_unknown_modes_are_not_counted():
     from urbansim.protocols import MODES
 
-    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=3)
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=3)
     free, crossing = MODES.index("free"), MODES.index("crossing")
     for k in range(1, 11):
-        # drone 0 free, with no mode (-1) on odd ticks; drone 1 crossing, failed from tick 6;
-        # drone 2 a mode past the known ones every tick
-        metrics.on_tick(modes_state(k, [free if k % 2 == 0 else -1, crossing, len(MODES)], [False, k >= 6, False]))
+        # drone 0 a mode past the known ones every tick; drone 1 free, with no mode (-1) on odd
+        # ticks; drone 2 crossing, failed from tick 6
+        metrics.on_tick(modes_state(k, [len(MODES), free if k % 2 == 0 else -1, crossing], [False, False, k >= 6]))
     agent = metrics.final()["mode_share_by_agent"]
-    assert agent[0][free] == 1.0 and sum(agent[0]) == 1.0      # 5 counted ticks, all free
-    assert agent[1][crossing] == 1.0 and sum(agent[1]) == 1.0
-    assert sum(agent[2]) == 0.0                                 # never counted
-    counted = metrics._mode_ticks.sum(axis=1)
-    assert counted.tolist() == [5, 5, 0]
+    assert sum(agent[0]) == 0.0                                 # never counted
+    assert agent[1][free] == 1.0 and sum(agent[1]) == 1.0      # 5 counted ticks, all free
+    assert agent[2][crossing] == 1.0 and sum(agent[2]) == 1.0
+    assert metrics._mode_ticks.sum(axis=1).tolist() == [0, 5, 5]   # one count a drone-tick
+    assert metrics._mode_ticks[1, free] == 5
     # without failures given, every drone's known mode counts
-    plain = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=2)
+    plain = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=2)
     plain.update(1, DT, None, mode=np.array([free, crossing]))
     assert plain.final()["mode_share"]["free"] == 0.5
 
@@ -459,17 +460,21 @@ def test_failed_drones_and_unknown_modes_are_not_counted():
 def test_one_counted_drone_tick_gives_shares():
     from urbansim.protocols import MODES
 
-    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=2)
-    metrics.on_tick(modes_state(1, [MODES.index("raised"), -1], [False, False]))
-    agent = metrics.final()["mode_share_by_agent"]
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=2)
+    state = modes_state(1, [MODES.index("raised"), -1], [False, False])
+    state.observing[:] = [True, False]
+    metrics.on_tick(state)
+    out = metrics.final()
+    agent = out["mode_share_by_agent"]
     assert agent[0][MODES.index("raised")] == 1.0 and sum(agent[1]) == 0.0
+    assert out["observing_share_by_agent"] == [1.0, 0.0]
 
 
 def test_final_before_any_tick_is_finite_json_without_row_columns():
-    metrics = CoverageMetrics(np.zeros((3, 2)), SPEC, n_agents=2)
+    metrics = CoverageMetrics(np.zeros((3, 2)), SPEC, log_every=10, n_agents=2)
     out = metrics.final()
-    assert out["observing_share_by_agent"] == [0.0, 0.0]
-    assert out["mode_share_by_agent"] is None
+    assert out["observing_share_by_agent"] == [0.0, 0.0] and out["observing_share"] == 0.0
+    assert out["mode_share_by_agent"] is None and out["time"] == 0.0
     json.dumps(out, allow_nan=False)
     # the final record holds the mode shares as one dict, not the time series' columns
     assert {k for k in out if k.startswith("mode_")} == {"mode_names", "mode_share", "mode_share_by_agent"}
@@ -481,7 +486,7 @@ def test_slowest_window_against_brute_force():
     speed = rng.uniform(0.0, 3.0, (ticks, n)) * (rng.random((ticks, n)) < 0.8)
     start = np.zeros((n, 3))
     x = np.cumsum(speed * DT, axis=0)
-    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=n, window=w * DT, settle=settle * DT,
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=n, window=w * DT, settle=settle * DT,
                               start_positions=start)
     for k in range(ticks):
         pos = np.column_stack([x[k], np.zeros(n), np.full(n, 4.0)])
@@ -497,18 +502,20 @@ def test_slowest_window_against_brute_force():
 
 
 @pytest.mark.parametrize("kwargs, field", [(dict(window=0.0), "window"), (dict(window=-1.0), "window"),
+                                           (dict(window=float("inf")), "window"), (dict(window="60"), "window"),
+                                           (dict(settle="60"), "settle"),
                                            (dict(settle=-1.0), "settle"), (dict(settle=-0.01), "settle"),
                                            (dict(settle=float("nan")), "settle")])
 def test_window_and_settle_out_of_range_are_refused(kwargs, field):
     with pytest.raises(ConfigError) as err:
-        CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=1, **kwargs)
+        CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=1, **kwargs)
     assert err.value.field == field
 
 
 def test_settle_may_be_zero_or_under_a_second_and_a_window_under_a_tick_is_one_tick():
     for settle in (0.0, 0.5):
-        assert CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=1, settle=settle).settle_ticks == round(settle / DT)
-    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, n_agents=1, window=0.01, settle=0.0,
+        assert CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=1, settle=settle).settle_ticks == round(settle / DT)
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=1, window=0.01, settle=0.0,
                               start_positions=np.zeros((1, 3)))
     for k, x in enumerate([1.0, 1.5, 3.5], start=1):     # 10, 5, 20 m/s
         metrics.on_tick(tick_state(k, np.zeros(1, dtype=bool), positions=[[x, 0.0, 4.0]]))
@@ -518,9 +525,54 @@ def test_settle_may_be_zero_or_under_a_second_and_a_window_under_a_tick_is_one_t
 
 
 def test_seen_given_as_integers_counts_like_booleans():
-    metrics = CoverageMetrics(np.zeros((2, 2)), SPEC, n_agents=1)
+    metrics = CoverageMetrics(np.zeros((2, 2)), SPEC, log_every=10, n_agents=1)
     for k, seen in enumerate([[0, 2], [2, 2], [2, 0], [0, 3]], start=1):
         metrics.on_tick(tick_state(k, np.array(seen)))
     per = metrics.per_point()
     assert per["visits"].tolist() == [1, 2]
     assert per["time_spent"] == pytest.approx([0.2, 0.3])
+
+
+def test_failed_drones_stop_everything_they_accrue():
+    # drone 0 fails at tick 1, before any window; drones 1 and 2 after it keep accruing
+    n = 3
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=n, window=1.0, settle=0.0,
+                              start_positions=np.tile([0.0, 0.0, 4.0], (n, 1)))
+    for k in range(1, 31):
+        pos = np.column_stack([np.full(n, 0.2 * k), np.zeros(n), np.full(n, 4.0)])
+        metrics.on_tick(tick_state(k, np.zeros(1, dtype=bool), n=n, positions=pos, failed=[True, False, False]))
+    out = metrics.final()
+    assert out["distance_flown"] == pytest.approx([0.0, 6.0, 6.0])
+    assert out["slowest_window_speed"] == [None, pytest.approx(2.0), pytest.approx(2.0)]
+    # the same flight through update() without failures: every drone accrues
+    plain = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=n, window=1.0, settle=0.0,
+                            start_positions=np.tile([0.0, 0.0, 4.0], (n, 1)))
+    for k in range(1, 31):
+        plain.update(k, k * DT, None, positions=np.column_stack([np.full(n, 0.2 * k), np.zeros(n), np.full(n, 4.0)]))
+    assert plain.final()["slowest_window_speed"] == [pytest.approx(2.0)] * n
+
+
+def test_a_drone_exactly_at_the_band_top_is_not_above_it():
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=2)
+    top = SPEC.above_band
+    for k in range(1, 6):
+        metrics.on_tick(tick_state(k, np.zeros(1, dtype=bool), n=2, positions=[[0.0, 0.0, top], [5.0, 0.0, top + 1e-9]]))
+    assert metrics.final()["time_above_band"] == pytest.approx([0.0, 0.5])
+
+
+def test_the_slowest_window_is_the_first_one_that_slow():
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=1, window=1.0, settle=0.5,
+                              start_positions=np.zeros((1, 3)))
+    for k in range(1, 41):                      # 1 m/s throughout: every window ties
+        metrics.on_tick(tick_state(k, np.zeros(1, dtype=bool), positions=[[0.1 * k, 0.0, 4.0]]))
+    worst = metrics.final()["slowest_window_speed_min"]
+    # the first window starts after 0.5 s and ends 1 s later; ties elsewhere, summed in floats,
+    # differ only in the last bits, so the test lets the first tie window be a tick or two late
+    assert worst["speed"] == pytest.approx(1.0) and worst["window_end_time"] <= 1.5 + 2 * DT + 1e-9
+
+
+@pytest.mark.parametrize("other", [-1, 3])
+def test_an_agent_contact_with_no_known_other_drone_counts_one_drone(other):
+    metrics = CoverageMetrics(np.zeros((1, 2)), SPEC, log_every=10, n_agents=3)
+    metrics.on_tick(tick_state(1, np.zeros(1, dtype=bool), n=3, contacts=[ContactEvent(0.1, 0, "agent", other)]))
+    assert metrics.final()["agent_contacts_by_agent"] == [1, 0, 0]
