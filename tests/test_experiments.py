@@ -114,14 +114,17 @@ def test_tiny_sweep_writes_tables_figures_and_report(two_worker_sweep, capsys):
     assert "| 5 | Revisit time" in report and "**not tested**" in report
 
 
-def test_one_and_two_workers_give_identical_final_metrics(two_worker_sweep, tmp_path):
+def test_one_and_two_workers_and_flight_logs_give_identical_final_metrics(two_worker_sweep, tmp_path):
     path = write_experiment(tmp_path)
-    summary = run_sweep(load_experiment(path), tmp_path / "out", workers=1, progress=False)
+    summary = run_sweep(load_experiment(path), tmp_path / "out", workers=1, progress=False, flight_logs=True)
     assert summary.ran == TINY_RUNS and not summary.failed
     for run_dir in finished(two_worker_sweep):
-        one = json.loads((tmp_path / "out" / RUNS_DIR / run_dir.name / "metrics.json").read_text())
+        logged = tmp_path / "out" / RUNS_DIR / run_dir.name
+        one = json.loads((logged / "metrics.json").read_text())
         two = json.loads((run_dir / "metrics.json").read_text())
         assert one["metrics"] == two["metrics"] and one["config"] == two["config"]
+        # the flight log only on request, and it changes nothing
+        assert (logged / "run.mcap").stat().st_size > 0 and not (run_dir / "run.mcap").exists()
 
 
 def _free_port() -> int:

@@ -72,7 +72,7 @@ def test_a_signal_stops_a_sweep_with_one_line_and_no_partial_run(tmp_path, sig, 
     # every run folder is whole; no staging folder of a run in flight is left
     for run in runs.iterdir():
         assert not run.name.startswith("."), run.name
-        assert {"metrics.json", "timeseries.csv", "run.json", "run.mcap"} <= set(os.listdir(run))
+        assert set(os.listdir(run)) == {"metrics.json", "timeseries.csv", "run.json"}
     # the worker processes went with it
     wait_for_group_gone(proc.pid, "the stopped sweep")
 

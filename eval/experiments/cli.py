@@ -24,6 +24,9 @@ def add_parsers(sub: argparse._SubParsersAction, formatter: Callable[[str], argp
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                    help="use the Dask scheduler at this address instead of an embedded cluster")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--flight-logs", action="store_true",
+                   help="also write each run's flight log (run.mcap, 20-35 MB a 15000-tick run, about 10 %% "
+                        "of its CPU time); off, a run writes metrics.json and timeseries.csv only")
     p.set_defaults(func=cmd_sweep)
 
     for name, help_text, func in (
@@ -47,7 +50,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     check_folder(args.out, "--out", (MANIFEST_FILE,))
     experiment = load_experiment(args.experiment)
     summary = run_sweep(experiment, args.out, workers=args.workers, scheduler=args.scheduler,
-                        progress=not args.quiet)
+                        progress=not args.quiet, flight_logs=args.flight_logs)
     for line in summary.lines():
         print(line)
     info = gather(args.out)

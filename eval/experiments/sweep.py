@@ -66,11 +66,13 @@ def is_done(out: Path, rid: str) -> bool:
     return (out / RUNS_DIR / rid / METRICS_FILE).is_file()
 
 
-def execute_run(config: dict[str, Any], labels: dict[str, Any], run_dir: str) -> dict[str, Any]:
+def execute_run(config: dict[str, Any], labels: dict[str, Any], run_dir: str,
+                flight_log: bool = False) -> dict[str, Any]:
     """On a worker: fly one run and move its finished folder into place.
 
     Returns {"status": "done" | "exists" | "error", ...}; never raises for a failing mission,
-    so the sweep decides about retries. Skips the mission figure: a sweep draws its own.
+    so the sweep decides about retries. Skips the mission figure: a sweep draws its own; the
+    flight log (`flight_log`) only on request: it does not change the flight or the metrics.
     """
     from eval.logs import LOG_FILE
     from eval.mission import run_mission
@@ -85,7 +87,7 @@ def execute_run(config: dict[str, Any], labels: dict[str, Any], run_dir: str) ->
         except FolderInUse:   # another attempt of the same run is flying it
             return {"status": "exists", "run_id": labels["run_id"]}
         # the flight log streams into the staging folder and moves with it
-        result = run_mission(MissionConfig.from_dict(config), log_path=staging / LOG_FILE)
+        result = run_mission(MissionConfig.from_dict(config), log_path=staging / LOG_FILE if flight_log else None)
         write_atomic(staging / RUN_FILE, json.dumps({"labels": labels, "worker_pid": os.getpid()}, indent=2))
         write_result(result, staging)
         if not folder.commit():   # another attempt got there first
@@ -178,8 +180,9 @@ def submission_order(runs: list[Run]) -> list[Run]:
 
 
 def run_sweep(experiment: Experiment, out: str | Path, workers: int | None = None,
-              scheduler: str | None = None, progress: bool = True) -> SweepSummary:
-    """Run every unfinished run of `experiment` into `out`; returns what happened."""
+              scheduler: str | None = None, progress: bool = True, flight_logs: bool = False) -> SweepSummary:
+    """Run every unfinished run of `experiment` into `out`; returns what happened. With
+    `flight_logs`, each run also writes its flight log (run.mcap)."""
     from distributed import as_completed
 
     if workers is not None and (not isinstance(workers, int) or workers < 1):
@@ -198,7 +201,7 @@ def run_sweep(experiment: Experiment, out: str | Path, workers: int | None = Non
         def submit(run: Run) -> Any:
             attempts[run.run_id] += 1
             return client.submit(execute_run, run.config.to_dict(), run.labels(experiment.axis_field),
-                                 str(out / RUNS_DIR / run.run_id), pure=False,
+                                 str(out / RUNS_DIR / run.run_id), flight_logs, pure=False,
                                  key=f"run-{run.run_id}-{attempts[run.run_id]}-{uuid.uuid4().hex[:6]}")
 
         futures = as_completed([submit(r) for r in pending], loop=client.loop)
