@@ -224,11 +224,11 @@ def test_cli_no_log_and_bad_logs_exit_2_with_one_line(run_dir, tmp_path):
     assert partial.returncode == 0 and "truncated" in partial.stdout, partial.stderr
 
 
-def test_a_sweep_run_keeps_its_log(tmp_path):
+def test_a_sweep_run_asked_for_its_log_keeps_it(tmp_path):
     from eval.experiments.sweep import execute_run
 
     config = MissionConfig(planner="rectangular", agents=2, steps=20, points=200, city="tall-sparse")
-    outcome = execute_run(config.to_dict(), {"run_id": "r1"}, str(tmp_path / "r1"))
+    outcome = execute_run(config.to_dict(), {"run_id": "r1"}, str(tmp_path / "r1"), flight_log=True)
     assert outcome["status"] == "done", outcome
     written = json.loads((tmp_path / "r1" / "metrics.json").read_text())["metrics"]
     assert recompute_metrics(read_log(tmp_path / "r1")) == written
