@@ -145,20 +145,26 @@ def test_wind_read_ahead_is_the_wind_the_drones_then_meet():
         speed = np.linalg.norm(winds, axis=2)
         jumps = np.linalg.norm(np.diff(winds, axis=0), axis=2).sum(axis=0)
         ahead.append(predicted)
-        met.append(np.column_stack([before, speed[0] + speed.max(axis=0) + jumps, jumps]))
+        met.append(np.column_stack([before, speed[0] + speed.max(axis=0) + jumps, jumps, speed.max(axis=0)]))
     assert np.allclose(np.array(ahead), np.array(met), rtol=1e-12, atol=1e-12)
     assert np.array(met)[:, :, 3].max() > 8.0           # gusts and severe turbulence: a real range
 
 
 def pushed(vel, wind, a_max, drag_per_mass):
-    """The two bounds on what the wind adds to a tick's reach (m), written out per drone."""
+    """The three bounds on what the wind adds to a tick's reach (m), written out per drone."""
     by_wind = wind[:, 3] * TICK
     # the drag's acceleration at time s is at most k (c + a s)^2; its reach, integrated
     # numerically here: the integral of (T - s) k (c + a s)^2 ds over the tick
     c = np.linalg.norm(vel - wind[:, :3], axis=1) + wind[:, 4]
     s = np.linspace(0.0, TICK, 2001)
     by_drag = drag_per_mass * np.trapezoid((TICK - s) * (c[:, None] + a_max * s) ** 2, s, axis=1)
-    return by_wind, by_drag
+    # the ground speed never crosses max(|v_0|, W) + (a + 4/27 k W^2) s, W the largest wind:
+    # its integral less the still-air reach |v_0| T + a T^2 / 2
+    speed0, largest = np.linalg.norm(vel, axis=1), wind[:, 5]
+    bound = (np.maximum(speed0, largest)[:, None]
+             + (a_max + 4.0 / 27.0 * drag_per_mass * largest[:, None] ** 2) * s)
+    by_speed = np.trapezoid(bound, s, axis=1) - (speed0 * TICK + 0.5 * a_max * TICK ** 2)
+    return by_wind, by_drag, by_speed
 
 
 @pytest.mark.parametrize("air", [GUSTY, DisturbanceSpec(wind_speed=20.0, wind_direction_deg=200.0, ground_effect=True)],
@@ -175,17 +181,22 @@ def test_motion_bound_holds_for_drones_blown_and_falling(air):
     a_max = max_acceleration(2.0, air)
     k = world.rotors.drag_per_mass
     assert np.isclose(k, 0.5 * 1.225 * 1.0 * 1.0 / 2.0)   # rho Cd A_top / 2 over the 2 kg mass
-    moved_most, drag_smaller = 0.0, 0
+    moved_most, drag_smaller, speed_smallest = 0.0, 0, 0
     for _ in range(40):
         pos, vel = world.positions.copy(), world.velocities.copy()
-        by_wind, by_drag = pushed(vel, world.rotors.wind_ahead(spec.steps_per_tick), a_max, k)
+        by_wind, by_drag, by_speed = pushed(vel, world.rotors.wind_ahead(spec.steps_per_tick), a_max, k)
         sim.step()
         moved = np.linalg.norm(world.positions - pos, axis=1)
         still = np.linalg.norm(vel, axis=1) * TICK + 0.5 * a_max * TICK ** 2 + SLACK
-        assert (moved <= still + by_wind).all() and (moved <= still + by_drag).all()
-        moved_most = max(moved_most, float((moved / (still + np.minimum(by_wind, by_drag))).max()))
+        for bound in (by_wind, by_drag, by_speed):
+            assert (moved <= still + bound).all()
+        moved_most = max(moved_most, float((moved / (still + np.minimum(np.minimum(by_wind, by_drag), by_speed))).max()))
         drag_smaller += int((by_drag < by_wind).sum())
-    assert moved_most > 0.3 and drag_smaller > 40        # neither bound is vacuous, the drag's is used
+        speed_smallest += int((by_speed < np.minimum(by_wind, by_drag)).sum())
+    assert moved_most > 0.3 and drag_smaller > 40        # no bound is vacuous, the drag's is used
+    if air.wind_speed < 10.0:
+        # falling drones outrun a 4 m/s wind (never a 20 m/s one): the ground speed's is used
+        assert speed_smallest > 10
     if air.ground_effect:
         assert np.isclose(a_max, (2.0 * GROUND_EFFECT_MAX + 1.0) * 9.81)
         assert np.isclose(GROUND_EFFECT_MAX, float(ground_effect_ratio(0.0, 0.2)))  # the law's held maximum
@@ -201,7 +212,8 @@ def test_a_drone_marked_clear_is_out_of_reach_of_everything():
     vel = rng.normal(0.0, 3.0, (n, 3))
     w0 = rng.normal(0.0, 3.0, (n, 3))
     jumps = rng.exponential(1.0, n)
-    wind = np.column_stack([w0, 2 * np.linalg.norm(w0, axis=1) + jumps + rng.exponential(1.0, n), jumps])
+    largest = np.linalg.norm(w0, axis=1) + rng.exponential(1.0, n)
+    wind = np.column_stack([w0, np.linalg.norm(w0, axis=1) + largest + jumps, jumps, largest])
     wind[: n // 4] = 0.0                                    # a quarter in still air
     sphere, k = 0.73, 0.306
     clear = np.zeros(n, dtype=bool)
@@ -212,7 +224,7 @@ def test_a_drone_marked_clear_is_out_of_reach_of_everything():
                          out, A_MAX, wind[i:i + 1], k)
         clear[i] = out[0]
     reach = (sphere + np.linalg.norm(vel, axis=1) * TICK + 0.5 * A_MAX * TICK ** 2 + SLACK
-             + np.minimum(*pushed(vel, wind, A_MAX, k)))
+             + np.min(pushed(vel, wind, A_MAX, k), axis=0))
     points = shapely.points(pos[:, 0], pos[:, 1])
     for b in city.buildings:
         horizontal = shapely.distance(b.polygon, points)
@@ -228,11 +240,11 @@ def test_close_pairs_are_never_clear():
     field = ClearanceField(City("empty", (40.0, 30.0), ()))
     pos = np.array([[10.0, 10.0, 8.0], [11.7, 10.0, 8.0], [30.0, 20.0, 8.0]])   # spheres + reach overlap
     out = np.zeros(3, dtype=bool)
-    clear_of_contact(pos, np.zeros((3, 3)), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 5)), 0.306)
+    clear_of_contact(pos, np.zeros((3, 3)), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 6)), 0.306)
     assert out.tolist() == [False, False, True]
     # at speed, the reach grows: a pair 3.5 m apart closing at 10 m/s each may touch within a tick
     pos = np.array([[10.0, 10.0, 8.0], [13.5, 10.0, 8.0]])
     vel = np.array([[10.0, 0.0, 0.0], [-10.0, 0.0, 0.0]])
     out = np.zeros(2, dtype=bool)
-    clear_of_contact(pos, vel, TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 5)), 0.306)
+    clear_of_contact(pos, vel, TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 6)), 0.306)
     assert not out.any()

@@ -347,7 +347,8 @@ def _wind_vector(air, tu, tv, tw, gust):  # pragma: no cover - jitted
 def _wind_ahead(fault, air, steps, out):  # pragma: no cover - jitted
     """The wind drone i will meet over the next `steps` physics steps, from the block's drawn
     noise, without changing anything: out[i] = (w_0 x y z, |w_0| + max |w| + sum |jumps|,
-    sum |jumps|), w_0 the wind held now (`urbansim.clearance` bounds the motion with it)."""
+    sum |jumps|, max |w|), w_0 the wind held now and max |w| taken over w_0 too
+    (`urbansim.clearance` bounds the motion with them)."""
     n = fault.shape[0]
     row0 = int(air[H_CURSOR])
     pers_off = int(air[H_PERS])
@@ -381,6 +382,7 @@ def _wind_ahead(fault, air, steps, out):  # pragma: no cover - jitted
                 largest = max(largest, math.sqrt(wx * wx + wy * wy + wz * wz))
         out[i, 3] = first + largest + jumps
         out[i, 4] = jumps
+        out[i, 5] = largest
 
 
 @numba.njit(cache=True)
@@ -524,7 +526,7 @@ class RotorBank:
                                       self.rotational_drag, self.allocation.ravel(), world_box,
                                       [MAX_SPEED ** 2]])
         assert len(self._const) == CONST_BOX + 7
-        self._wind_ahead = np.zeros((n_agents, 5))
+        self._wind_ahead = np.zeros((n_agents, 6))
         self._state = np.zeros((n_agents, STATE_PARK + 3))
         self._state[:, STATE_PARK:] = park  # (n, 3) where a diverged drone is put
         self.thrust = self._state[:, :4]  # (n, 4) view, N, current rotor thrusts
@@ -558,9 +560,10 @@ class RotorBank:
         _rotor_step(command, self._qpos, self._qvel, self._xfrc, self._state, self._const, self.fault)
 
     def wind_ahead(self, steps: int) -> np.ndarray | None:
-        """(n, 5): for each drone the wind it holds now w_0 (x y z, m/s), then |w_0| + max |w|
-        + the summed |jumps| of the wind it will meet over the next `steps` physics steps, and
-        those summed |jumps| alone, read from the noise already drawn; None where those steps
+        """(n, 6): for each drone the wind it holds now w_0 (x y z, m/s), then |w_0| + max |w|
+        + the summed |jumps| of the wind it will meet over the next `steps` physics steps,
+        those summed |jumps| alone, and max |w| alone (w_0 included), read from the noise
+        already drawn; None where those steps
         run past the drawn block. Still air: zeros. The array is reused by the next call."""
         out = self._wind_ahead
         if self.air is None:

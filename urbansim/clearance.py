@@ -22,13 +22,21 @@ by |v| + a_max t. In wind the drag pushes: it opposes u = v - w, the velocity re
 the air, so between changes of the wind |u| still grows at most at a_max, and when the wind
 changes (turbulence and gusts do, once a frame: `urbansim.disturbance`) u jumps by the
 wind's change. By time s, then, |u| <= |u_0| + J + a_max s, J the summed |jumps| over the
-tick, and two bounds hold; each drone takes the smaller:
+tick, and three bounds hold; each drone takes the smallest:
   * the wind's: |v| <= |u| + |w| <= |v_0| + |w_0| + max|w| + J + a_max t, an extra speed
     E = |w_0| + max|w| + J (2 |w| in a steady wind);
   * the drag's: the drag's acceleration at time s is at most k (c + a_max s)^2, c = |u_0| + J
     (k the largest face drag constant over the mass: |F|^2 = sum_i (c_i u_i^2)^2 <=
     (max c_i)^2 |u|^4), so it adds at most the integral of (T - s) k (c + a_max s)^2 over
-    the tick: k (c^2 T^2 / 2 + c a_max T^3 / 3 + a_max^2 T^4 / 12).
+    the tick: k (c^2 T^2 / 2 + c a_max T^3 / 3 + a_max^2 T^4 / 12);
+  * the ground speed's: the drag can speed a drone up only while it is slower than the air
+    about it. In the body frame, with b = R^T u the air-relative and w_b the wind's
+    components, the drag's power per mass is v.F/m = -sum_i k_i |b_i| b_i (b_i + w_b,i) <=
+    sum_i k_i b_i^2 (|w_b,i| - |b_i|) <= (4/27) k sum_i |w_b,i|^3 <= (4/27) k W^3, W = max|w|
+    over the tick (x^2 (c - x) peaks at x = 2c / 3). So wherever |v| >= W, d|v|/dt <= a_max
+    + (4/27) k W^2, and |v| never crosses max(|v_0|, W) + (a_max + (4/27) k W^2) t: it adds
+    max(0, W - |v_0|) T + (2/27) k W^2 T^2, nothing but a few mm for a drone flying faster
+    than the wind, which is most of them.
 Dryden turbulence is Gaussian and gusts arrive at random, so no constant bounds their wind;
 but each tick's wind is a function of the noise block already drawn, and the rotor bank reads
 it ahead without changing anything (`RotorBank.wind_ahead`). A tick that runs past the drawn
@@ -107,8 +115,9 @@ def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out,
                      a_max, wind, drag_per_mass):  # pragma: no cover - jitted
     """out[i] = True where drone i cannot touch the ground, a building or another drone
     within the next `tick` seconds, accelerating at most `a_max` (m/s^2) in the wind
-    `wind[i]` = (w_0 x y z, extra speed E, summed jumps J) (`RotorBank.wind_ahead`) with a
-    drag of at most `drag_per_mass` |u|^2 (see the module docstring)."""
+    `wind[i]` = (w_0 x y z, extra speed E, summed jumps J, largest speed W)
+    (`RotorBank.wind_ahead`) with a drag of at most `drag_per_mass` |u|^2 (see the module
+    docstring)."""
     n = pos.shape[0]
     nx, ny = distance.shape
     reach = np.empty(n)
@@ -119,6 +128,11 @@ def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out,
         by_drag = drag_per_mass * tick * tick * (0.5 * c * c + c * a_max * tick / 3.0
                                                  + (a_max * tick) ** 2 / 12.0)
         pushed = min(wind[i, 3] * tick, by_drag)
+        largest = wind[i, 5]
+        if largest > 0.0:   # (in still air the term is 0, also where drag_per_mass is inf)
+            by_speed = (max(0.0, largest - speed) * tick
+                        + 2.0 / 27.0 * drag_per_mass * largest * largest * tick * tick)
+            pushed = min(pushed, by_speed)
         reach[i] = sphere + speed * tick + 0.5 * a_max * tick * tick + pushed + SLACK
     for i in range(n):
         r = reach[i]
