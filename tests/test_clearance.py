@@ -6,7 +6,8 @@ import shapely
 
 from controllers import CascadeController
 from urbansim.city import Building, City
-from urbansim.clearance import A_MAX, GROUND_EFFECT_MAX, NEAR, SLACK, ClearanceField, clear_of_contact, max_acceleration
+from urbansim.clearance import (A_MAX, GROUND_EFFECT_MAX, NEAR, SLACK, ClearanceField, bodies_within_reach,
+                                clear_of_contact, max_acceleration, static_body_boxes)
 from urbansim.disturbance import DisturbanceSpec, ground_effect_ratio
 from urbansim.protocols import Targets
 from urbansim.sim import Simulation
@@ -66,12 +67,16 @@ def fly(gate: bool, ticks: int = 60, disturbance: DisturbanceSpec | None = None,
     sim = Simulation(world, Scripted(goals), controller, rng=np.random.default_rng(0), contact_gate=gate)
     sim.reset()
     states, contacts, gated = [np.concatenate([world.data.qpos, world.data.qvel])], [], []
+    towers_out = 0   # ticks a drone was in the collision pass with a tower left out
     for _ in range(ticks):
         s = sim.step()
         states.append(np.concatenate([world.data.qpos, world.data.qvel]))
         contacts += [(c.time, c.agent, c.other, c.other_index) for c in s.new_contacts]
         if sim.gate is not None:
             gated.append(sim.gate.clear.copy())
+            towers_in = world.model.body_contype[sim.gate.static_ids] != 0
+            towers_out += int(not sim.gate.clear.all() and not towers_in.all())
+    fly.towers_out = towers_out
     return np.array(states), contacts, np.array(gated)
 
 
@@ -84,6 +89,36 @@ def test_gated_flight_is_bit_identical_and_keeps_every_contact():
     assert plain_contacts == gated_contacts
     assert clear.any() and not clear.all()                # the gate did leave drones out, not all
     assert clear.all(axis=1).any()                        # and switched the whole collision pass off
+    assert fly.towers_out > 10                            # and left a tower out while drones were in
+
+
+def test_static_bodies_within_reach_match_exact_box_distances():
+    rng = np.random.default_rng(5)
+    lo = rng.uniform(0.0, 30.0, (40, 3))
+    hi = lo + rng.uniform(0.5, 12.0, (40, 3))
+    pos = rng.uniform(-5.0, 45.0, (12, 3))
+    reach = rng.uniform(0.5, 8.0, 12)
+    collide = rng.random(12) < 0.6
+    out = np.zeros(40, dtype=bool)
+    bodies_within_reach(pos, reach, collide, lo, hi, out)
+    # the nearest point of each box, by clipping, and its distance from each drone
+    gap = np.linalg.norm(pos[:, None, :] - np.clip(pos[:, None, :], lo, hi), axis=2)    # (drones, boxes)
+    expected = ((gap <= reach[:, None]) & collide[:, None]).any(axis=0)
+    assert np.array_equal(out, expected)
+    assert 0 < expected.sum() < 40                          # some boxes in, some out
+    reach[0] = np.inf                                       # an unbounded reach needs everything
+    bodies_within_reach(pos, reach, collide, lo, hi, out)
+    assert out.all()
+
+
+def test_static_body_boxes_are_the_buildings():
+    world = build_world(MissionSpec(city=two_towers()), WorldConfig(n_agents=2, seed=1))
+    ids, lo, hi = static_body_boxes(world.model)
+    assert len(ids) == 2 and not np.isin(ids, world.drone_body_ids).any()
+    boxes = sorted(zip(lo.tolist(), hi.tolist()))
+    for (blo, bhi), building in zip(boxes, two_towers().buildings):
+        x0, y0, x1, y1 = building.polygon.bounds
+        assert np.allclose(blo, [x0, y0, 0.0]) and np.allclose(bhi, [x1, y1, building.height])
 
 
 def test_gated_flight_in_a_steady_wind_with_ground_effect_is_bit_identical():
@@ -221,7 +256,7 @@ def test_a_drone_marked_clear_is_out_of_reach_of_everything():
     for i in range(n):
         out = np.zeros(1, dtype=bool)
         clear_of_contact(pos[i:i + 1], vel[i:i + 1], TICK, sphere, field.distance, field.tallest, field.res, NEAR,
-                         out, A_MAX, wind[i:i + 1], k)
+                         out, A_MAX, wind[i:i + 1], k, np.empty(1))
         clear[i] = out[0]
     reach = (sphere + np.linalg.norm(vel, axis=1) * TICK + 0.5 * A_MAX * TICK ** 2 + SLACK
              + np.min(pushed(vel, wind, A_MAX, k), axis=0))
@@ -240,11 +275,11 @@ def test_close_pairs_are_never_clear():
     field = ClearanceField(City("empty", (40.0, 30.0), ()))
     pos = np.array([[10.0, 10.0, 8.0], [11.7, 10.0, 8.0], [30.0, 20.0, 8.0]])   # spheres + reach overlap
     out = np.zeros(3, dtype=bool)
-    clear_of_contact(pos, np.zeros((3, 3)), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 6)), 0.306)
+    clear_of_contact(pos, np.zeros((3, 3)), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 6)), 0.306, np.empty(len(out)))
     assert out.tolist() == [False, False, True]
     # at speed, the reach grows: a pair 3.5 m apart closing at 10 m/s each may touch within a tick
     pos = np.array([[10.0, 10.0, 8.0], [13.5, 10.0, 8.0]])
     vel = np.array([[10.0, 0.0, 0.0], [-10.0, 0.0, 0.0]])
     out = np.zeros(2, dtype=bool)
-    clear_of_contact(pos, vel, TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 6)), 0.306)
+    clear_of_contact(pos, vel, TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 6)), 0.306, np.empty(len(out)))
     assert not out.any()

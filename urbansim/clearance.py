@@ -112,15 +112,14 @@ def max_acceleration(thrust_to_weight: float, disturbance: DisturbanceSpec | Non
 
 @numba.njit(cache=True)
 def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out,
-                     a_max, wind, drag_per_mass):  # pragma: no cover - jitted
+                     a_max, wind, drag_per_mass, reach):  # pragma: no cover - jitted
     """out[i] = True where drone i cannot touch the ground, a building or another drone
     within the next `tick` seconds, accelerating at most `a_max` (m/s^2) in the wind
     `wind[i]` = (w_0 x y z, extra speed E, summed jumps J, largest speed W)
     (`RotorBank.wind_ahead`) with a drag of at most `drag_per_mass` |u|^2 (see the module
-    docstring)."""
+    docstring). reach[i]: the radius about drone i's origin its hull stays within over the tick."""
     n = pos.shape[0]
     nx, ny = distance.shape
-    reach = np.empty(n)
     for i in range(n):
         speed = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2 + vel[i, 2] ** 2)
         c = math.sqrt((vel[i, 0] - wind[i, 0]) ** 2 + (vel[i, 1] - wind[i, 1]) ** 2
@@ -155,11 +154,63 @@ def clear_of_contact(pos, vel, tick, sphere, distance, tallest, res, near, out,
                 out[j] = False
 
 
+@numba.njit(cache=True)
+def bodies_within_reach(pos, reach, collide, lo, hi, out):  # pragma: no cover - jitted
+    """out[b] = True where static body b's box [lo[b], hi[b]] comes within reach[i] of a
+    drone i in `collide`: the bodies a drone of the tick's collision pass may touch."""
+    out[:] = False
+    for i in range(pos.shape[0]):
+        if not collide[i]:
+            continue
+        r = reach[i]
+        if not math.isfinite(r):
+            out[:] = True
+            return
+        for b in range(lo.shape[0]):
+            if out[b]:
+                continue
+            d2 = 0.0
+            for k in range(3):
+                x = pos[i, k]
+                d = lo[b, k] - x if x < lo[b, k] else (x - hi[b, k] if x > hi[b, k] else 0.0)
+                d2 += d * d
+            if d2 <= r * r:
+                out[b] = True
+
+
+def static_body_boxes(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The bodies welded to the world (other than the world itself) that take part in
+    collisions, and each one's world-frame box (lo, hi, m) over its colliding geoms, grown by
+    their margins."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+    static = np.flatnonzero((model.body_weldid == 0) & (np.arange(model.nbody) > 0)
+                            & ((model.body_contype != 0) | (model.body_conaffinity != 0)))
+    lo = np.full((len(static), 3), np.inf)
+    hi = np.full((len(static), 3), -np.inf)
+    index = {int(b): k for k, b in enumerate(static)}
+    for g in np.flatnonzero(colliding):
+        k = index.get(int(model.geom_bodyid[g]))
+        if k is None:
+            continue
+        rot = data.geom_xmat[g].reshape(3, 3)
+        centre = data.geom_xpos[g] + rot @ model.geom_aabb[g, :3]
+        half = np.abs(rot) @ model.geom_aabb[g, 3:] + model.geom_margin[g]
+        lo[k] = np.minimum(lo[k], centre - half)
+        hi[k] = np.maximum(hi[k], centre + half)
+    return static, lo, hi
+
+
 class ContactGate:
-    """Switches drones out of the collision pass for a tick when they are clear of contact.
+    """Switches drones out of the collision pass for a tick when they are clear of contact,
+    and the static bodies (building tiles) out of it when no drone left in can reach them.
 
     `thrust_to_weight` and `disturbance` bound the acceleration (`max_acceleration`),
     `drag_per_mass` the drag's (`RotorBank.drag_per_mass`; inf: the wind's bound alone).
+    A static body is out for a tick when its box (`static_body_boxes`) is further than the
+    reach from every drone still in, so it could have given no contact: MuJoCo's broadphase
+    then never sorts it, which is most of what a collision pass with a few drones costs.
     """
 
     def __init__(self, model: mujoco.MjModel, city: City, body_ids: np.ndarray, geom_ids: np.ndarray,
@@ -181,6 +232,12 @@ class ContactGate:
         self._in = np.ones(n, dtype=bool)       # what the model holds now
         self._base_flags = int(model.opt.disableflags)
         self._off_flags = self._base_flags | int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+        self.reach = np.full(n, np.inf)         # m, this tick's hull reach per drone
+        self.static_ids, self._static_lo, self._static_hi = static_body_boxes(model)
+        self._static_contype = model.body_contype[self.static_ids].copy()
+        self._static_conaffinity = model.body_conaffinity[self.static_ids].copy()
+        self.static_needed = np.ones(len(self.static_ids), dtype=bool)
+        self._static_in = np.ones(len(self.static_ids), dtype=bool)
 
     def release(self, mask: np.ndarray) -> None:
         """Drones in `mask` leave contacts for good (a parked drone); the model is updated."""
@@ -192,17 +249,36 @@ class ContactGate:
         self.clear[:] = False
         self._in = ~self.enabled   # every drone written, whatever the model held before
         self._write(self.enabled.copy())
+        self.static_needed[:] = True
+        self._static_in[:] = False
+        self._write_static()
 
     def update(self, positions: np.ndarray, velocities: np.ndarray, wind: np.ndarray | None) -> None:
         """Decide this tick's drones. `wind`: what each drone meets over the tick
         (`RotorBank.wind_ahead`); None (not known) keeps every drone in."""
         if wind is None:
             self.clear[:] = False
+            self.reach[:] = np.inf
         else:
             clear_of_contact(positions, velocities, self.tick, self.sphere, self.field.distance,
                              self.field.tallest, self.field.res, NEAR, self.clear, self.a_max, wind,
-                             self.drag_per_mass)
-        self._write(self.enabled & ~self.clear)
+                             self.drag_per_mass, self.reach)
+        collide = self.enabled & ~self.clear
+        self._write(collide)
+        if collide.any() and len(self.static_ids):
+            bodies_within_reach(positions, self.reach, collide, self._static_lo, self._static_hi,
+                                self.static_needed)
+            self._write_static()
+
+    def _write_static(self) -> None:
+        changed = self.static_needed != self._static_in
+        if not changed.any():
+            return
+        ids = self.static_ids[changed]
+        on = self.static_needed[changed]
+        self.model.body_contype[ids] = np.where(on, self._static_contype[changed], 0)
+        self.model.body_conaffinity[ids] = np.where(on, self._static_conaffinity[changed], 0)
+        self._static_in = self.static_needed.copy()
 
     def _write(self, collide: np.ndarray) -> None:
         self.model.opt.disableflags = self._base_flags if collide.any() else self._off_flags
