@@ -346,3 +346,34 @@ def test_a_sweep_submits_every_cells_first_trial_before_any_second():
     cells = {(r.city, r.planner, r.agents) for r in runs}
     first = order[:len(cells)]
     assert {(r.city, r.planner, r.agents) for r in first} == cells and {r.trial for r in first} == {0}
+
+
+def test_the_embedded_cluster_listens_on_loopback_only_and_never_on_a_fixed_port():
+    # a second sweep on the machine (or anything on dask's default 8787) must neither clash
+    # nor print a warning line
+    import warnings
+    from urllib.parse import urlparse
+
+    from eval.experiments.sweep import connect
+
+    holder = socket.socket()
+    try:
+        holder.bind(("127.0.0.1", 8787))
+        holder.listen()
+    except OSError:
+        pass                                   # 8787 is taken already: the same situation
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            client, cluster = connect(None, 1)
+        try:
+            assert not [w for w in caught if "in use" in str(w.message)]
+            assert urlparse(cluster.scheduler_address).hostname == "127.0.0.1"
+            http = urlparse(cluster.dashboard_link)
+            assert http.hostname == "127.0.0.1" and http.port != 8787
+            assert all(urlparse(w).hostname == "127.0.0.1" for w in client.scheduler_info()["workers"])
+        finally:
+            client.close()
+            cluster.close()
+    finally:
+        holder.close()

@@ -506,6 +506,20 @@ def test_rectangular_free_space_goal_lies_in_the_drones_own_rectangle():
     assert not shapely.contains(footprints, goals).any()        # no goal is
 
 
+def test_rectangular_goals_are_the_rectangle_centres_by_default_as_in_the_paper():
+    # the same city and drones as above, where some centres lie in buildings: by default
+    # every goal is still its rectangle's centre (the planner flies over what covers it)
+    city = preset_city("tall-dense", 0)
+    planner = make_planner("rectangular")
+    fly(planner, city, starts(city, 10, seed=2), 1)
+    core = planner.core
+    rects = core.rects[core.assignment]
+    centres = np.column_stack([(rects[:, 0] + rects[:, 2]) / 2, (rects[:, 1] + rects[:, 3]) / 2])
+    assert np.allclose(core.goals[:, :2], centres)
+    footprints = shapely.union_all([b.polygon for b in city.buildings])
+    assert shapely.contains(footprints, shapely.points(centres[:, 0], centres[:, 1])).any()
+
+
 def test_rectangular_assigns_one_rectangle_each_and_holds_its_centre():
     city = empty_city((50.0, 40.0))
     n = 7

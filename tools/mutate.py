@@ -10,16 +10,21 @@ mutant, one at a time, against the module's own tests (`python tools/mutate.py -
 MODULE`). The report goes to OUT/<module>.md and OUT/<module>.json.
 
 Numba: every kernel is `cache=True`, and numba's cache only checks the stamp of the file
-that defines a cached function, not of the files its callees (inlined or not) come from; a
-mutant of planners/geometry.py would be served a stale ergodic kernel. So each test run
-gets an empty NUMBA_CACHE_DIR of its own and compiles what it touches: seconds per mutant,
-where NUMBA_DISABLE_JIT would make the closed-loop tests minutes each (and would test the
+that defines a cached function, not of the files its callees (inlined or not) and the
+globals it froze come from; a mutant of planners/geometry.py would be served a stale
+ergodic kernel. So each test run gets a NUMBA_CACHE_DIR of its own: a copy of the kernels
+the unmutated tests compiled in this scratch copy (`warm_cache`), less every kernel of the
+mutated module and of each module that imports it, directly or not (`kernel_dependents`),
+which compile again. A mutant of a module no kernel depends on (planners/rectangular.py,
+eval/mission.py, ...) then loads every kernel from the cache instead of compiling the whole
+loop; NUMBA_DISABLE_JIT would make the closed-loop tests minutes each (and would test the
 interpreted code, not the compiled one).
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import os
 import re
@@ -52,10 +57,63 @@ def pytest_args(entry: dict) -> list[str]:
     return args
 
 
+PACKAGES = ("urbansim", "controllers", "planners", "eval")
+WARM_ENV = "URBANSIM_MUTATE_WARM_CACHE"
+
+
+def module_name(path: str) -> str:
+    return path.removesuffix(".py").removesuffix("/__init__").replace("/", ".")
+
+
+def kernel_dependents(module: str, root: Path = ROOT) -> set[str]:
+    """The project modules (as paths) whose numba kernels may hold code or frozen globals of
+    `module`: itself and every module that imports it, directly or through others, and uses
+    numba. Imports anywhere in a file count, and `from pkg import name` counts as importing
+    both `pkg` and `pkg.name` (a submodule); importing `pkg.sub` does not count as using
+    `pkg` (running a package's `__init__` lends its code to no kernel)."""
+    files = {module_name(str(f.relative_to(root))): f for pkg in PACKAGES for f in (root / pkg).rglob("*.py")}
+    imports: dict[str, set[str]] = {}
+    for name, f in files.items():
+        found: set[str] = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Import):
+                found.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found.add(node.module)
+                found.update(f"{node.module}.{a.name}" for a in node.names)
+        imports[name] = found
+    target = module_name(module)
+    reached, frontier = {target}, [target]
+    while frontier:
+        current = frontier.pop()
+        for name, found in imports.items():
+            if name not in reached and current in found:
+                reached.add(name)
+                frontier.append(name)
+    return {str(files[name].relative_to(root)) for name in reached
+            if name in files and "numba" in files[name].read_text()}
+
+
+def copy_warm_cache(warm: Path, dest: Path, drop: set[str]) -> None:
+    """The warm cache into `dest`, less the entries of the modules (paths) in `drop`. numba
+    names an entry <folder>_<hash>/<file stem>.<function>-<line>.<python>.nbi|nbc."""
+    dropped = {(Path(m).parent.name, Path(m).stem) for m in drop}
+    for folder in warm.iterdir():
+        kept = [f for f in folder.iterdir() if (folder.name.rsplit("_", 1)[0], f.name.split(".", 1)[0]) not in dropped]
+        if kept:
+            (dest / folder.name).mkdir(parents=True, exist_ok=True)
+            for f in kept:
+                shutil.copy2(f, dest / folder.name / f.name)
+
+
 def run_tests(module: str) -> int:
-    """The test command of one mutant: the module's tests in a fresh numba cache."""
+    """The test command of one mutant: the module's tests in a numba cache of their own,
+    warm (`copy_warm_cache`) when the mutation run made one."""
     entry = load_plan()["modules"][module]
     cache = tempfile.mkdtemp(prefix="urbansim-numba-")
+    warm = os.environ.get(WARM_ENV)
+    if warm and Path(warm).is_dir():
+        copy_warm_cache(Path(warm), Path(cache), kernel_dependents(module, Path.cwd()))
     try:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(Path.cwd())}
         return subprocess.call([sys.executable, "-m", "pytest", *pytest_args(entry)], env=env)
@@ -166,14 +224,14 @@ def write_report(module: str, mutants: list[dict], seconds: float, out_dir: Path
 
 
 def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | None,
-           budget: float | None) -> dict:
+           budget: float | None, state_dir: Path = ROOT / "out" / "mutation") -> dict:
     """Run (or go on with) `module`'s session; with `budget` s, stop after that long and report
     what is done: the session (out/mutation/, ignored by git) resumes where it stopped, as
     long as the module's source and the lines asked for are unchanged."""
     import hashlib
 
     plan = load_plan()
-    state = ROOT / "out" / "mutation" / slug(module)
+    state = state_dir / slug(module)
     key = hashlib.sha256((ROOT / module).read_bytes() + repr((base and changed_lines(module, base), plan)).encode()).hexdigest()
     session, stamp = state / "session.sqlite", state / "key"
     if not (session.exists() and stamp.exists() and stamp.read_text() == key):
@@ -187,12 +245,18 @@ def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | N
             print(f"mutate: {module}: no lines changed since {base}", file=sys.stderr)
             return write_report(module, [], 0.0, out_dir, base)
         config = state / "cosmic-ray.toml"
+        # the unmutated tests, once per scratch copy: they must pass, and the kernels they
+        # compile (with this copy's paths and stamps) are the warm cache of every mutant's run
+        warm = work / ".numba-warm"
+        warm.mkdir()
+        t0 = time.monotonic()
+        if subprocess.call([sys.executable, "-m", "pytest", *pytest_args(load_plan()["modules"][module])], cwd=work,
+                           stdout=subprocess.DEVNULL,
+                           env={**os.environ, "NUMBA_CACHE_DIR": str(warm), "PYTHONPATH": str(work)}) != 0:
+            raise SystemExit(f"mutate: {module}: the unmutated tests fail; fix them first")
+        baseline = time.monotonic() - t0
+        os.environ[WARM_ENV] = str(warm)   # cosmic-ray and its test commands inherit it
         if not session.exists():
-            t0 = time.monotonic()
-            if subprocess.call([sys.executable, "tools/mutate.py", "--run-tests", module], cwd=work,
-                               stdout=subprocess.DEVNULL) != 0:
-                raise SystemExit(f"mutate: {module}: the unmutated tests fail; fix them first")
-            baseline = time.monotonic() - t0
             timeout = jobs_timeout or max(3.0 * baseline, baseline + 30.0)
             config.write_text(
                 "[cosmic-ray]\n"
@@ -237,6 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, help="s per mutant (default: 3x the baseline run, at least +30 s)")
     ap.add_argument("--budget", type=float, metavar="S", help="stop each module after S seconds (resumable)")
     ap.add_argument("--report", action="store_true", help="only rewrite the reports from the sessions so far")
+    ap.add_argument("--state", default=str(ROOT / "out" / "mutation"), help="where the resumable sessions live")
     ap.add_argument("--run-tests", metavar="MODULE", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.run_tests:
@@ -249,14 +314,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.report:
         for module in modules:
-            session = ROOT / "out" / "mutation" / slug(module) / "session.sqlite"
+            session = Path(args.state) / slug(module) / "session.sqlite"
             if session.exists():
                 pending = pending_count(session)
                 s = write_report(module, collect(session), 0.0, Path(args.out), args.changed, pending)
                 print(f"mutate: {module}: {s['mutants']} mutants run, {pending} not yet run", flush=True)
         return 0
     for module in modules:
-        s = mutate(module, args.changed, Path(args.out), args.timeout, args.budget)
+        s = mutate(module, args.changed, Path(args.out), args.timeout, args.budget, Path(args.state))
         print(f"mutate: {module}: {s['mutants']} mutants run, {s['killed']} killed, {s['survived']} survived, "
               f"{s['timeout']} timeout, {s.get('pending', 0)} not yet run ({s['seconds']} s)", flush=True)
     return 0

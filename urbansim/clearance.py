@@ -179,13 +179,13 @@ def bodies_within_reach(pos, reach, collide, lo, hi, out):  # pragma: no cover -
 
 
 def static_body_boxes(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The bodies welded to the world (other than the world itself) that take part in
-    collisions, and each one's world-frame box (lo, hi, m) over its colliding geoms, grown by
-    their margins."""
+    """The bodies welded to the world (other than the world itself and mocap bodies, which
+    move) that take part in collisions, and each one's world-frame box (lo, hi, m) over its
+    colliding geoms, grown by their margins."""
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
     colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
-    static = np.flatnonzero((model.body_weldid == 0) & (np.arange(model.nbody) > 0)
+    static = np.flatnonzero((model.body_weldid == 0) & (np.arange(model.nbody) > 0) & (model.body_mocapid < 0)
                             & ((model.body_contype != 0) | (model.body_conaffinity != 0)))
     lo = np.full((len(static), 3), np.inf)
     hi = np.full((len(static), 3), -np.inf)

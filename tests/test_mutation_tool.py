@@ -1,0 +1,87 @@
+"""The mutation-testing tool (tools/mutate.py): which numba kernels a mutant may find stale,
+the warm cache without them, and one real run of the tool over a small module with kernels."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tools"))
+
+from mutate import copy_warm_cache, kernel_dependents  # noqa: E402
+
+
+def _tree(root: Path, files: dict[str, str]) -> Path:
+    for name, text in files.items():
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        (root / name).write_text(text)
+    return root
+
+
+def test_kernel_dependents_follow_imports_to_the_modules_with_kernels(tmp_path):
+    root = _tree(tmp_path, {
+        "urbansim/__init__.py": "",
+        "urbansim/consts.py": "LIMIT = 3.0\n",                                   # no kernels
+        "urbansim/kernels.py": "import numba\nfrom urbansim.consts import LIMIT\n",
+        "urbansim/user.py": "import numba\nimport urbansim.kernels\n",            # through kernels.py
+        "urbansim/plain.py": "from urbansim.consts import LIMIT\n",              # imports, no numba
+        "urbansim/late.py": "import numba\ndef f():\n    from urbansim.plain import LIMIT\n",  # via plain, in a function
+        "planners/__init__.py": "from planners.lanes import make\n",
+        "planners/lanes.py": "def make():\n    pass\n",
+        "planners/other.py": "import numba\nfrom planners.shared import g\n",   # a sibling: not lanes' user
+        "planners/shared.py": "def g():\n    pass\n",
+        "eval/__init__.py": "",
+        "eval/uses_package.py": "import numba\nfrom planners import make\n",      # lanes through the package
+        "controllers/__init__.py": "",
+    })
+    assert kernel_dependents("urbansim/consts.py", root) == {"urbansim/kernels.py", "urbansim/user.py",
+                                                             "urbansim/late.py"}
+    assert kernel_dependents("urbansim/kernels.py", root) == {"urbansim/kernels.py", "urbansim/user.py"}
+    assert kernel_dependents("planners/lanes.py", root) == {"eval/uses_package.py"}
+    assert kernel_dependents("planners/shared.py", root) == {"planners/other.py"}
+    assert kernel_dependents("urbansim/user.py", root) == {"urbansim/user.py"}
+
+
+def test_on_the_project_a_kernel_module_and_its_importers_are_dropped():
+    assert {"planners/geometry.py", "planners/ergodic.py", "planners/flyover.py"} <= kernel_dependents(
+        "planners/geometry.py")
+    assert "urbansim/sensing.py" in kernel_dependents("urbansim/world.py")   # it imports world's geom group
+    assert {"planners/base.py", "controllers/guard.py"} <= kernel_dependents("urbansim/bounds.py")
+    assert not {"urbansim/sensing.py", "controllers/cascade.py"} & kernel_dependents("planners/rectangular.py")
+
+
+def test_the_warm_cache_is_copied_without_the_dropped_modules_entries(tmp_path):
+    warm = _tree(tmp_path / "warm", {
+        "urbansim_0a1b/bounds.keep-30.py311.nbi": "i", "urbansim_0a1b/bounds.keep-30.py311.1.nbc": "c",
+        "urbansim_0a1b/sensing.cast-99.py311.nbi": "i",
+        "planners_77ff/bounds.other-3.py311.nbi": "i",    # the same stem in another package stays
+        "planners_77ff/base.clip-12.py311.nbi": "i",
+    })
+    dest = tmp_path / "dest"
+    copy_warm_cache(warm, dest, {"urbansim/bounds.py", "planners/base.py"})
+    kept = sorted(str(f.relative_to(dest)) for f in dest.rglob("*") if f.is_file())
+    assert kept == ["planners_77ff/bounds.other-3.py311.nbi", "urbansim_0a1b/sensing.cast-99.py311.nbi"]
+
+
+@pytest.mark.slow
+def test_a_mutation_run_over_the_bounds_module_leaves_only_explained_survivors(tmp_path):
+    # CI's mutation run: urbansim/bounds.py, whose kernels planners and the controller inline,
+    # against its own tests; every survivor must be one the committed report explains
+    out, state = tmp_path / "report", tmp_path / "state"
+    run = subprocess.run([sys.executable, "tools/mutate.py", "urbansim/bounds.py", "--out", str(out),
+                          "--state", str(state)], cwd=ROOT, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-2000:]
+    report = json.loads((out / "urbansim.bounds.json").read_text())
+    summary = report["summary"]
+    assert summary["mutants"] >= 40 and summary["not_yet_run"] == 0
+    assert summary["error"] == 0 and summary["incompetent"] == 0
+    committed = (ROOT / "results" / "mutation" / "urbansim.bounds.md").read_text()
+    explained = {(int(line), op) for line, op in
+                 re.findall(r"^\| (\d+) \| `?([A-Za-z_]+)`? \| equivalent", committed, flags=re.M)}
+    survivors = {(m["line"], m["operator"]) for m in report["mutants"] if m["status"] == "survived"}
+    assert survivors <= explained, f"survivors no report explains: {sorted(survivors - explained)}"
+    assert summary["killed"] + summary["timeout"] >= 0.9 * summary["mutants"]
