@@ -412,3 +412,25 @@ def test_urbansim_city_writes_a_skewed_preset(tmp_path, capsys):
     assert main(["city", "--preset", "short-sparse", "--height-profile", "skewed", "--seed", "2",
                  "--out", str(tmp_path)]) == 0
     assert City.load(tmp_path / "city.json") == preset_city("short-sparse", 2, "skewed")
+
+
+def test_a_figure_legend_names_every_line_of_every_panel_once():
+    # finding 1 is about tall cities only: its panel lacks the short ones, which the other
+    # panels draw, and the legend must still name them
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from eval.experiments.figures import _legend_entries
+
+    fig, axs = plt.subplots(1, 3, squeeze=False)
+    axs[0][0].plot([0, 1], label="tall-dense")
+    axs[0][0].plot([0, 1], label="all cities")
+    axs[0][1].plot([0, 1], label="short-sparse")
+    axs[0][1].plot([0, 1], label="tall-dense")
+    axs[0][2].plot([0, 1], label="short-dense")
+    handles, labels = _legend_entries(axs, last=("all cities",))
+    assert labels == ["tall-dense", "short-sparse", "short-dense", "all cities"]
+    assert [h.get_label() for h in handles] == labels
+    plt.close(fig)

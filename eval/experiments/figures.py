@@ -50,6 +50,17 @@ def style(planner: str, index: int) -> dict[str, Any]:
             "markeredgecolor": colour, "markersize": 5, "linewidth": 1.4}
 
 
+def _legend_entries(axes: Any, last: tuple[str, ...] = ()) -> tuple[list, list[str]]:
+    """Every labelled line of every panel, once, in order of first appearance (those named in
+    `last` at the end): a panel may hold only some of the lines (finding 1 has no short city)."""
+    seen: dict[str, Any] = {}
+    for ax in np.asarray(axes, dtype=object).ravel():
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(label, handle)
+    labels = [lab for lab in seen if lab not in last] + [lab for lab in last if lab in seen]
+    return [seen[lab] for lab in labels], labels
+
+
 def _save(fig: Any, stem: Path) -> list[Path]:
     written = []
     for ext in ("png", "pdf"):
@@ -103,9 +114,7 @@ def city_figure(city: str, runs: Sequence[dict[str, Any]], overtime: Sequence[di
     axes[-1][0].xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     axes[-1][0].set_xlabel("Number of agents")
     axes[-1][1].set_xlabel("Time step (ticks)")
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    if not handles:
-        handles, labels = axes[0][1].get_legend_handles_labels()
+    handles, labels = _legend_entries(axes)
     fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)) or 1, frameon=False,
                fontsize=9, handlelength=3.2)
     at = f"{steps} ticks" if steps else "the last tick"
@@ -175,7 +184,7 @@ def adversarial_figure(runs: Sequence[dict[str, Any]], planners: Sequence[str], 
             if row == len(strategies) - 1:
                 ax.set_xlabel("Number of agents")
         axes[row][0].set_ylabel("Capture probability")
-    handles, labels = axes[0][0].get_legend_handles_labels()
+    handles, labels = _legend_entries(axes)
     fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)) or 1, frameon=False, fontsize=9)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     return _save(fig, stem)
@@ -227,7 +236,7 @@ def sensitivity_figure(field: str, values: Sequence[Any], runs: Sequence[dict[st
         ax.set_title(f"Finding {k + 1}", fontsize=10)
         ax.set_ylabel("\n".join(_wrap(metric, 38)), fontsize=7.5)
         ax.grid(alpha=0.3, linewidth=0.6)
-    handles, labels = axs[0][0].get_legend_handles_labels()
+    handles, labels = _legend_entries(axs, last=("all cities",))
     fig.legend(handles, labels, loc="lower center", ncol=min(6, len(labels)) or 1, frameon=False, fontsize=9)
     fig.suptitle(f"The eight findings against {field}, every other assumption at its baseline", fontsize=12)
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
