@@ -403,6 +403,32 @@ def test_voronoi_cells_partition_the_map(n, seed):
     assert np.allclose(cell_centroids(pts, extent), shapely.get_coordinates(shapely.centroid(cells)))
 
 
+def test_voronoi_generators_stay_inside_and_stacked_drones_are_pulled_apart():
+    # drones stacked in z share an (x, y); drones off or on the map's edge; Qhull needs
+    # distinct generators strictly inside, and the planner wants them moved as little as that
+    from planners.voronoi import _condition
+
+    extent, size = (50.0, 40.0), 50.0
+    pts = np.array([[10.0, 5.0]] * 4                        # four drones stacked over one point
+                   + [[30.0, 5.0], [20.0, 5.0]]              # the same y: between the repeats in y
+                   + [[-3.0, 20.0], [55.0, 41.0], [25.0, 40.0], [0.0, 0.0]]   # outside, on the edges
+                   + [[33.0, 33.0]])
+    p = _condition(pts, extent)
+    assert ((p > 0.0) & (p < extent)).all()                  # strictly inside
+    assert np.array_equal(p[[4, 5, 10]], pts[[4, 5, 10]])    # distinct inside points untouched
+    edge = np.clip(pts[6:10], 0.0, extent)
+    assert np.allclose(p[6:10], edge, rtol=0.0, atol=1.01e-6 * size) and not np.array_equal(p[6:10], edge)
+    moved = np.sort(np.linalg.norm(p[:4] - pts[:4], axis=1))
+    assert moved[0] == 0.0 and np.allclose(moved[1:], 1e-4 * size)   # one stays, three move 5 mm
+    gaps = np.linalg.norm(p[:4, None] - p[None, :4], axis=2)[np.triu_indices(4, 1)]
+    assert gaps.min() > 1e-5 * size                           # to four distinct places
+    assert np.array_equal(_condition(pts, extent), p)         # the same every time
+    cells = voronoi_cells(pts, extent)
+    assert np.isclose(shapely.area(cells).sum(), extent[0] * extent[1], rtol=1e-9)
+    assert (shapely.area(cells) > 0.0).all()
+    assert shapely.contains_xy(cells, p[:, 0], p[:, 1]).all()   # each drone's cell holds its generator
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_lloyd_steps_never_increase_the_coverage_energy(seed):
     extent = (64.26, 53.8)
