@@ -64,8 +64,13 @@ def _condition(points: np.ndarray, extent: tuple[float, float]) -> np.ndarray:
         if dup.size:  # nudge repeats apart deterministically (e.g. drones stacked in z)
             k = np.arange(1, dup.size + 1)
             q[dup] += 1e-4 * max(l1, l2) * np.column_stack([np.cos(2.4 * k), np.sin(2.4 * k)])
-            q[:, 0] = np.clip(q[:, 0], eps, l1 - eps)
-            q[:, 1] = np.clip(q[:, 1], eps, l2 - eps)
+            # a nudge out of the map is mirrored back in, not clipped: clipping could put a
+            # repeat back onto its twin (a stack in a corner), and golden-angle steps never
+            # mirror onto one another
+            for axis, top in ((0, l1), (1, l2)):
+                c = q[:, axis]
+                c = np.where(c > top - eps, 2.0 * (top - eps) - c, c)
+                q[:, axis] = np.where(c < eps, 2.0 * eps - c, c)
             p[order] = q
     return p
 

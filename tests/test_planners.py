@@ -423,10 +423,64 @@ def test_voronoi_generators_stay_inside_and_stacked_drones_are_pulled_apart():
     gaps = np.linalg.norm(p[:4, None] - p[None, :4], axis=2)[np.triu_indices(4, 1)]
     assert gaps.min() > 1e-5 * size                           # to four distinct places
     assert np.array_equal(_condition(pts, extent), p)         # the same every time
+    alone = _condition(pts[6:], extent)                       # the edge points with no stack about
+    assert ((alone > 0.0) & (alone < extent)).all() and np.array_equal(alone, p[6:])
+    eps = 1e-6 * size                                         # how far inside the edge
+    assert p[9].tolist() == [eps, eps] and p[7].tolist() == [extent[0] - eps, extent[1] - eps]
+    # a stack in the far corner: nudged apart and still inside; a pair 1 um apart counts as a
+    # stack; two drones alone on one point; a stack interleaved with a point of the same y
+    corner = _condition([[50.0, 40.0]] * 4 + [[7.0, 7.0], [7.0 + 1e-6, 7.0]], extent)
+    assert ((corner > 0.0) & (corner < extent)).all()
+    assert len(np.unique(corner[:4], axis=0)) == 4 and np.linalg.norm(corner[5] - corner[4]) > 1e-5 * size
+    pair = _condition([[12.0, 9.0], [12.0, 9.0]], extent)
+    assert np.isclose(np.linalg.norm(pair[1] - pair[0]), 1e-4 * size)
+    mixed = _condition([[10.0, 5.0], [20.0, 5.0], [10.0, 5.0], [10.0, 5.0]], extent)
+    assert len(np.unique(mixed, axis=0)) == 4 and mixed[1].tolist() == [20.0, 5.0]
     cells = voronoi_cells(pts, extent)
     assert np.isclose(shapely.area(cells).sum(), extent[0] * extent[1], rtol=1e-9)
     assert (shapely.area(cells) > 0.0).all()
     assert shapely.contains_xy(cells, p[:, 0], p[:, 1]).all()   # each drone's cell holds its generator
+
+
+def test_voronoi_repartitions_every_ten_ticks_by_default_and_every_k_when_asked():
+    # the core recomputes its goals from the drones' positions only on its refresh ticks;
+    # in between, drones that moved keep the goals of the last partition
+    from planners.voronoi import VoronoiConfig, VoronoiCore
+
+    city = empty_city((50.0, 40.0))
+    spec = MissionSpec(city=city)
+    rng = np.random.default_rng(3)
+    for refresh, expected in ((None, [0, 10, 20]), (4, [0, 4, 8, 12, 16, 20, 24])):
+        config = VoronoiConfig() if refresh is None else VoronoiConfig(refresh_ticks=refresh)
+        core = VoronoiCore(config)
+        core.reset(spec, starts(city, 6, seed=1), np.random.default_rng(0))
+        changed, last = [], None
+        for k in range(25):
+            xy = rng.uniform((1.0, 1.0), (49.0, 39.0), (6, 2))
+            core.plan(k * DT, np.column_stack([xy, np.full(6, 4.0)]), np.zeros((6, 3)))
+            if last is None or not np.array_equal(core.goals, last):
+                changed.append(k)
+                assert np.allclose(core.goals, cell_centroids(xy, city.extent))
+            last = core.goals.copy()
+        assert changed == expected
+
+
+def test_voronoi_reachable_region_leaves_out_only_what_is_too_tall_to_cross():
+    from planners.voronoi import VoronoiConfig, reachable_region
+
+    tall, short = box(10.0, 10.0, 20.0, 20.0, 12.0), box(30.0, 10.0, 40.0, 20.0, 1.5)
+    spec = MissionSpec(city=City("two", (50.0, 40.0), (tall, short)))
+    config = VoronoiConfig()
+    region = reachable_region(spec, config)
+    keep_out = config.flyover_margin + 0.3          # the flyover margin and the hull's half width
+    assert spec.altitude - spec.clearance < tall.height and short.height < spec.altitude - spec.clearance
+    x0, y0, x1, y1 = spec.map_box
+    expected = shapely.box(x0, y0, x1, y1).difference(tall.polygon.buffer(keep_out))
+    assert region.symmetric_difference(expected).area < 1e-9
+    assert region.contains(shapely.Point(35.0, 15.0))           # over the short roof
+    assert not region.contains(shapely.Point(15.0, 15.0))
+    assert not region.contains(shapely.Point(20.0 + keep_out - 0.05, 15.0))
+    assert region.contains(shapely.Point(20.0 + keep_out + 0.05, 15.0))
 
 
 @pytest.mark.parametrize("seed", range(5))
