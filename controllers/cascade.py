@@ -80,6 +80,7 @@ import numpy as np
 
 from controllers.gains import ControllerGains, load_gains
 from urbansim.protocols import Targets
+from urbansim.stepping import PhysicsStepper, physics_ready, physics_step
 from urbansim.vehicle import GRAVITY, VehicleParams
 
 # -- per-drone modes --------------------------------------------------------------------------
@@ -729,6 +730,24 @@ def attitude_step(step_index, qpos, qvel, params, state, out):  # pragma: no cov
         _inner(p, S[i], qpos, qvel, i, out)
 
 
+@numba.njit(cache=True)
+def cascade_fly(first_step, steps, qpos, qvel, params, state, out, rotor_qpos, rotor_qvel, xfrc, rotors, const,
+                fault, air, airy, mj_step, model, data, ncon):  # pragma: no cover - jitted
+    """Up to `steps` physics steps of `cascade_step`, the rotors and MuJoCo, from step
+    `first_step` on; returns how many ran. It stops early after a step that leaves contacts,
+    and before a step that needs the air's next block of noise (`urbansim.stepping`).
+    qpos, qvel: what the controller reads (the estimate or the truth); the arguments from
+    `rotor_qpos` on are `PhysicsStepper.arguments`."""
+    for k in range(steps):
+        if not physics_ready(air, airy):
+            return k
+        cascade_step(first_step + k, qpos, qvel, params, state, out)
+        if physics_step(out, rotor_qpos, rotor_qvel, xfrc, rotors, const, fault, air, airy, mj_step, model, data,
+                        ncon) > 0:
+            return k + 1
+    return steps
+
+
 # -- the controller --------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -831,6 +850,13 @@ class CascadeController:
         """(n, 4) rotor thrust commands, N; the returned array is reused on every call."""
         cascade_step(step_index, qpos, qvel, self._params_words, self._state_words, self._out)
         return self._out
+
+    def fly(self, first_step: int, steps: int, qpos: np.ndarray, qvel: np.ndarray, physics: PhysicsStepper) -> int:
+        """`step` then the physics step, `steps` times in one compiled call (the same flight
+        as the Python loop, bit for bit); returns the steps flown, fewer where one left
+        contacts or the air needs new noise (`urbansim.stepping`)."""
+        return cascade_fly(first_step, steps, qpos, qvel, self._params_words, self._state_words, self._out,
+                           *physics.arguments)
 
     def step_attitude(self, step_index: int, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """`step` with the inner loops only, toward `state["q_sp"]` and `state["thrust_sp"]` as

@@ -60,7 +60,8 @@ def fly(gate: bool, ticks: int = 60, disturbance: DisturbanceSpec | None = None,
     """Four drones: two flown head on into each other, one into the tall tower's wall, one
     held in the open; then every rotor is cut and they all fall onto the ground."""
     spec = MissionSpec(city=two_towers(), disturbance=disturbance if disturbance is not None else DisturbanceSpec())
-    world = build_world(spec, WorldConfig(n_agents=4, seed=1))
+    # a tile per tower, so that one can be left out of the collision pass while the other is in
+    world = build_world(spec, WorldConfig(n_agents=4, seed=1, building_tile=12.0))
     world.start_positions[:] = [[4.0, 25.0, 4.0], [9.0, 25.0, 4.0], [5.0, 15.0, 4.0], [34.0, 24.0, 4.0]]
     goals = [[12.0, 25.0, 4.0], [1.0, 25.0, 4.0], [14.0, 15.0, 4.0], [34.0, 24.0, 4.0]]
     controller = Cut(CascadeController(), after=cut_after * 25)
@@ -112,7 +113,7 @@ def test_static_bodies_within_reach_match_exact_box_distances():
 
 
 def test_static_body_boxes_are_the_buildings():
-    world = build_world(MissionSpec(city=two_towers()), WorldConfig(n_agents=2, seed=1))
+    world = build_world(MissionSpec(city=two_towers()), WorldConfig(n_agents=2, seed=1, building_tile=12.0))
     ids, lo, hi = static_body_boxes(world.model)
     assert len(ids) == 2 and not np.isin(ids, world.drone_body_ids).any()
     boxes = sorted(zip(lo.tolist(), hi.tolist()))

@@ -224,6 +224,8 @@ def test_mujoco_resetting_the_world_for_bad_accelerations_fails_one_drone(tmp_pa
             if count["k"] == 25 * 20 + 3:   # mid-tick, in tick 21: a force no physics can take, on drone 1
                 mission.world.xfrc[1, 2] = 1e20
         rotors.apply = apply_then_break
+        # the fault goes in between the rotors and MuJoCo: a hook only the Python loop has
+        mission.simulation.compiled_steps = False
         built["mission"] = mission
         return mission
     real_build = mission_module.build_mission
@@ -265,6 +267,8 @@ def test_a_full_contact_buffer_warning_reaches_metrics_json_and_fails_no_drone(t
                 stat.number += 1
                 stat.lastinfo = 99
         rotors.apply = apply_then_warn
+        # the fault goes in between the rotors and MuJoCo: a hook only the Python loop has
+        mission.simulation.compiled_steps = False
         return mission
     real_build = mission_module.build_mission
     monkeypatch.setattr(mission_module, "build_mission", build)

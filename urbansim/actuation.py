@@ -543,6 +543,15 @@ class RotorBank:
             self._air = air.buffer
             self.apply = self._apply_air  # type: ignore[method-assign]
 
+    @property
+    def kernel_arguments(self) -> tuple:
+        """What the rotor kernels take after the command, for `urbansim.stepping`: qpos,
+        qvel, xfrc, thrust state, constants, faults, the air's buffer (a placeholder in
+        still air) and whether the air is on."""
+        buffer = self._air if self.air is not None else np.zeros(1)
+        return (self._qpos, self._qvel, self._xfrc, self._state, self._const, self.fault, buffer,
+                self.air is not None)
+
     def reset(self, thrust: float = 0.0) -> None:
         self.thrust[:] = thrust
         self.fault[:] = FAULT_NONE

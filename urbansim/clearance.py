@@ -178,6 +178,50 @@ def bodies_within_reach(pos, reach, collide, lo, hi, out):  # pragma: no cover -
                 out[b] = True
 
 
+@numba.njit(cache=True)
+def pairs_within_reach(pos, reach, collide, lo, hi):  # pragma: no cover - jitted
+    """How many geom pairs of drones and buildings can touch this tick: for each drone i in
+    `collide`, the other drones in it within reach[i] + reach[j], and the static geoms whose
+    box [lo[g], hi[g]] comes within reach[i] of it (all of them where the reach is unbounded)."""
+    total = 0
+    for i in range(pos.shape[0]):
+        if not collide[i]:
+            continue
+        r = reach[i]
+        for j in range(i + 1, pos.shape[0]):
+            if collide[j]:
+                d2 = (pos[i, 0] - pos[j, 0]) ** 2 + (pos[i, 1] - pos[j, 1]) ** 2 + (pos[i, 2] - pos[j, 2]) ** 2
+                if not d2 > (r + reach[j]) ** 2:   # within reach, or a reach that is unbounded
+                    total += 1
+        if not math.isfinite(r):
+            total += lo.shape[0]
+            continue
+        for g in range(lo.shape[0]):
+            d2 = 0.0
+            for k in range(3):
+                x = pos[i, k]
+                d = lo[g, k] - x if x < lo[g, k] else (x - hi[g, k] if x > hi[g, k] else 0.0)
+                d2 += d * d
+            if d2 <= r * r:
+                total += 1
+    return total
+
+
+def static_geom_boxes(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The colliding geoms of the bodies welded to the world, the world's own (the infinite
+    ground plane) left out, and each one's world-frame box (lo, hi, m) grown by its margin."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+    body = model.geom_bodyid
+    static = colliding & (model.body_weldid[body] == 0) & (body > 0) & (model.body_mocapid[body] < 0)
+    geoms = np.flatnonzero(static)
+    rot = data.geom_xmat[geoms].reshape(-1, 3, 3)
+    centre = data.geom_xpos[geoms] + np.einsum("gij,gj->gi", rot, model.geom_aabb[geoms, :3])
+    half = np.einsum("gij,gj->gi", np.abs(rot), model.geom_aabb[geoms, 3:]) + model.geom_margin[geoms, None]
+    return geoms, centre - half, centre + half
+
+
 def static_body_boxes(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The bodies welded to the world (other than the world itself and mocap bodies, which
     move) that take part in collisions, and each one's world-frame box (lo, hi, m) over its
@@ -238,6 +282,17 @@ class ContactGate:
         self._static_conaffinity = model.body_conaffinity[self.static_ids].copy()
         self.static_needed = np.ones(len(self.static_ids), dtype=bool)
         self._static_in = np.ones(len(self.static_ids), dtype=bool)
+        _, self._geom_lo, self._geom_hi = static_geom_boxes(model)
+        colliding = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
+        self._world_geoms = int(np.count_nonzero(model.geom_bodyid[colliding] == 0))   # the ground
+        self.pairs = 0   # this tick's possible_pairs
+
+    def possible_pairs(self) -> int:
+        """How many geom pairs can touch in this tick's physics steps, at most (as of the
+        last `update`): each pair of drones still in within their reaches, each drone still
+        in with the world's own geoms (the ground), and each with every static geom within
+        its reach."""
+        return self.pairs
 
     def release(self, mask: np.ndarray) -> None:
         """Drones in `mask` leave contacts for good (a parked drone); the model is updated."""
@@ -265,10 +320,15 @@ class ContactGate:
                              self.drag_per_mass, self.reach)
         collide = self.enabled & ~self.clear
         self._write(collide)
-        if collide.any() and len(self.static_ids):
-            bodies_within_reach(positions, self.reach, collide, self._static_lo, self._static_hi,
-                                self.static_needed)
-            self._write_static()
+        self.pairs = 0
+        if collide.any():
+            m = int(np.count_nonzero(collide))
+            self.pairs = m * self._world_geoms + pairs_within_reach(positions, self.reach, collide, self._geom_lo,
+                                                                    self._geom_hi)
+            if len(self.static_ids):
+                bodies_within_reach(positions, self.reach, collide, self._static_lo, self._static_hi,
+                                    self.static_needed)
+                self._write_static()
 
     def _write_static(self) -> None:
         changed = self.static_needed != self._static_in

@@ -12,11 +12,13 @@ from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import mujoco
+import numba
 import numpy as np
 
-from urbansim.actuation import (FAULT_COMMAND, FAULT_GROUNDED, FAULT_OUTSIDE, FAULT_PHYSICS, FAULT_SPEED,
+from urbansim.actuation import (FAULT_COMMAND, FAULT_NONE, FAULT_GROUNDED, FAULT_OUTSIDE, FAULT_PHYSICS, FAULT_SPEED,
                                 FAULT_STATE, FAULT_STUCK, FAULT_TUMBLING, MAX_SPEED)
 from urbansim.clearance import ContactGate
+from urbansim.stepping import PhysicsStepper
 from urbansim.protocols import (ContactEvent, FailureEvent, FlightController, GroundSensor, Planner, TickObserver,
                                 TickState)
 from urbansim.world import World
@@ -43,6 +45,28 @@ DOWN_REASONS = {
     FAULT_STUCK: "stuck against a building",
     FAULT_TUMBLING: "tumbling (upside down or spinning)",
 }
+
+_TUMBLE_UP_Z = float(np.cos(np.radians(TUMBLE_TILT_DEG)))   # the body z axis's world z at the tilt limit
+
+
+@numba.njit(cache=True)
+def _grounded_or_tumbling(qpos, qvel, fault, ground_height, tumble_up_z, tumble_rate2, now):  # pragma: no cover
+    """now[0] (grounded: below `ground_height`) and now[2] (tumbling: the body z axis's world
+    z below `tumble_up_z`, or body rates above sqrt(`tumble_rate2`)) for every drone that has
+    not failed; now[1] cleared. Returns whether any drone is grounded or tumbling."""
+    anything = False
+    for i in range(qpos.shape[0]):
+        ok = fault[i] == FAULT_NONE
+        x = qpos[i, 4]
+        y = qpos[i, 5]
+        up_z = 1.0 - 2.0 * (x ** 2 + y ** 2)
+        rates = qvel[i, 3] * qvel[i, 3] + qvel[i, 4] * qvel[i, 4] + qvel[i, 5] * qvel[i, 5]
+        now[0, i] = ok and qpos[i, 2] < ground_height
+        now[1, i] = False
+        now[2, i] = ok and (up_z < tumble_up_z or rates > tumble_rate2)
+        anything = anything or now[0, i] or now[2, i]
+    return anything
+
 
 WARNING_NAMES = {int(w): name.removeprefix("mjWARN_").lower()
                  for name, w in mujoco.mjtWarning.__members__.items() if name != "mjNWARNING"}
@@ -137,7 +161,7 @@ class Simulation:
     def __init__(self, world: World, planner: Planner, controller: FlightController,
                  rng: np.random.Generator, sensor: GroundSensor | None = None,
                  observers: Sequence[TickObserver] = (), profile: bool = False,
-                 contact_gate: bool = True) -> None:
+                 contact_gate: bool = True, compiled_steps: bool = True) -> None:
         self.world = world
         self.planner = planner
         self.controller = controller
@@ -160,6 +184,8 @@ class Simulation:
         self._started = False
         n = world.n_agents
         self._down_since = np.full((3, n), np.nan)   # onset (s) of grounded / stuck / tumbling, per drone
+        self._down_onsets = False                     # whether any onset is held in _down_since
+        self._down = np.zeros((3, n), dtype=bool)     # this tick's down flags (reused)
         self._snap_qpos = np.empty((n, 7))
         self._snap_qvel = np.empty((n, 6))
         self.warnings: dict[str, int] = {}           # MuJoCo warning counts over the mission
@@ -168,6 +194,12 @@ class Simulation:
         capture_mujoco_warnings()
         # per-stage wall times, for benchmarks; costs two clock reads per physics step
         self.times: StageTimes | None = StageTimes() if profile else None
+        # a controller that can fly the physics steps from its own compiled kernel does so
+        # (urbansim.stepping): the same flight, without three Python calls a step; in the
+        # ticks where the contact gate shows the contacts cannot run MuJoCo's arena out
+        self.physics = PhysicsStepper(world)
+        self.compiled_steps = compiled_steps and self.physics.available
+        self._compiled_fly = None   # the controller's, bound at reset (the controller may be swapped)
 
     @property
     def time(self) -> float:
@@ -184,11 +216,13 @@ class Simulation:
         self.step_index = 0
         self._reported = np.zeros(w.n_agents, dtype=bool)
         self._down_since[:] = np.nan
+        self._down_onsets = False
         self.warnings = {}
         self.warning_texts = []
         self._texts_seen = len(_WARNING_LOG)
         # the controller flies on the estimate where estimation noise is on; all else sees the truth
         self.controller.reset(w.vehicle, w.timestep, w.control_qpos, w.control_qvel)
+        self._compiled_fly = getattr(self.controller, "fly", None) if self.compiled_steps else None
         self.planner.reset(w.spec, w.positions.copy(), self.rng)
         self._started = True
 
@@ -211,7 +245,11 @@ class Simulation:
         np.copyto(self._snap_qpos, w.qpos)   # where to come back to if MuJoCo resets the world
         np.copyto(self._snap_qvel, w.qvel)
         if times is None:
-            self._fly_tick(contacts)
+            if (self._compiled_fly is not None and self.gate is not None
+                    and self.physics.fits(self.gate.possible_pairs())):
+                self._fly_tick_compiled(contacts)
+            else:
+                self._fly_tick(contacts)
         else:
             t1 = clock()
             times.planner += t1 - t0
@@ -261,6 +299,26 @@ class Simulation:
                 self.contacts.update(data, base_time + (k + 1) * w.timestep, contacts)
         self.step_index = k0 + self.substeps
 
+    def _fly_tick_compiled(self, contacts: list[ContactEvent]) -> None:
+        """`_fly_tick` with the controller's kernel stepping the physics itself; it hands
+        back after a step that leaves contacts (read here, as `_fly_tick` does) and before
+        one that needs the air's next block of noise (drawn here)."""
+        w = self.world
+        fly = self._compiled_fly
+        physics = self.physics
+        data = w.data
+        qpos, qvel = w.control_qpos, w.control_qvel
+        base_time = self.time
+        k0 = self.step_index
+        done = 0
+        while done < self.substeps:
+            flown = fly(k0 + done, self.substeps - done, qpos, qvel, physics)
+            done += flown
+            if flown and data.ncon:
+                self.contacts.update(data, base_time + done * w.timestep, contacts)
+            physics.prepare()
+        self.step_index = k0 + self.substeps
+
     def _fly_tick_timed(self, contacts: list[ContactEvent], times: StageTimes) -> None:
         """`_fly_tick` with the controller and physics timed apart.
 
@@ -300,6 +358,11 @@ class Simulation:
         return state
 
     def _read_warnings(self) -> list[FailureEvent]:
+        if not self.world.data.warning.number.any() and len(_WARNING_LOG) == self._texts_seen:
+            return []   # the common tick: nothing to move (one read of every counter)
+        return self._move_warnings()
+
+    def _move_warnings(self) -> list[FailureEvent]:
         """Move MuJoCo's warning counters into `self.warnings` (the counters are cleared, so
         each tick reads only its own), and undo a world reset MuJoCo made for bad physics.
 
@@ -356,13 +419,14 @@ class Simulation:
         w.qpos[i, 3:7] = (1.0, 0.0, 0.0, 0.0)
         w.qvel[i] = 0.0
 
-    def _down_now(self) -> np.ndarray:
+    def _down_now(self) -> tuple[np.ndarray, bool]:
         """(3, n) bool: each drone on the ground (below GROUND_HEIGHT), touching a building while
-        settled, and tumbling, now."""
+        settled, and tumbling, now; and whether any is."""
         w = self.world
         data = w.data
-        n = w.n_agents
-        now = np.zeros((3, n), dtype=bool)
+        now = self._down
+        anything = _grounded_or_tumbling(w.qpos, w.qvel, w.rotors.fault, GROUND_HEIGHT, _TUMBLE_UP_Z,
+                                         TUMBLE_RATE ** 2, now)
         if data.ncon:
             settled = np.linalg.norm(w.velocities, axis=1) < SETTLED_SPEED
             geoms = data.contact.geom
@@ -371,23 +435,23 @@ class Simulation:
                 drone = monitor.drone_of_geom[a]
                 now[1, drone[(drone >= 0) & (monitor.building_of_geom[b] >= 0)]] = True
             now[1] &= settled
-        now[0] = w.positions[:, 2] < GROUND_HEIGHT
-        q = w.quaternions
-        up_z = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)   # world z of the body's z axis
-        rates = w.body_rates
-        now[2] = (up_z < np.cos(np.radians(TUMBLE_TILT_DEG))) | (np.einsum("ij,ij->i", rates, rates) > TUMBLE_RATE ** 2)
-        now &= ~w.rotors.failed
-        return now
+            now[1] &= ~w.rotors.failed
+            anything = anything or bool(now[1].any())
+        return now, anything
 
     def _check_down(self, final: bool = False) -> list[FailureEvent]:
         """Fail the drones that have been down (grounded, stuck, tumbling) long enough; at
         the end (`final`), every drone that is down at all."""
-        now = self._down_now()
+        now, anything = self._down_now()
         since = self._down_since
+        if not anything:   # the common tick: nobody down, no onset to keep
+            if self._down_onsets:
+                since[:] = np.nan
+                self._down_onsets = False
+            return []
+        self._down_onsets = True
         since[~now] = np.nan
         since[now & np.isnan(since)] = self.time
-        if not now.any():
-            return []
         limits = np.array([[GROUNDED_TIME], [STUCK_TIME], [TUMBLE_TIME]])
         due = now if final else now & (self.time - since >= limits - 1e-9)
         if not due.any():

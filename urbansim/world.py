@@ -46,7 +46,7 @@ class WorldConfig(Config):
     contacts: bool = param(True, doc="collisions between drones, buildings and ground")
     ceiling_margin: float = param(50.0, "m", low=1.0, high=1000.0,
                                   doc="height above the tallest roof (or the start) that still counts as inside")
-    building_tile: float = param(12.0, "m", low=1.0, high=1000.0,
+    building_tile: float = param(1000.0, "m", low=1.0, high=1000.0,
                                  doc="buildings in one map tile of this size share a static body")
 
 
@@ -246,9 +246,11 @@ def build_mjspec(mission: MissionSpec, config: WorldConfig, start_positions: np.
     world.add_geom(name="ground", type=mujoco.mjtGeom.mjGEOM_PLANE, size=(l1 / 2, l2 / 2, 1.0),
                    pos=(l1 / 2, l2 / 2, 0.0), material="ground", group=GROUP_GROUND)
     contype = 1 if config.contacts else 0
-    # buildings are grouped into static bodies by map tile: MuJoCo's broadphase sorts
-    # bodies, so a drone is only tested against the tiles near it (in the world body it would
-    # meet every building every step), while few bodies keep the kinematics pass short
+    # buildings are grouped into static bodies by map tile, a kilometre square by default:
+    # MuJoCo computes every body at every step, contacts or not (44 bodies of 12 m tiles
+    # cost a quarter of a contact-free step on `mixed`), while its midphase already finds,
+    # inside a body, the buildings near a drone; the contact gate (urbansim.clearance) also
+    # switches a tile's body out of the collision pass when no drone can reach it
     tiles: dict[tuple[int, int], mujoco.MjsBody] = {}
     for i, b in enumerate(city.buildings):
         cx, cy = b.polygon.centroid.coords[0]
