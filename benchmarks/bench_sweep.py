@@ -114,7 +114,8 @@ def profile(agents: int, steps: int, planner: str, city: str) -> None:
 
 
 def estimate(steps: int, full: float | None) -> None:
-    """Seconds per run against n for every planner (at `steps` ticks, scaled to 15000), and the grid."""
+    """Seconds per run against n for every planner (a 2-tick run's setup plus the ticks of a
+    `steps`-tick run scaled to 15000), and the grid."""
     from eval.mission import MissionConfig, run_mission
 
     run_mission(MissionConfig(agents=2, steps=5, points=500))
@@ -124,11 +125,16 @@ def estimate(steps: int, full: float | None) -> None:
         for n in teams:
             times = []
             for city in ("tall-dense", "mixed"):
-                t0 = time.perf_counter()
-                run_mission(MissionConfig(city=city, planner=planner, agents=n, steps=steps, points=10000,
-                                          log_every=50))
-                times.append(time.perf_counter() - t0)
-            per[(planner, n)] = sum(times) / len(times) * 15000 / steps
+                # a run is its setup (world, points, the planner's plan) and its ticks: only the
+                # ticks scale with the run's length
+                cost = {}
+                for ticks in (2, steps):
+                    t0 = time.perf_counter()
+                    run_mission(MissionConfig(city=city, planner=planner, agents=n, steps=ticks, points=10000,
+                                              log_every=50))
+                    cost[ticks] = time.perf_counter() - t0
+                times.append(cost[2] + (cost[steps] - cost[2]) * (15000 - 2) / (steps - 2))
+            per[(planner, n)] = sum(times) / len(times)
         print(f"{planner:<18}" + "".join(f"  n={n}: {per[(planner, n)]:6.1f} s" for n in teams))
     # piecewise linear in n between the measured sizes, summed over the grid's n = 2..25
     def at(planner: str, n: int) -> float:
@@ -137,7 +143,7 @@ def estimate(steps: int, full: float | None) -> None:
         return (1 - w) * per[(planner, lo)] + w * per[(planner, hi)]
 
     cpu = sum(at(p, n) for p in PLANNERS for n in range(2, 26)) * len(CITIES) * 3
-    print(f"grid estimate (2160 runs, 15000 ticks, from {steps}-tick runs x {15000 // steps}): "
+    print(f"grid estimate (2160 runs, 15000 ticks, setup + the ticks of {steps}-tick runs scaled): "
           f"{cpu / 3600:.2f} CPU-h, {cpu / 2 / 3600:.2f} h on 2 cores at 2x")
     if full:
         scale = full / per[("ergodic", 14)]

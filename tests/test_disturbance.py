@@ -236,3 +236,13 @@ def test_seeded_reproducible_and_reset_repeats_the_air():
     _record_wind(w, 300)
     w.reset()
     np.testing.assert_array_equal(_record_wind(w, 600), a)
+
+
+def test_the_wind_is_the_same_with_the_estimate_noisy_or_exact():
+    # over several noise blocks (250 steps each), with gusts drawn at random
+    air = dict(seed=3, turbulence="light", gusts=True, gust_interval=1.0, wind_speed=2.0)
+    exact = _record_wind(_world(n=2, **air), 900)
+    noisy_world = _world(n=2, estimation_noise=True, **air)
+    noisy = _record_wind(noisy_world, 900)
+    np.testing.assert_array_equal(exact, noisy)
+    assert np.abs(noisy_world.control_qpos[:, :3] - noisy_world.qpos[:, :3]).max() > 0.0   # the estimate is noisy

@@ -54,8 +54,9 @@ Models (SI; ENU world frame):
   estimator's output is. The errors (position, velocity, attitude and body rate) are
   drawn at the estimator's 50 Hz output rate and held over the frame's FRAME physics
   steps, while the truth under them moves every step. Defaults in `EstimationNoise`, from
-  an RTK GNSS receiver fused with a MEMS IMU. Sensing, metrics and the planners keep the
-  truth.
+  an RTK GNSS receiver fused with a MEMS IMU, drawn from a stream of their own (the wind
+  is the same with the estimate noisy or exact). Sensing, metrics and the planners keep
+  the truth.
 * **Frames** (cost): everything the air and the estimator add is renewed once a frame
   (FRAME physics steps, 50 Hz: the wind at each drone, the estimate's errors, each rotor's
   downwash and ground-effect thrust factor) in one compiled pass over all drones and held
@@ -341,6 +342,10 @@ class AirModel:
         """Back to the start: calm filters, zero biases, the estimate at the truth, the
         generator re-seeded (a reset mission flies the same air again)."""
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0xA1B]))
+        # the estimator's errors have a stream of their own: switching estimation noise on
+        # leaves the wind the drones meet unchanged, and SFC64 draws a normal in two thirds
+        # of PCG64's time (9.5 against 14.2 ns measured), most of this model's draws
+        self.estimate_rng = np.random.Generator(np.random.SFC64(np.random.SeedSequence([self.seed, 0xE57])))
         self.persistent[:] = 0.0
         self.persistent[:, P_DOWNWASH] = 1.0
         self.persistent[:, P_FACTOR:P_FACTOR + 4] = 1.0
@@ -388,8 +393,8 @@ class AirModel:
         if self.spec.turbulence != "none":
             self.rng.standard_normal(out=self.turbulence_noise)
         if self.spec.estimation_noise:
-            self.rng.standard_normal(out=self.estimate_noise)
-            self.rng.standard_normal(out=self.walk)
+            self.estimate_rng.standard_normal(out=self.estimate_noise)
+            self.estimate_rng.standard_normal(out=self.walk)
             self.walk *= self._walk_sigma
         if self._gusts or self.spec.gusts:
             self.gust[:] = 0.0
