@@ -167,15 +167,19 @@ def bodies_within_reach(pos, reach, collide, lo, hi, out):  # pragma: no cover -
             out[:] = True
             return
         for b in range(lo.shape[0]):
-            if out[b]:
-                continue
-            d2 = 0.0
-            for k in range(3):
-                x = pos[i, k]
-                d = lo[b, k] - x if x < lo[b, k] else (x - hi[b, k] if x > hi[b, k] else 0.0)
-                d2 += d * d
-            if d2 <= r * r:
+            if not out[b] and _box_distance2(pos, i, lo, hi, b) <= r * r:
                 out[b] = True
+
+
+@numba.njit(cache=True, inline="always")
+def _box_distance2(pos, i, lo, hi, b):  # pragma: no cover - jitted
+    """Squared distance from point pos[i] to the box [lo[b], hi[b]] (0 inside it)."""
+    d2 = 0.0
+    for k in range(3):
+        x = pos[i, k]
+        d = lo[b, k] - x if x < lo[b, k] else (x - hi[b, k] if x > hi[b, k] else 0.0)
+        d2 += d * d
+    return d2
 
 
 @numba.njit(cache=True)
@@ -197,12 +201,7 @@ def pairs_within_reach(pos, reach, collide, lo, hi):  # pragma: no cover - jitte
             total += lo.shape[0]
             continue
         for g in range(lo.shape[0]):
-            d2 = 0.0
-            for k in range(3):
-                x = pos[i, k]
-                d = lo[g, k] - x if x < lo[g, k] else (x - hi[g, k] if x > hi[g, k] else 0.0)
-                d2 += d * d
-            if d2 <= r * r:
+            if _box_distance2(pos, i, lo, hi, g) <= r * r:
                 total += 1
     return total
 
