@@ -92,7 +92,7 @@ def test_tiny_sweep_writes_tables_figures_and_report(two_worker_sweep, capsys):
     assert row["observing_share"] == pytest.approx(direct.metrics["time_observing_mean"] / 3.0)
     # no mission figure: a sweep draws its own
     assert not list((out / RUNS_DIR).glob("*/mission.png"))
-    overtime = read_table(out / "overtime.csv")
+    overtime = read_table(out / "overtime.csv.gz")
     group = [r for r in overtime if r["city"] == row["city"] and r["planner"] == row["planner"]
              and r["agents"] == 3]
     assert [r["ticks"] for r in group] == [5, 10, 15, 20, 25, 30] and all(r["runs"] == 2 for r in group)
@@ -377,3 +377,67 @@ def test_the_embedded_cluster_listens_on_loopback_only_and_never_on_a_fixed_port
             cluster.close()
     finally:
         holder.close()
+
+
+def test_a_results_folder_goes_on_from_its_tables_without_its_run_folders(tmp_path):
+    """A grid flown in parts on different machines: each part commits its tables (no run
+    folders); the next sweep flies only what they lack, and the gathered tables equal those
+    of one uninterrupted sweep."""
+    import gzip
+    import shutil
+
+    from eval.experiments.gather import gather
+
+    path = write_experiment(tmp_path, steps=20)
+    reference = tmp_path / "reference"
+    run_sweep(load_experiment(path), reference, workers=1, progress=False)
+    gather(reference)
+    # the first part's commit: its tables, the first 7 runs of the manifest's order in them
+    clone = tmp_path / "clone"
+    clone.mkdir()
+    with open(reference / "runs.csv") as handle:
+        lines = handle.read().splitlines(keepends=True)
+    part = {line.split(",", 1)[0] for line in lines[1:8]}
+    series = gzip.open(reference / "series.csv.gz", "rt").read().splitlines(keepends=True)
+    # a run of some other experiment in the tables is not carried into this one's
+    stranger = lines[1].replace(lines[1].split(",", 1)[0], "feedfacefeedface", 1)
+    (clone / "runs.csv").write_text("".join(lines[:8]) + stranger)
+    strange_series = [s.replace(s.split(",", 1)[0], "feedfacefeedface", 1) for s in series[1:4]]
+    (clone / "series.csv.gz").write_bytes(gzip.compress("".join(
+        [series[0]] + [s for s in series[1:] if s.split(",", 1)[0] in part] + strange_series).encode()))
+    shutil.copy(reference / "gather.json", clone / "gather.json")
+
+    summary = run_sweep(load_experiment(path), clone, workers=1, progress=False)
+    assert summary.skipped == 7 and summary.ran == TINY_RUNS - 7
+    assert not any((clone / RUNS_DIR / rid).exists() for rid in part)   # held runs were not flown again
+    info = gather(clone)
+    assert info["finished_runs"] == TINY_RUNS and info["carried_runs"] == 7
+    assert final_table(clone) == final_table(reference)
+    assert "feedfacefeedface" not in (clone / "runs.csv").read_text()
+    for table in ("overtime.csv.gz", "series.csv.gz"):
+        assert (clone / table).read_bytes() == (reference / table).read_bytes(), table
+    # a fresh clone of the finished folder: its tables alone, no manifest, no run folders;
+    # gathering there loses nothing and changes nothing
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    for name in ("runs.csv", "overtime.csv.gz", "series.csv.gz", "gather.json"):
+        shutil.copy(clone / name, fresh / name)
+    before = {name: (fresh / name).read_bytes() for name in ("runs.csv", "overtime.csv.gz", "series.csv.gz")}
+    again = gather(fresh)
+    assert again["finished_runs"] == TINY_RUNS and again["planned_runs"] == TINY_RUNS
+    assert {name: (fresh / name).read_bytes() for name in before} == before
+
+
+@pytest.mark.parametrize("name", ["paper", "sensitivity"])
+def test_the_committed_reports_come_back_from_the_committed_tables(tmp_path, name):
+    """What a fresh clone holds of a results folder (its tables, no run folders, no manifest)
+    is enough to write its REPORT.md again, word for word."""
+    import shutil
+
+    committed = ROOT / "results" / name
+    folder = tmp_path / name
+    folder.mkdir()
+    for table in ("runs.csv", "overtime.csv.gz", "gather.json", "experiment.toml"):
+        shutil.copy(committed / table, folder / table)
+    assert main(["report", str(folder)]) == 0
+    assert (folder / "REPORT.md").read_text() == (committed / "REPORT.md").read_text()

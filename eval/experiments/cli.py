@@ -30,7 +30,7 @@ def add_parsers(sub: argparse._SubParsersAction, formatter: Callable[[str], argp
     p.set_defaults(func=cmd_sweep)
 
     for name, help_text, func in (
-            ("gather", "write DIR/runs.csv and DIR/overtime.csv from a sweep folder", cmd_gather),
+            ("gather", "write DIR/runs.csv, overtime.csv.gz and series.csv.gz from a sweep folder", cmd_gather),
             ("plot", "draw the paper's Figs. 2-4 per city and a summary figure (PNG and PDF)", cmd_plot),
             ("report", "write DIR/REPORT.md: cities, final metrics, and a verdict on each of the paper's findings",
              cmd_report)):
@@ -55,7 +55,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(line)
     info = gather(args.out)
     print(f"gathered {info['finished_runs']} of {info['planned_runs']} runs into {Path(args.out) / 'runs.csv'} "
-          f"and overtime.csv; next: urbansim plot {args.out}; urbansim report {args.out}")
+          f"and overtime.csv.gz; next: urbansim plot {args.out}; urbansim report {args.out}")
     return 1 if summary.failed else 0
 
 
@@ -78,6 +78,17 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _experiment_name(out: Path) -> str:
+    """The name in the folder's copy of its experiment file (a results folder without its manifest)."""
+    import tomllib
+
+    try:
+        name = tomllib.loads((out / "experiment.toml").read_text()).get("name", "")
+    except (OSError, ValueError):
+        return ""
+    return name if isinstance(name, str) else ""
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from eval.experiments.gather import load_tables, manifest
     from eval.experiments.report import write_report
@@ -86,7 +97,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     runs, overtime, info = load_tables(out)
     if not info.get("axes"):  # tables gathered before [[axes]] existed: the manifest says
         info = {**info, "axes": manifest(out).get("axes") or []}
-    path, findings = write_report(out, runs, overtime, info, name=manifest(out).get("name", ""))
+    path, findings = write_report(out, runs, overtime, info, name=manifest(out).get("name") or _experiment_name(out))
     for f in findings:
         print(f"finding {f.number}: {f.verdict}")
     print(f"wrote {path}")

@@ -1,15 +1,24 @@
 """The tidy tables of a sweep folder, readable by pandas (`pandas.read_csv`) or the csv module.
 
-    DIR/runs.csv       a row per finished run: labels, every config field, the final scalar
-                       metrics, and the shares of drone time observing and above the band
-    DIR/overtime.csv   per city, planner, team size (and axis value) and logged tick: the mean
-                       and spread (population std) over trials of the paper's four metrics
-    DIR/gather.json    how many of the planned runs the tables hold
+    DIR/runs.csv          a row per finished run: labels, every config field, the final scalar
+                          metrics, and the shares of drone time observing and above the band
+    DIR/overtime.csv.gz   per city, planner, team size (and axis value) and logged tick: the
+                          mean and spread (population std) over trials of the paper's metrics
+    DIR/series.csv.gz     per run and logged tick, the metrics the over-time table averages
+    DIR/gather.json       how many of the planned runs the tables hold
+
+The tables are what a results folder commits (the run folders are too large), and they are
+enough to go on from: a run that runs.csv and series.csv.gz hold counts as done for the
+sweep even where its folder is gone (a fresh clone), and the next gather carries its rows
+over unchanged beside the runs flown since. So a grid too long for one sitting can be flown
+in parts on different machines, each part committed as tables. Only runs the folder's
+manifest plans are carried; without a manifest, all are.
 """
 
 from __future__ import annotations
 
 import csv
+import gzip
 import io
 import json
 import math
@@ -27,7 +36,8 @@ from urbansim.errors import ConfigError
 from urbansim.limits import load_json
 
 RUNS_TABLE = "runs.csv"
-OVERTIME_TABLE = "overtime.csv"
+OVERTIME_TABLE = "overtime.csv.gz"
+SERIES_TABLE = "series.csv.gz"
 GATHER_FILE = "gather.json"
 LABELS = ("run_id", "city", "planner", "agents", "trial")
 OVERTIME_METRICS = ("coverage_percent", "visits_mean", "revisit_time_mean_paper", "revisit_time_mean",
@@ -112,36 +122,88 @@ def _csv(rows: list[dict[str, Any]], columns: list[str]) -> str:
     return buffer.getvalue()
 
 
-def _read_timeseries(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    with open(path, newline="") as handle:
-        reader = csv.DictReader(handle)
-        rows = list(reader)
+def _gzip(text: str) -> bytes:
+    return gzip.compress(text.encode(), compresslevel=9, mtime=0)   # the same bytes for the same table
+
+
+def _open_text(path: Path) -> io.TextIOBase:
+    return gzip.open(path, "rt", newline="") if path.suffix == ".gz" else open(path, newline="")
+
+
+def _series(rows: list[dict[str, str]]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     ticks = np.array([int(r["ticks"]) for r in rows], dtype=np.int64)
     values = {m: np.array([float(r[m]) if r.get(m) not in (None, "") else math.nan for r in rows])
               for m in OVERTIME_METRICS}
     return ticks, values
 
 
+def _read_timeseries(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    with open(path, newline="") as handle:
+        return _series(list(csv.DictReader(handle)))
+
+
+def held_runs(out: Path) -> dict[str, tuple[dict[str, str], tuple[np.ndarray, dict[str, np.ndarray]]]]:
+    """The runs the folder's tables hold, by run id, in runs.csv's order: (runs.csv row as
+    written, its series); a run must be in both tables. Empty where either is missing."""
+    runs_path, series_path = out / RUNS_TABLE, out / SERIES_TABLE
+    if not (runs_path.is_file() and series_path.is_file()):
+        return {}
+    try:
+        with open(runs_path, newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        by_run: dict[str, list[dict[str, str]]] = defaultdict(list)
+        with _open_text(series_path) as handle:
+            for row in csv.DictReader(handle):
+                by_run[row["run_id"]].append(row)
+        return {r["run_id"]: (r, _series(by_run[r["run_id"]])) for r in rows if r["run_id"] in by_run}
+    except (KeyError, ValueError, OSError, EOFError, csv.Error) as exc:   # tables edited or damaged by hand
+        raise ConfigError(str(out), f"holds tables gather cannot read back ({type(exc).__name__}: {exc}); "
+                                    f"restore {RUNS_TABLE} and {SERIES_TABLE} or remove both") from None
+
+
 def gather(path: str | Path) -> dict[str, Any]:
-    """Write runs.csv, overtime.csv and gather.json into the sweep folder; returns gather.json's content."""
+    """Write runs.csv, overtime.csv.gz, series.csv.gz and gather.json into the sweep folder, from
+    its run folders and the runs its tables already hold (module docstring); returns
+    gather.json's content."""
     out = sweep_dir(path)
     info = manifest(out)
     axis = info.get("axis")
     axis_fields = [a["field"] for a in info.get("axes") or []]
     group_keys = ["city", "planner", "agents"] + ([axis] if axis else []) + axis_fields
-    rows: list[dict[str, Any]] = []
-    series: dict[tuple, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = defaultdict(list)
+    held = held_runs(out)
+    # (row, its series, its group) per run: flown ones from their folders, the rest carried
+    # over from the tables as written
+    entries: dict[str, tuple[dict[str, Any], tuple[np.ndarray, dict[str, np.ndarray]], tuple]] = {}
     for labels, doc, folder in finished_runs(out):
         try:
-            rows.append(run_row(labels, doc))
-            series[tuple(labels.get(k) for k in group_keys)].append(_read_timeseries(folder / TIMESERIES_FILE))
+            entries[labels["run_id"]] = (run_row(labels, doc), _read_timeseries(folder / TIMESERIES_FILE),
+                                         tuple(labels.get(k) for k in group_keys))
         except (KeyError, TypeError, ValueError, OSError) as exc:  # a run folder edited or damaged by hand
             raise ConfigError(str(folder), f"is not a complete sweep run ({type(exc).__name__}: {exc}); "
                                            "remove it and rerun `urbansim sweep` to fly it again") from None
+    flown = len(entries)
+    planned = [r["run_id"] for r in info["runs"]] if (out / MANIFEST_FILE).is_file() else list(held)
+    wanted = set(planned)
+    for rid, (row, ts) in held.items():
+        if rid not in entries and rid in wanted:
+            entries[rid] = (row, ts, tuple(_parse(row.get(k, "")) for k in group_keys))
+    order = {rid: i for i, rid in enumerate(planned)}
+    ids = sorted(entries, key=lambda rid: (order.get(rid, len(order)), rid))
+    rows = [entries[rid][0] for rid in ids]
+    series: dict[tuple, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = defaultdict(list)
+    for rid in ids:
+        series[entries[rid][2]].append(entries[rid][1])
     columns: list[str] = list(LABELS) + ([axis] if axis else []) + axis_fields
     for row in rows:
         columns.extend(k for k in row if k not in columns)
     write_atomic(out / RUNS_TABLE, _csv(rows, columns))
+    series_rows = [{"run_id": rid, "ticks": int(t), **{m: float(entries[rid][1][1][m][k]) for m in OVERTIME_METRICS}}
+                   for rid in ids for k, t in enumerate(entries[rid][1][0])]
+    for row in series_rows:   # a metric not yet defined at a tick (no revisit yet) is an empty cell
+        for m in OVERTIME_METRICS:
+            if not math.isfinite(row[m]):
+                row[m] = None
+    write_atomic(out / SERIES_TABLE, _gzip(_csv(series_rows, ["run_id", "ticks", *OVERTIME_METRICS])))
 
     over_rows: list[dict[str, Any]] = []
     for key, items in series.items():
@@ -159,9 +221,10 @@ def gather(path: str | Path) -> dict[str, Any]:
                 row[f"{m}_trials_std"] = float(vals.std()) if len(vals) else None
             over_rows.append(row)
     over_columns = group_keys + ["ticks", "runs"] + [c for m in OVERTIME_METRICS for c in (m, f"{m}_trials_std")]
-    write_atomic(out / OVERTIME_TABLE, _csv(over_rows, over_columns))
-    summary = {"planned_runs": len(info["runs"]), "finished_runs": len(rows), "axis": axis,
-               "axes": info.get("axes") or [], "tables": [RUNS_TABLE, OVERTIME_TABLE]}
+    write_atomic(out / OVERTIME_TABLE, _gzip(_csv(over_rows, over_columns)))
+    planned_count = len(info["runs"]) if (out / MANIFEST_FILE).is_file() else _planned_before(out, len(rows))
+    summary = {"planned_runs": planned_count, "finished_runs": len(rows), "carried_runs": len(rows) - flown,
+               "axis": axis, "axes": info.get("axes") or [], "tables": [RUNS_TABLE, OVERTIME_TABLE, SERIES_TABLE]}
     write_atomic(out / GATHER_FILE, json.dumps(summary, indent=2))
     return summary
 
@@ -180,9 +243,17 @@ def _parse(value: str) -> Any:
     return value
 
 
+def _planned_before(out: Path, finished: int) -> int:
+    """Planned runs as the last gather.json said (a folder whose manifest is not there)."""
+    try:
+        return max(int(json.loads((out / GATHER_FILE).read_text())["planned_runs"]), finished)
+    except (OSError, ValueError, KeyError, TypeError):
+        return finished
+
+
 def read_table(path: str | Path) -> list[dict[str, Any]]:
-    """A gathered CSV as a list of rows, numbers parsed."""
-    with open(path, newline="") as handle:
+    """A gathered CSV (gzipped where it ends in .gz) as a list of rows, numbers parsed."""
+    with _open_text(Path(path)) as handle:
         return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(handle)]
 
 

@@ -7,6 +7,9 @@ Layout of the output folder:
     DIR/runs/<run_id>/         one finished run: metrics.json, timeseries.csv, run.json
     DIR/errors/<run_id>.json   a run that raised twice, with its error (removed once it succeeds)
 
+A run the folder's gathered tables hold (`eval.experiments.gather.held_runs`) is done too,
+its folder present or not: a results folder committed as tables goes on from them.
+
 A run's folder is written whole into a staging folder beside it (`.RUN_ID.writing`, locked
 by its worker: `urbansim.atomic.OutputFolder`) and renamed into place,
 so it exists complete or not at all: a sweep killed at any moment loses only the runs in
@@ -195,7 +198,10 @@ def run_sweep(experiment: Experiment, out: str | Path, workers: int | None = Non
     start = time.perf_counter()
     try:
         prepare(experiment, out)
-        pending = submission_order([r for r in experiment.runs if not is_done(out, r.run_id)])
+        from eval.experiments.gather import held_runs   # gather reads this module's layout
+
+        held = held_runs(out)   # runs a results folder's tables hold, their folders gone
+        pending = submission_order([r for r in experiment.runs if not (is_done(out, r.run_id) or r.run_id in held)])
         summary = SweepSummary(total=len(experiment.runs), skipped=len(experiment.runs) - len(pending))
         bar = _Bar(summary, enabled=progress)
         by_id = {r.run_id: r for r in pending}
