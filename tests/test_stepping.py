@@ -112,3 +112,18 @@ def test_buildings_in_one_body_or_in_a_body_per_tile_fly_the_same():
     assert one.world.model.nbody == 1 + 1 + 5 and tiled.world.model.nbody == 1 + 2 + 5
     assert {c[2] for c in one_contacts} == {"agent", "building", "ground"}
     assert np.array_equal(one_states, tiled_states) and one_contacts == tiled_contacts
+
+
+def test_mujoco_warnings_inside_a_compiled_tick_reach_the_mission(tmp_path, monkeypatch):
+    """A drone whose thrust turns non-finite mid-flight: MuJoCo warns (bad qacc) and resets the
+    world from inside the compiled call; the warning's text still reaches the mission (no
+    MUJOCO_LOG.TXT), the world is put back and that drone alone fails."""
+    monkeypatch.chdir(tmp_path)
+    sim, _, _ = crash_flight(compiled=True, ticks=5)
+    world = sim.world
+    world.rotors.thrust[3] = np.nan
+    state = sim.step()
+    assert sim.physics.fits(sim.gate.possible_pairs())           # this tick was flown compiled
+    assert [f.agent for f in state.new_failures] == [3] and "qacc" in state.new_failures[0].reason
+    assert sim.warnings.get("badqacc") == 1 and "QACC" in sim.warning_texts[0]
+    assert np.isfinite(world.qpos).all() and not (tmp_path / "MUJOCO_LOG.TXT").exists()
