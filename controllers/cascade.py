@@ -748,6 +748,25 @@ def cascade_fly(first_step, steps, qpos, qvel, params, state, out, rotor_qpos, r
     return steps
 
 
+_NO_YAW = np.zeros(0)
+
+
+@numba.njit(cache=True)
+def _nonfinite_targets(pos, vel, acc, yaw, bad):  # pragma: no cover - jitted
+    """bad[i]: drone i's target row (position, velocity, acceleration, and yaw where `yaw`
+    is not empty) holds a value that is not finite; returns whether any does."""
+    anything = False
+    for i in range(pos.shape[0]):
+        ok = True
+        for k in range(3):
+            ok = ok and math.isfinite(pos[i, k]) and math.isfinite(vel[i, k]) and math.isfinite(acc[i, k])
+        if yaw.shape[0]:
+            ok = ok and math.isfinite(yaw[i])
+        bad[i] = not ok
+        anything = anything or not ok
+    return anything
+
+
 # -- the controller --------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -827,10 +846,9 @@ class CascadeController:
         vel = self._optional(targets.velocity, (n, 3), "velocity")
         acc = self._optional(targets.acceleration, (n, 3), "acceleration")
         yaw = None if targets.yaw is None else self._optional(targets.yaw, (n,), "yaw")
-        bad = ~(np.isfinite(pos).all(axis=1) & np.isfinite(vel).all(axis=1) & np.isfinite(acc).all(axis=1))
-        if yaw is not None:
-            bad |= ~np.isfinite(yaw)
-        if bad.any():
+        bad = np.empty(n, dtype=np.bool_)
+        any_bad = _nonfinite_targets(pos, vel, acc, yaw if yaw is not None else _NO_YAW, bad)
+        if any_bad:
             self._hold_bad(bad, pos, vel, acc)
         if self.guard is not None:
             pos, clipped = self.guard.apply(pos)
@@ -843,8 +861,11 @@ class CascadeController:
         s["target_acc"] = acc
         s["target_age"] = 0.0
         if yaw is not None:
-            good = ~bad
-            s["target_yaw"][good] = yaw[good]
+            if any_bad:
+                good = ~bad
+                s["target_yaw"][good] = yaw[good]
+            else:
+                s["target_yaw"] = yaw
 
     def step(self, step_index: int, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """(n, 4) rotor thrust commands, N; the returned array is reused on every call."""

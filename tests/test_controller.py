@@ -627,3 +627,29 @@ def test_derivative_terms_oppose_the_measured_acceleration():
         rising = np.zeros(3)
         rising[axis] = -0.05
         assert inner(rising)[1 + axis] < still[1 + axis] - 1e-9, axis
+
+
+def test_a_non_finite_velocity_acceleration_or_yaw_holds_that_drone_alone():
+    world = build_world(MissionSpec(city=City("open", (60.0, 60.0), ()), sensing=SensingSpec(altitude=4.0)),
+                        WorldConfig(n_agents=5))
+    ctrl = CascadeController()
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+    held_yaw = ctrl.state["target_yaw"].copy()
+    pos = world.positions.copy()
+    goals = pos + [5.0, 0.0, 0.0]
+    vel, acc, yaw = np.ones((5, 3)), np.zeros((5, 3)), np.full(5, 0.7)
+    vel[1, 2] = np.inf
+    acc[2, 0] = np.nan
+    yaw[3] = np.nan
+    with pytest.warns(RuntimeWarning):
+        ctrl.set_targets(Targets(position=goals, velocity=vel, acceleration=acc, yaw=yaw))
+    s = ctrl.state
+    assert ctrl.nonfinite_targets.tolist() == [0, 1, 1, 1, 0]
+    for i in (1, 2, 3):   # held where it is, at rest, its yaw target unchanged
+        assert np.array_equal(s["target_pos"][i], pos[i]) and (s["target_vel"][i] == 0).all()
+        assert s["target_yaw"][i] == held_yaw[i]
+    for i in (0, 4):
+        assert np.array_equal(s["target_pos"][i], goals[i]) and (s["target_vel"][i] == 1).all()
+        assert s["target_yaw"][i] == 0.7
+    ctrl.set_targets(Targets(position=goals, yaw=np.full(5, -0.3)))    # all finite: every yaw taken
+    assert (s["target_yaw"] == -0.3).all() and ctrl.nonfinite_targets.tolist() == [0, 1, 1, 1, 0]
