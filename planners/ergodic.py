@@ -400,6 +400,36 @@ def _guard(pos, vel, tpos, tvel, verts, counts, bounds, d_wall, brake, latency, 
 
 
 @numba.njit(cache=True)
+def _command(direction, velocity, reference, xy, u_max, limit, leash, lookahead, altitude, dt, position_out,
+             velocity_out):  # pragma: no cover - jitted
+    """The command: a reference point moving at a velocity that turns toward u_max times
+    the law's direction with a bounded change `limit` (accel dt) per tick, leashed to within
+    `leash` of the drone, so the controller can follow it. Updates `velocity` and
+    `reference` (n, 2) in place; writes the target position (the reference `lookahead` s
+    ahead, at `altitude`) and velocity (n, 3)."""
+    for i in range(direction.shape[0]):
+        sx = u_max * direction[i, 0] - velocity[i, 0]
+        sy = u_max * direction[i, 1] - velocity[i, 1]
+        norm = math.sqrt(sx * sx + sy * sy)
+        scale = limit / max(norm, 1e-300) if norm > limit else 1.0
+        velocity[i, 0] = velocity[i, 0] + sx * scale
+        velocity[i, 1] = velocity[i, 1] + sy * scale
+        lx = reference[i, 0] - xy[i, 0]
+        ly = reference[i, 1] - xy[i, 1]
+        lag = math.sqrt(lx * lx + ly * ly)
+        if lag > leash:
+            reference[i, 0] = xy[i, 0] + lx * (leash / lag)
+            reference[i, 1] = xy[i, 1] + ly * (leash / lag)
+        velocity_out[i, 0] = velocity[i, 0]
+        velocity_out[i, 1] = velocity[i, 1]
+        position_out[i, 0] = reference[i, 0] + velocity[i, 0] * lookahead
+        position_out[i, 1] = reference[i, 1] + velocity[i, 1] * lookahead
+        position_out[i, 2] = altitude
+        reference[i, 0] = reference[i, 0] + velocity[i, 0] * dt
+        reference[i, 1] = reference[i, 1] + velocity[i, 1] * dt
+
+
+@numba.njit(cache=True)
 def _reflect_at_box(xy, direction, box, within):  # pragma: no cover - jitted
     """Mirror the outward component of each (n, 2) unit direction for drones within
     `within` m of the (4,) map box's edge."""
@@ -482,24 +512,10 @@ class ErgodicCore:
             _reflect_at_box(xy, direction, self.box, EDGE_REFLECT)
         self.direction = direction.copy()
         n = self.n
-        # the command: a reference point moving at a velocity that turns toward u_j with a
-        # bounded acceleration, leashed to the drone, so the controller can follow it
-        step = s.u_max * direction - self.velocity
-        norm = np.sqrt(np.einsum("ij,ij->i", step, step))
-        limit = c.accel * dt
-        scale = np.where(norm > limit, limit / np.maximum(norm, 1e-300), 1.0)
-        self.velocity = self.velocity + step * scale[:, None]
-        lag = self.reference - xy
-        lag_norm = np.sqrt(np.einsum("ij,ij->i", lag, lag))
-        over = lag_norm > c.leash
-        if over.any():
-            self.reference[over] = xy[over] + lag[over] * (c.leash / lag_norm[over])[:, None]
         velocity = np.zeros((n, 3))
-        velocity[:, :2] = self.velocity
         position = np.empty((n, 3))
-        position[:, :2] = self.reference + self.velocity * c.lookahead
-        position[:, 2] = s.altitude
-        self.reference = self.reference + self.velocity * dt
+        _command(direction, self.velocity, self.reference, xy, s.u_max, c.accel * dt, c.leash, c.lookahead,
+                 s.altitude, dt, position, velocity)
         # avoiding-ergodic has no flyOverBuildings layer to say so: out of the band is not observing
         observing = np.abs(positions[:, 2] - s.altitude) <= s.band
         return Targets(position=position, velocity=velocity, yaw=np.full(n, c.yaw),
