@@ -180,11 +180,25 @@ class Cycle:
 
     def state_at(self, time: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions (k, 3) and velocities (k, 3) on the cycle at times `time` (s)."""
-        tau = np.mod(np.asarray(time, dtype=float), self.period)
-        seg = np.clip(np.searchsorted(self.times, tau, side="right") - 1, 0, len(self.times) - 2)
-        frac = (tau - self.times[seg]) / (self.times[seg + 1] - self.times[seg])
-        pos = self.vertices[seg] + frac[:, None] * (self.vertices[seg + 1] - self.vertices[seg])
-        return pos, self.seg_velocity[seg]
+        tau = np.asarray(time, dtype=float).reshape(-1)
+        pos = np.empty((len(tau), 3))
+        vel = np.empty((len(tau), 3))
+        _state_at(tau, self.period, self.times, self.vertices, self.seg_velocity, pos, vel)
+        return pos, vel
+
+
+@numba.njit(cache=True)
+def _state_at(time, period, times, vertices, seg_velocity, pos, vel):  # pragma: no cover - jitted
+    """`Cycle.state_at`: for each time, its place in the cycle's period, the segment it lies
+    on (the last vertex time at or before it), and the point that far along the segment."""
+    last = len(times) - 2
+    for i in range(time.shape[0]):
+        tau = time[i] % period
+        seg = min(max(np.searchsorted(times, tau, side="right") - 1, 0), last)
+        frac = (tau - times[seg]) / (times[seg + 1] - times[seg])
+        for k in range(3):
+            pos[i, k] = vertices[seg, k] + frac * (vertices[seg + 1, k] - vertices[seg, k])
+            vel[i, k] = seg_velocity[seg, k]
 
 
 @numba.njit(cache=True)
