@@ -469,18 +469,101 @@ def test_voronoi_reachable_region_leaves_out_only_what_is_too_tall_to_cross():
     from planners.voronoi import VoronoiConfig, reachable_region
 
     tall, short = box(10.0, 10.0, 20.0, 20.0, 12.0), box(30.0, 10.0, 40.0, 20.0, 1.5)
-    spec = MissionSpec(city=City("two", (50.0, 40.0), (tall, short)))
+    # 3 m: too tall to cross at 4 m with 2 m of clearance, though below the sensing altitude
+    middling = box(10.0, 26.0, 20.0, 34.0, 3.0)
+    spec = MissionSpec(city=City("three", (50.0, 40.0), (tall, short, middling)))
     config = VoronoiConfig()
     region = reachable_region(spec, config)
     keep_out = config.flyover_margin + 0.3          # the flyover margin and the hull's half width
     assert spec.altitude - spec.clearance < tall.height and short.height < spec.altitude - spec.clearance
+    assert spec.altitude - spec.clearance < middling.height < spec.altitude
+    assert not region.contains(shapely.Point(15.0, 30.0))
     x0, y0, x1, y1 = spec.map_box
-    expected = shapely.box(x0, y0, x1, y1).difference(tall.polygon.buffer(keep_out))
+    expected = shapely.box(x0, y0, x1, y1).difference(tall.polygon.buffer(keep_out)).difference(
+        middling.polygon.buffer(keep_out))
     assert region.symmetric_difference(expected).area < 1e-9
     assert region.contains(shapely.Point(35.0, 15.0))           # over the short roof
     assert not region.contains(shapely.Point(15.0, 15.0))
     assert not region.contains(shapely.Point(20.0 + keep_out - 0.05, 15.0))
     assert region.contains(shapely.Point(20.0 + keep_out + 0.05, 15.0))
+
+
+def test_voronoi_conditioning_finds_repeats_wherever_they_sort_and_mirrors_nudges_into_every_corner():
+    from planners.voronoi import _condition
+
+    extent, size = (50.0, 40.0), 50.0
+    eps, nudge = 1e-6 * size, 1e-4 * size
+    # a repeat with a point of the same x between the two in the input: sorting on x alone
+    # would keep the repeats apart and never see them
+    between = _condition([[10.0, 5.0], [10.0, 8.0], [10.0, 5.0]], extent)
+    assert len(np.unique(between, axis=0)) == 3 and between[1].tolist() == [10.0, 8.0]
+    # a repeat in the middle of the sorted order: the repeat moves, its neighbours do not
+    middle = _condition([[1.0, 1.0], [2.0, 2.0], [2.0, 2.0], [3.0, 3.0]], extent)
+    assert len(np.unique(middle, axis=0)) == 4 and middle[[0, 3]].tolist() == [[1.0, 1.0], [3.0, 3.0]]
+    # a pair stacked in each corner: the repeat's golden-angle nudge (cos 2.4, sin 2.4) times
+    # 1e-4 of the map, mirrored back in across an edge it would cross, never clipped onto its twin
+    step = nudge * np.array([math.cos(2.4), math.sin(2.4)])
+    for corner in ([0.0, 0.0], [50.0, 0.0], [0.0, 40.0], [50.0, 40.0]):
+        p = _condition([corner, corner], extent)
+        twin = np.clip(corner, eps, np.array(extent) - eps)
+        expected = twin + step
+        for axis, top in ((0, extent[0]), (1, extent[1])):
+            if expected[axis] > top - eps:
+                expected[axis] = 2.0 * (top - eps) - expected[axis]
+            if expected[axis] < eps:
+                expected[axis] = 2.0 * eps - expected[axis]
+        assert np.array_equal(np.sort(p, axis=0), np.sort(np.array([twin, expected]), axis=0)), corner
+        assert ((p >= eps) & (p <= np.array(extent) - eps)).all()
+        assert np.linalg.norm(p[0] - p[1]) == pytest.approx(nudge)
+    # a column of 162 drones stacked on the top edge: the 161st repeat's nudge runs nearly
+    # along the edge (sin(2.4 * 161) = 0.016: 1.6 eps up), and it too is mirrored back inside
+    column = _condition([[25.0, 40.0]] * 162, extent)
+    assert ((column >= eps) & (column <= np.array(extent) - eps)).all()
+    assert len(np.unique(column, axis=0)) == 162
+
+
+def test_voronoi_refresh_ticks_take_every_value_from_1_to_1000():
+    from planners.voronoi import VoronoiConfig
+
+    for ticks in (1, 1000):
+        assert make_planner("voronoi", refresh_ticks=ticks).config.refresh_ticks == ticks
+    for ticks in (0, 1001):
+        with pytest.raises(ConfigError) as err:
+            make_planner("voronoi", refresh_ticks=ticks)
+        assert err.value.field == "refresh_ticks" and "1" in str(err.value) and "1000" in str(err.value)
+    assert VoronoiConfig().refresh_ticks == 10   # the paper's partition update: once a second
+
+
+def test_voronoi_free_space_goals_leave_the_keep_outs_and_keep_a_small_free_part():
+    from planners.voronoi import VoronoiConfig, free_space_goals, reachable_region
+
+    config = VoronoiConfig(free_space_targets=True)
+    # two drones, two halves; a tall tower at the middle of each half: the free part's
+    # centroid is the tower's centre, so both goals must be moved out to reachable ground
+    towers = (box(4.0, 9.0, 6.0, 11.0, 12.0), box(14.0, 9.0, 16.0, 11.0, 12.0))
+    spec = MissionSpec(city=City("towers", (20.0, 20.0), towers))
+    cells = voronoi_cells(np.array([[5.0, 10.0], [15.0, 10.0]]), spec.city.extent)
+    region = reachable_region(spec, config)
+    goals = free_space_goals(cells, spec.city, region)
+    keep_out = config.flyover_margin + 0.3
+    for goal, tower, cell in zip(goals, towers, cells):
+        assert tower.polygon.distance(shapely.Point(goal)) >= keep_out - 1e-9
+        assert region.distance(shapely.Point(goal)) < 1e-9 and cell.distance(shapely.Point(goal)) < 1e-9
+        # the nearest reachable point: no reachable point of the cell is nearer the centroid
+        assert np.linalg.norm(goal - np.array(tower.polygon.centroid.coords[0])) == pytest.approx(
+            keep_out + 1.0, abs=1e-6)
+    # a cell whose free part is small (0.5 m2, a strip along the top) but not empty: its
+    # goal is that strip's centroid, not the cell's
+    roof = box(0.0, 0.0, 10.0, 9.95, 1.0)
+    strip_city = City("strip", (10.0, 10.0), (roof,))
+    cell = voronoi_cells(np.array([[5.0, 5.0]]), strip_city.extent)
+    whole = shapely.box(0.0, 0.0, 10.0, 10.0)
+    goal = free_space_goals(cell, strip_city, whole)
+    assert goal[0] == pytest.approx([5.0, 9.975])
+    # nowhere reachable at all (every goal is out, there is nothing to move it to): the goals
+    # stay the free parts' centroids, and nothing fails
+    nowhere = free_space_goals(cells, spec.city, shapely.Polygon())
+    assert np.allclose(nowhere, [[5.0, 10.0], [15.0, 10.0]])
 
 
 @pytest.mark.parametrize("seed", range(5))
