@@ -478,6 +478,10 @@ def test_voronoi_reachable_region_leaves_out_only_what_is_too_tall_to_cross():
     assert spec.altitude - spec.clearance < tall.height and short.height < spec.altitude - spec.clearance
     assert spec.altitude - spec.clearance < middling.height < spec.altitude
     assert not region.contains(shapely.Point(15.0, 30.0))
+    # a roof exactly the clearance below the sensing altitude is crossed with that clearance kept
+    level = box(30.0, 26.0, 40.0, 34.0, spec.altitude - spec.clearance)
+    assert reachable_region(MissionSpec(city=City("level", (50.0, 40.0), (level,))), config).contains(
+        shapely.Point(35.0, 30.0))
     x0, y0, x1, y1 = spec.map_box
     expected = shapely.box(x0, y0, x1, y1).difference(tall.polygon.buffer(keep_out)).difference(
         middling.polygon.buffer(keep_out))
@@ -560,6 +564,12 @@ def test_voronoi_free_space_goals_leave_the_keep_outs_and_keep_a_small_free_part
     whole = shapely.box(0.0, 0.0, 10.0, 10.0)
     goal = free_space_goals(cell, strip_city, whole)
     assert goal[0] == pytest.approx([5.0, 9.975])
+    # a cell that meets free space along an edge only (its free part is a line, no area):
+    # it has no free part, so its goal is the cell's own centroid
+    left = box(0.0, 0.0, 5.0, 10.0, 1.0)
+    halves = voronoi_cells(np.array([[2.5, 5.0], [7.5, 5.0]]), (10.0, 10.0))
+    edge_goals = free_space_goals(halves, City("half", (10.0, 10.0), (left,)), whole)
+    assert edge_goals.tolist() == [[2.5, 5.0], [7.5, 5.0]]
     # nowhere reachable at all (every goal is out, there is nothing to move it to): the goals
     # stay the free parts' centroids, and nothing fails
     nowhere = free_space_goals(cells, spec.city, shapely.Polygon())
