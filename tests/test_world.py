@@ -140,12 +140,17 @@ def test_no_start_pose_in_a_courtyard_or_a_keep_out():
 
 
 def test_a_city_of_thousands_of_buildings_builds_and_steps():
-    # MuJoCo's broadphase keeps every body pair in the arena: 3600 building tiles overflow
-    # its default size unless the world asks for more
+    # MuJoCo's broadphase keeps every body pair in the arena: 3600 building tiles (12 m
+    # tiles, a building each) overflow its default size unless the world asks for more
     buildings = tuple(Building(((x, y), (x + 2.0, y), (x + 2.0, y + 2.0), (x, y + 2.0)), 5.0)
                       for x in np.arange(10.0, 1500.0, 25.0) for y in np.arange(10.0, 1500.0, 25.0))
     city = City("grid", (1500.0, 1500.0), buildings)
-    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=2))
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=2, building_tile=12.0))
     assert world.model.nbody > 3600
     mujoco.mj_step(world.model, world.data)
     assert world.data.ncon == 0
+    # by default a static body holds a kilometre square of the map: 2 x 2 here
+    default = build_world(MissionSpec(city=city), WorldConfig(n_agents=2))
+    assert default.model.nbody == 1 + 4 + 2 and len(default.building_geom_ids) == 3600
+    mujoco.mj_step(default.model, default.data)
+    assert default.data.ncon == 0

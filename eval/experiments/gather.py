@@ -18,7 +18,6 @@ manifest plans are carried; without a manifest, all are.
 from __future__ import annotations
 
 import csv
-import gzip
 import io
 import json
 import math
@@ -29,19 +28,15 @@ from typing import Any, Iterable
 import numpy as np
 
 from eval.experiments.sweep import MANIFEST_FILE, RUN_FILE, RUNS_DIR
+from eval.experiments.tables import (GATHER_FILE, OVERTIME_METRICS, OVERTIME_TABLE, RUNS_TABLE, SERIES_TABLE,
+                                     gzip_text, held_runs, open_text, series_of)
 from eval.intruders import flat_columns
 from eval.mission import METRICS_FILE, TIMESERIES_FILE
 from urbansim.atomic import write_atomic
 from urbansim.errors import ConfigError
 from urbansim.limits import load_json
 
-RUNS_TABLE = "runs.csv"
-OVERTIME_TABLE = "overtime.csv.gz"
-SERIES_TABLE = "series.csv.gz"
-GATHER_FILE = "gather.json"
 LABELS = ("run_id", "city", "planner", "agents", "trial")
-OVERTIME_METRICS = ("coverage_percent", "visits_mean", "revisit_time_mean_paper", "revisit_time_mean",
-                    "time_spent_mean", "time_above_band_mean")
 
 
 def sweep_dir(path: str | Path) -> Path:
@@ -122,43 +117,9 @@ def _csv(rows: list[dict[str, Any]], columns: list[str]) -> str:
     return buffer.getvalue()
 
 
-def _gzip(text: str) -> bytes:
-    return gzip.compress(text.encode(), compresslevel=9, mtime=0)   # the same bytes for the same table
-
-
-def _open_text(path: Path) -> io.TextIOBase:
-    return gzip.open(path, "rt", newline="") if path.suffix == ".gz" else open(path, newline="")
-
-
-def _series(rows: list[dict[str, str]]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    ticks = np.array([int(r["ticks"]) for r in rows], dtype=np.int64)
-    values = {m: np.array([float(r[m]) if r.get(m) not in (None, "") else math.nan for r in rows])
-              for m in OVERTIME_METRICS}
-    return ticks, values
-
-
 def _read_timeseries(path: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     with open(path, newline="") as handle:
-        return _series(list(csv.DictReader(handle)))
-
-
-def held_runs(out: Path) -> dict[str, tuple[dict[str, str], tuple[np.ndarray, dict[str, np.ndarray]]]]:
-    """The runs the folder's tables hold, by run id, in runs.csv's order: (runs.csv row as
-    written, its series); a run must be in both tables. Empty where either is missing."""
-    runs_path, series_path = out / RUNS_TABLE, out / SERIES_TABLE
-    if not (runs_path.is_file() and series_path.is_file()):
-        return {}
-    try:
-        with open(runs_path, newline="") as handle:
-            rows = list(csv.DictReader(handle))
-        by_run: dict[str, list[dict[str, str]]] = defaultdict(list)
-        with _open_text(series_path) as handle:
-            for row in csv.DictReader(handle):
-                by_run[row["run_id"]].append(row)
-        return {r["run_id"]: (r, _series(by_run[r["run_id"]])) for r in rows if r["run_id"] in by_run}
-    except (KeyError, ValueError, OSError, EOFError, csv.Error) as exc:   # tables edited or damaged by hand
-        raise ConfigError(str(out), f"holds tables gather cannot read back ({type(exc).__name__}: {exc}); "
-                                    f"restore {RUNS_TABLE} and {SERIES_TABLE} or remove both") from None
+        return series_of(list(csv.DictReader(handle)))
 
 
 def gather(path: str | Path) -> dict[str, Any]:
@@ -203,7 +164,7 @@ def gather(path: str | Path) -> dict[str, Any]:
         for m in OVERTIME_METRICS:
             if not math.isfinite(row[m]):
                 row[m] = None
-    write_atomic(out / SERIES_TABLE, _gzip(_csv(series_rows, ["run_id", "ticks", *OVERTIME_METRICS])))
+    write_atomic(out / SERIES_TABLE, gzip_text(_csv(series_rows, ["run_id", "ticks", *OVERTIME_METRICS])))
 
     over_rows: list[dict[str, Any]] = []
     for key, items in series.items():
@@ -221,7 +182,7 @@ def gather(path: str | Path) -> dict[str, Any]:
                 row[f"{m}_trials_std"] = float(vals.std()) if len(vals) else None
             over_rows.append(row)
     over_columns = group_keys + ["ticks", "runs"] + [c for m in OVERTIME_METRICS for c in (m, f"{m}_trials_std")]
-    write_atomic(out / OVERTIME_TABLE, _gzip(_csv(over_rows, over_columns)))
+    write_atomic(out / OVERTIME_TABLE, gzip_text(_csv(over_rows, over_columns)))
     planned_count = len(info["runs"]) if (out / MANIFEST_FILE).is_file() else _planned_before(out, len(rows))
     summary = {"planned_runs": planned_count, "finished_runs": len(rows), "carried_runs": len(rows) - flown,
                "axis": axis, "axes": info.get("axes") or [], "tables": [RUNS_TABLE, OVERTIME_TABLE, SERIES_TABLE]}
@@ -253,7 +214,7 @@ def _planned_before(out: Path, finished: int) -> int:
 
 def read_table(path: str | Path) -> list[dict[str, Any]]:
     """A gathered CSV (gzipped where it ends in .gz) as a list of rows, numbers parsed."""
-    with _open_text(Path(path)) as handle:
+    with open_text(Path(path)) as handle:
         return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(handle)]
 
 

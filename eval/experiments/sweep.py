@@ -7,7 +7,7 @@ Layout of the output folder:
     DIR/runs/<run_id>/         one finished run: metrics.json, timeseries.csv, run.json
     DIR/errors/<run_id>.json   a run that raised twice, with its error (removed once it succeeds)
 
-A run the folder's gathered tables hold (`eval.experiments.gather.held_runs`) is done too,
+A run the folder's gathered tables hold (`eval.experiments.tables.held_runs`) is done too,
 its folder present or not: a results folder committed as tables goes on from them.
 
 A run's folder is written whole into a staging folder beside it (`.RUN_ID.writing`, locked
@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from eval.experiments.spec import Experiment, Run
+from eval.experiments.tables import held_runs
 from eval.mission import METRICS_FILE, MissionConfig, prepare_out_dir, write_result
 from urbansim.atomic import STAGING_SUFFIX, FolderInUse, OutputFolder, live_owner, write_atomic
 from urbansim.atomic import pid_alive as _alive
@@ -198,8 +199,6 @@ def run_sweep(experiment: Experiment, out: str | Path, workers: int | None = Non
     start = time.perf_counter()
     try:
         prepare(experiment, out)
-        from eval.experiments.gather import held_runs   # gather reads this module's layout
-
         held = held_runs(out)   # runs a results folder's tables hold, their folders gone
         pending = submission_order([r for r in experiment.runs if not (is_done(out, r.run_id) or r.run_id in held)])
         summary = SweepSummary(total=len(experiment.runs), skipped=len(experiment.runs) - len(pending))
