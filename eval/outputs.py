@@ -1,12 +1,15 @@
 """Output destinations checked before any work: a command that cannot write its results
 says so at once, in one line naming its flag, instead of after the work is done.
 
-The checks create nothing (a probe file is made and removed in the nearest folder that
-exists), so a refused command leaves the disk as it found it.
+The checks leave nothing behind, even when the process is killed in the middle of one: the
+nearest folder that exists is proven writable by opening an unnamed file in it (Linux's
+O_TMPFILE), and only where a filesystem has no unnamed files by a named probe, made and
+removed at once. A refused command leaves the disk as it found it.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from pathlib import Path
@@ -51,8 +54,26 @@ def _probe(folder: Path, flag: str, shown: Path | None = None) -> None:
     if not existing.is_dir():
         raise ConfigError(flag, f"{str(shown)!r} is not a folder: {str(existing)!r} is a file")
     try:
-        fd, probe = tempfile.mkstemp(dir=existing, prefix=".urbansim-probe-")
+        _prove_writable(existing)
     except OSError as exc:
         raise ConfigError(flag, f"cannot write to {str(shown)!r}: {exc.strerror or exc}") from None
+
+
+# what open(2) answers where a filesystem (or an older kernel) has no O_TMPFILE
+_NO_UNNAMED_FILES = {errno.EOPNOTSUPP, errno.EISDIR, errno.EINVAL}
+
+
+def _prove_writable(folder: Path) -> None:
+    """Raise the OSError of creating a file in `folder`, if there is one."""
+    unnamed = getattr(os, "O_TMPFILE", None)
+    if unnamed is not None:
+        try:
+            os.close(os.open(folder, unnamed | os.O_WRONLY, 0o600))
+            return
+        except OSError as exc:
+            if exc.errno not in _NO_UNNAMED_FILES:
+                raise
+    # a named probe: a kill between these two calls leaves a dot-file, as rare as it is small
+    fd, probe = tempfile.mkstemp(dir=folder, prefix=".urbansim-probe-")
     os.close(fd)
     os.unlink(probe)

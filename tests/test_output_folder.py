@@ -172,3 +172,26 @@ def test_city_writes_its_four_files_at_once_and_replaces_its_own_folder(tmp_path
     from urbansim.citygen import preset_city
     assert (out / "city.json").read_text() == preset_city("short-sparse", 2).to_json()   # the second run's
     assert os.listdir(tmp_path) == ["city"]
+
+
+def test_the_writability_check_names_no_file_in_the_folder(tmp_path, monkeypatch):
+    # a run killed during its output check must not leave a stray file in an earlier result:
+    # where the filesystem has unnamed files (Linux, ext4 and tmpfs) no name is ever created
+    import tempfile
+
+    from eval.outputs import check_file, check_folder
+
+    def named_probe(*args, **kwargs):
+        raise AssertionError("the check created a named file")
+
+    monkeypatch.setattr(tempfile, "mkstemp", named_probe)
+    result = tmp_path / "run"
+    result.mkdir()
+    (result / "metrics.json").write_text("{}")
+    assert check_folder(result, "--out", files=("metrics.json",)) == result
+    assert check_folder(tmp_path / "new" / "deeper", "--out") == tmp_path / "new" / "deeper"
+    assert check_file(result / "log.mcap", "--log") == result / "log.mcap"
+    assert sorted(os.listdir(tmp_path)) == ["run"] and os.listdir(result) == ["metrics.json"]
+    monkeypatch.undo()   # procfs has no unnamed files: the named probe answers there
+    with pytest.raises(ConfigError, match="cannot write"):
+        check_folder("/proc/urbansim-cannot-write-here", "--out")
