@@ -70,10 +70,12 @@ def test_the_warm_cache_is_copied_without_the_dropped_modules_entries(tmp_path):
 @pytest.mark.slow
 def test_a_mutation_run_over_the_bounds_module_leaves_only_explained_survivors(tmp_path):
     # CI's mutation run: urbansim/bounds.py, whose kernels planners and the controller inline,
-    # against its own tests; every survivor must be one the committed report explains
+    # against its own tests, two mutants at a time (each in a scratch copy with its own worker);
+    # every survivor must be one the committed report explains
     out, state = tmp_path / "report", tmp_path / "state"
     run = subprocess.run([sys.executable, "tools/mutate.py", "urbansim/bounds.py", "--out", str(out),
-                          "--state", str(state)], cwd=ROOT, capture_output=True, text=True, timeout=900)
+                          "--state", str(state), "--jobs", "2"], cwd=ROOT, capture_output=True, text=True,
+                         timeout=900)
     assert run.returncode == 0, run.stderr[-2000:]
     report = json.loads((out / "urbansim.bounds.json").read_text())
     summary = report["summary"]
@@ -85,3 +87,11 @@ def test_a_mutation_run_over_the_bounds_module_leaves_only_explained_survivors(t
     survivors = {(m["line"], m["operator"]) for m in report["mutants"] if m["status"] == "survived"}
     assert survivors <= explained, f"survivors no report explains: {sorted(survivors - explained)}"
     assert summary["killed"] + summary["timeout"] >= 0.9 * summary["mutants"]
+    # the committed report came from one mutant at a time: the same mutants are caught (a
+    # timeout is a catch: on a loaded machine a killed mutant may become one)
+    def caught(mutants: list[dict]) -> dict[tuple, bool]:
+        return {(m["line"], m["col"], m["operator"], m["occurrence"]): m["status"] in ("killed", "timeout")
+                for m in mutants}
+
+    committed_json = json.loads((ROOT / "results" / "mutation" / "urbansim.bounds.json").read_text())
+    assert caught(report["mutants"]) == caught(committed_json["mutants"])

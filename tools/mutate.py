@@ -1,13 +1,15 @@
 """Mutation testing of urbansim's core with cosmic-ray (`./dev mutate`, README "Mutation testing").
 
-    python tools/mutate.py [MODULE ...] [--changed BASE] [--out results/mutation]
+    python tools/mutate.py [MODULE ...] [--changed BASE] [--jobs N] [--out results/mutation]
 
 For each module (default: every one in tools/mutation.toml, smallest first) this copies the
 working tree into a scratch folder, so a killed run can never leave a mutant in the real
 tree, and there runs cosmic-ray: init, the operator selection of tools/mutation.toml,
 optionally only the lines changed since BASE, a baseline run that must pass, then every
 mutant, one at a time, against the module's own tests (`python tools/mutate.py --run-tests
-MODULE`). The report goes to OUT/<module>.md and OUT/<module>.json.
+MODULE`). The report goes to OUT/<module>.md and OUT/<module>.json. With --jobs N, N
+scratch copies each serve cosmic-ray's HTTP distributor from a worker on 127.0.0.1, so N
+mutants are tested at once.
 
 Numba: every kernel is `cache=True`, and numba's cache only checks the stamp of the file
 that defines a cached function, not of the files its callees (inlined or not) and the
@@ -29,6 +31,7 @@ import json
 import os
 import re
 import shutil
+import socket
 import subprocess
 import sys
 import tempfile
@@ -223,21 +226,75 @@ def write_report(module: str, mutants: list[dict], seconds: float, out_dir: Path
     return summary
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# cosmic-ray's own http-worker listens on every interface; this one serves the same handler on
+# loopback only. It mutates the files under its working directory: each has a scratch copy.
+WORKER = """
+import sys
+from aiohttp import web
+from cosmic_ray.distribution.http import handle_mutate_and_test
+app = web.Application()
+app.add_routes([web.post("/", handle_mutate_and_test)])
+web.run_app(app, host="127.0.0.1", port=int(sys.argv[1]), print=None)
+"""
+
+
+def start_worker(work: Path, port: int) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-c", WORKER, str(port)], cwd=work, start_new_session=True,
+                            env={**os.environ, WARM_ENV: str(work / ".numba-warm")})
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"mutate: a mutation worker exited at start (code {proc.returncode})")
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1.0).close()
+            return proc
+        except OSError:
+            time.sleep(0.2)
+    os.killpg(proc.pid, 9)
+    raise SystemExit(f"mutate: a mutation worker did not listen on 127.0.0.1:{port} within 60 s")
+
+
+def write_config(config: Path, module: str, timeout: float, urls: list[str]) -> None:
+    distributor = ('[cosmic-ray.distributor]\nname = "http"\n[cosmic-ray.distributor.http]\n'
+                   f"worker-urls = {json.dumps(urls)}\n") if urls else '[cosmic-ray.distributor]\nname = "local"\n'
+    config.write_text(
+        "[cosmic-ray]\n"
+        f'module-path = "{module}"\n'
+        f"timeout = {timeout:.0f}\n"
+        "excluded-modules = []\n"
+        f'test-command = "{sys.executable} tools/mutate.py --run-tests {module}"\n' + distributor)
+
+
+def stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        os.killpg(proc.pid, 9)
+    proc.wait()
+
+
 def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | None,
-           budget: float | None, state_dir: Path = ROOT / "out" / "mutation") -> dict:
+           budget: float | None, state_dir: Path = ROOT / "out" / "mutation", jobs: int = 1) -> dict:
     """Run (or go on with) `module`'s session; with `budget` s, stop after that long and report
     what is done: the session (out/mutation/, ignored by git) resumes where it stopped, as
-    long as the module's source and the lines asked for are unchanged."""
+    long as the module's source and the lines asked for are unchanged. With `jobs` > 1, that
+    many mutants are tested at once, each worker in a scratch copy of its own."""
     import hashlib
 
     plan = load_plan()
+    entry = plan["modules"][module]
     state = state_dir / slug(module)
     key = hashlib.sha256((ROOT / module).read_bytes() + repr((base and changed_lines(module, base), plan)).encode()).hexdigest()
     session, stamp = state / "session.sqlite", state / "key"
     if not (session.exists() and stamp.exists() and stamp.read_text() == key):
         shutil.rmtree(state, ignore_errors=True)
     state.mkdir(parents=True, exist_ok=True)
-    work = scratch_copy()
+    works = [scratch_copy() for _ in range(jobs)]
+    workers: list[subprocess.Popen] = []
     started = time.monotonic()
     try:
         lines = changed_lines(module, base) if base else None
@@ -245,45 +302,53 @@ def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | N
             print(f"mutate: {module}: no lines changed since {base}", file=sys.stderr)
             return write_report(module, [], 0.0, out_dir, base)
         config = state / "cosmic-ray.toml"
-        # the unmutated tests, once per scratch copy: they must pass, and the kernels they
-        # compile (with this copy's paths and stamps) are the warm cache of every mutant's run
-        warm = work / ".numba-warm"
-        warm.mkdir()
+        # the unmutated tests, once per scratch copy (all at once, as the mutants will run):
+        # they must pass, and the kernels they compile (with this copy's paths and stamps) are
+        # the warm cache of every mutant's run in that copy
         t0 = time.monotonic()
-        if subprocess.call([sys.executable, "-m", "pytest", *pytest_args(load_plan()["modules"][module])], cwd=work,
-                           stdout=subprocess.DEVNULL,
-                           env={**os.environ, "NUMBA_CACHE_DIR": str(warm), "PYTHONPATH": str(work)}) != 0:
+        baselines = []
+        for work in works:
+            (work / ".numba-warm").mkdir()
+            baselines.append(subprocess.Popen(
+                [sys.executable, "-m", "pytest", *pytest_args(entry)], cwd=work, stdout=subprocess.DEVNULL,
+                env={**os.environ, "NUMBA_CACHE_DIR": str(work / ".numba-warm"), "PYTHONPATH": str(work)}))
+        if any(b.wait() != 0 for b in baselines):
             raise SystemExit(f"mutate: {module}: the unmutated tests fail; fix them first")
         baseline = time.monotonic() - t0
-        os.environ[WARM_ENV] = str(warm)   # cosmic-ray and its test commands inherit it
-        if not session.exists():
+        os.environ[WARM_ENV] = str(works[0] / ".numba-warm")   # the local distributor's test commands inherit it
+        if session.exists() and config.exists():
+            with open(config, "rb") as f:
+                timeout = float(tomllib.load(f)["cosmic-ray"]["timeout"])
+        else:
             timeout = jobs_timeout or max(3.0 * baseline, baseline + 30.0)
-            config.write_text(
-                "[cosmic-ray]\n"
-                f'module-path = "{module}"\n'
-                f"timeout = {timeout:.0f}\n"
-                "excluded-modules = []\n"
-                f'test-command = "{sys.executable} tools/mutate.py --run-tests {module}"\n'
-                "[cosmic-ray.distributor]\nname = \"local\"\n")
-            cosmic(["init", str(config), str(session)], work)
+        if jobs > 1:
+            ports = [free_port() for _ in works]
+            workers = [start_worker(work, port) for work, port in zip(works, ports)]
+            write_config(config, module, timeout, [f"http://127.0.0.1:{p}" for p in ports])
+        else:
+            write_config(config, module, timeout, [])
+        if not session.exists():
+            cosmic(["init", str(config), str(session)], works[0])
             total, selected = filter_session(session, plan["operators"]["keep"], lines)
             stamp.write_text(key)
             print(f"mutate: {module}: {selected} of {total} mutants, baseline {baseline:.1f} s, "
-                  f"timeout {timeout:.0f} s", file=sys.stderr, flush=True)
+                  f"timeout {timeout:.0f} s, {jobs} at a time", file=sys.stderr, flush=True)
         exe = Path(sys.executable).with_name("cosmic-ray")
         proc = subprocess.Popen([str(exe), "--verbosity", "ERROR", "exec", str(config), str(session)],
-                                cwd=work, start_new_session=True)
+                                cwd=works[0], start_new_session=True)
         try:
             proc.wait(timeout=budget)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, 9)   # the mutant under test is lost with the scratch copy; it reruns next time
-            proc.wait()
+            stop(proc)   # the mutants under test are lost with the scratch copies; they rerun next time
             print(f"mutate: {module}: stopped after {budget:.0f} s; run again to go on", file=sys.stderr)
         mutants = collect(session)
         pending = pending_count(session)
         return {**write_report(module, mutants, time.monotonic() - started, out_dir, base, pending), "pending": pending}
     finally:
-        shutil.rmtree(work, ignore_errors=True)
+        for worker in workers:
+            stop(worker)
+        for work in works:
+            shutil.rmtree(work, ignore_errors=True)
 
 
 def pending_count(session: Path) -> int:
@@ -300,6 +365,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(ROOT / "results" / "mutation"), help="report folder")
     ap.add_argument("--timeout", type=float, help="s per mutant (default: 3x the baseline run, at least +30 s)")
     ap.add_argument("--budget", type=float, metavar="S", help="stop each module after S seconds (resumable)")
+    ap.add_argument("--jobs", type=int, default=1, metavar="N",
+                    help="mutants tested at once, one per core (default 1)")
     ap.add_argument("--report", action="store_true", help="only rewrite the reports from the sessions so far")
     ap.add_argument("--state", default=str(ROOT / "out" / "mutation"), help="where the resumable sessions live")
     ap.add_argument("--run-tests", metavar="MODULE", help=argparse.SUPPRESS)
@@ -312,6 +379,9 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"mutate: unknown module {unknown[0]!r}; known: {', '.join(plan)}", file=sys.stderr)
         return 2
+    if not 1 <= args.jobs <= 64:
+        print(f"mutate: --jobs must be 1-64, got {args.jobs}", file=sys.stderr)
+        return 2
     if args.report:
         for module in modules:
             session = Path(args.state) / slug(module) / "session.sqlite"
@@ -321,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"mutate: {module}: {s['mutants']} mutants run, {pending} not yet run", flush=True)
         return 0
     for module in modules:
-        s = mutate(module, args.changed, Path(args.out), args.timeout, args.budget, Path(args.state))
+        s = mutate(module, args.changed, Path(args.out), args.timeout, args.budget, Path(args.state), args.jobs)
         print(f"mutate: {module}: {s['mutants']} mutants run, {s['killed']} killed, {s['survived']} survived, "
               f"{s['timeout']} timeout, {s.get('pending', 0)} not yet run ({s['seconds']} s)", flush=True)
     return 0
