@@ -300,6 +300,11 @@ def test_unknown_preset_lists_the_known_ones() -> None:
     ({"n_buildings": 5, "tallest": 10.0, "height_class": "huge"}, "height_class"),
     ({"n_buildings": 5, "tallest": 3.0}, "height_range"),
     ({"density": 5000.0, "tallest": 10.0}, "density"),  # the count came from the density
+    ({"n_buildings": 5, "tallest": math.nan}, "tallest"),
+    ({"n_buildings": 5, "tallest": math.inf}, "tallest"),
+    ({"n_buildings": 5, "tallest": "20 m"}, "tallest"),
+    ({"density": math.nan, "tallest": 10.0}, "density"),
+    ({"density": "dense", "tallest": 10.0}, "density"),
 ])
 def test_city_params_checks(kwargs: dict, field: str) -> None:
     with pytest.raises(ConfigError) as err:
@@ -383,3 +388,51 @@ def test_an_unknown_height_profile_is_refused(profile: object) -> None:
     with pytest.raises(ConfigError) as err:
         generate_city(CityParams(**(GOOD.to_dict() | {"height_profile": profile})), 0)
     assert err.value.field == "height_profile" and "uniform" in err.value.detail
+
+
+# -- grid shapes, courtyard blocks, defaults (from the mutation run) ---------------------
+def test_a_2_by_2_block_of_cells_holds_one_courtyard() -> None:
+    # 4 m streets make 6 m cells: 24 x 18 m is a 4 x 3 grid, with room for two 2 x 2 blocks
+    # side by side and no third
+    params = CityParams((24.0, 18.0), 12, (5.0, 10.0), street_width=4.0, courtyards=2)
+    city = generate_city(params, 0)
+    assert courtyard_count(city) == 2 and len(city.buildings) == 12
+    check_geometry(city, 4.0)
+    with pytest.raises(ConfigError, match=r"allowed range \[0, 2\]"):
+        generate_city(CityParams((24.0, 18.0), 12, (5.0, 10.0), street_width=4.0, courtyards=3), 0)
+    square = generate_city(CityParams((12.0, 12.0), 4, (5.0, 10.0), street_width=4.0, courtyards=1), 0)
+    assert courtyard_count(square) == 1
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_a_strip_with_no_well_proportioned_grid_takes_the_fewest_cells(seed: int) -> None:
+    # 300 x 8 m holds one row of cells; no row of 2-5 cells for 2 buildings has cells within
+    # a factor 2 of square, so the generator falls back to the grids with the fewest cells
+    # (2, 3 or 4): every lot is then at least 0.75 x 300 / 4 - 6 = 50.25 m long, and its
+    # building at least 2 + 0.6 x (50.25 - 2) = 30.95 m
+    city = custom_city((300.0, 8.0), seed=seed, n_buildings=2, height_range=(5.0, 10.0), street_width=6.0)
+    lengths = rect_bounds(city)[:, 2] - rect_bounds(city)[:, 0]
+    assert (lengths >= 30.95 - 2e-3).all(), lengths
+
+
+def test_a_custom_city_defaults_to_seed_0() -> None:
+    kwargs = dict(n_buildings=6, height_range=(5.0, 12.0))
+    assert custom_city((40.0, 30.0), **kwargs) == custom_city((40.0, 30.0), seed=0, **kwargs)
+    assert custom_city((40.0, 30.0), **kwargs).seed == 0
+
+
+@pytest.mark.parametrize("extent, n", [((60.0, 60.0), 4), ((60.0, 60.0), 16), ((120.0, 40.0), 9),
+                                       ((40.0, 90.0), 12), ((97.0, 31.0), 7)])
+def test_the_grid_prefers_cells_within_a_factor_2_of_square(extent: tuple[float, float], n: int) -> None:
+    # the rule of the grid shape, found by brute force over every shape that holds n: cells
+    # within a factor 2 of square and few spare cells, where such a shape exists
+    width, height = extent
+    cell = citygen.MIN_BUILDING_SIDE + 6.0
+    shapes = [(nx, ny) for nx in range(1, int(width // cell) + 1) for ny in range(1, int(height // cell) + 1)
+              if nx * ny >= n]
+    few_spare = max(math.ceil(1.35 * n), n + 3)
+    good = {(nx, ny) for nx, ny in shapes
+            if nx * ny <= few_spare and 0.5 <= (width / nx) / (height / ny) <= 2.0}
+    assert good, "the case needs a well-proportioned shape"
+    chosen = {citygen._choose_grid(width, height, n, 0, 6.0, np.random.default_rng(seed)) for seed in range(40)}
+    assert chosen <= good and len(chosen) == len(good)
