@@ -436,3 +436,23 @@ def test_the_grid_prefers_cells_within_a_factor_2_of_square(extent: tuple[float,
     assert good, "the case needs a well-proportioned shape"
     chosen = {citygen._choose_grid(width, height, n, 0, 6.0, np.random.default_rng(seed)) for seed in range(40)}
     assert chosen <= good and len(chosen) == len(good)
+
+
+def test_courtyard_wings_are_drawn_between_the_narrowest_building_and_three_tenths_of_the_block() -> None:
+    # a wing's thickness across a courtyard block of span S (its lot, m) is uniform between
+    # 2 m and min((S - street) / 2, 0.3 S): the two full-width wings across the block's y
+    # span, the two between them across its x span
+    fractions = []
+    for seed in range(20):
+        city = generate_city(CityParams((60.0, 60.0), 4, (5.0, 10.0), street_width=6.0, courtyards=1), seed)
+        r = rect_bounds(city)
+        assert {b.complex_id for b in city.buildings} == {0}
+        x_span, y_span = r[:, 2].max() - r[:, 0].min(), r[:, 3].max() - r[:, 1].min()
+        for x0, y0, x1, y1 in r:
+            full_width = x1 - x0 == pytest.approx(x_span, abs=1e-6)
+            thickness, span = (y1 - y0, y_span) if full_width else (x1 - x0, x_span)
+            top = max(citygen.MIN_BUILDING_SIDE, min((span - 6.0) / 2, 0.3 * span))
+            assert citygen.MIN_BUILDING_SIDE - 2e-3 <= thickness <= top + 2e-3
+            fractions.append((thickness - citygen.MIN_BUILDING_SIDE) / (top - citygen.MIN_BUILDING_SIDE))
+    assert len(fractions) == 80
+    assert np.mean(fractions) == pytest.approx(0.5, abs=0.12)   # uniform: sd of the mean 0.032
