@@ -404,6 +404,16 @@ def test_a_2_by_2_block_of_cells_holds_one_courtyard() -> None:
     assert courtyard_count(square) == 1
 
 
+@pytest.mark.parametrize("seed", range(8))
+def test_a_grid_packed_full_of_courtyards_holds_them_all(seed: int) -> None:
+    # 4 x 4 cells hold four 2 x 2 blocks in one way only, which random packing rarely finds,
+    # and 4 x 3 cells hold two; every seed still places them all
+    for extent, n, k in (((24.0, 24.0), 16, 4), ((24.0, 18.0), 12, 2)):
+        city = generate_city(CityParams(extent, n, (5.0, 10.0), street_width=4.0, courtyards=k), seed)
+        assert courtyard_count(city) == k and len({b.complex_id for b in city.buildings} - {None}) == k
+        check_geometry(city, 4.0)
+
+
 @pytest.mark.parametrize("seed", range(5))
 def test_a_strip_with_no_well_proportioned_grid_takes_the_fewest_cells(seed: int) -> None:
     # 300 x 8 m holds one row of cells; no row of 2-5 cells for 2 buildings has cells within
