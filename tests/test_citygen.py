@@ -429,6 +429,37 @@ def test_a_custom_city_defaults_to_seed_0() -> None:
     kwargs = dict(n_buildings=6, height_range=(5.0, 12.0))
     assert custom_city((40.0, 30.0), **kwargs) == custom_city((40.0, 30.0), seed=0, **kwargs)
     assert custom_city((40.0, 30.0), **kwargs).seed == 0
+    assert courtyard_count(custom_city((40.0, 30.0), **kwargs)) == 0
+    assert city_params((40.0, 30.0), **kwargs) == CityParams((40.0, 30.0), 6, (5.0, 12.0))   # 6 m streets, no yards
+
+
+def test_the_capacity_defaults_to_the_cities_default_street_width() -> None:
+    # 6 m streets: cells of at least 8 m, 7 x 5 of them in 60 x 40 m
+    assert CityParams((60.0, 40.0), 1, (5.0, 10.0)).street_width == 6.0
+    assert max_buildings((60.0, 40.0)) == 7 * 5 == max_buildings((60.0, 40.0), 6.0)
+
+
+def test_the_tallest_limits_are_inclusive() -> None:
+    check_params(CityParams((60.0, 40.0), 10, (5.0, citygen.MAX_HEIGHT)))
+    check_params(CityParams((147.0, 59.0), 8, (5.0, 15.0), layout="mixed", short_height_range=(1.0, 15.0)))
+
+
+def test_a_height_class_is_its_fractions_of_the_tallest_to_a_micrometre() -> None:
+    for tallest in (12.345678, 29.5, 7.777777):
+        for height_class, (low, high) in citygen.HEIGHT_CLASSES.items():
+            lowest, top = citygen.height_range_for(tallest, height_class)
+            assert abs(lowest - low * tallest) <= 5e-7 and abs(top - high * tallest) <= 5e-7
+
+
+def test_a_courtyard_may_stand_on_every_2_by_2_block_of_a_grid() -> None:
+    # 18 x 18 m with 4 m streets is exactly 3 x 3 cells: the yard's block has four places,
+    # and over 40 seeds it takes each
+    corners = set()
+    for seed in range(40):
+        city = generate_city(CityParams((18.0, 18.0), 9, (5.0, 10.0), street_width=4.0, courtyards=1), seed)
+        (yard,) = city.courtyards
+        corners.add((yard.centroid.x > 9.0, yard.centroid.y > 9.0))
+    assert corners == {(False, False), (False, True), (True, False), (True, True)}
 
 
 @pytest.mark.parametrize("extent, n", [((60.0, 60.0), 4), ((60.0, 60.0), 16), ((120.0, 40.0), 9),
@@ -452,9 +483,16 @@ def test_courtyard_wings_are_drawn_between_the_narrowest_building_and_three_tent
     # a wing's thickness across a courtyard block of span S (its lot, m) is uniform between
     # 2 m and min((S - street) / 2, 0.3 S): the two full-width wings across the block's y
     # span, the two between them across its x span
+    # a 60 x 60 m map (blocks of about 54 m: 0.3 S binds) and a 20 x 20 m one (its one block
+    # spans 14 m: (S - street) / 2 binds)
+    for side in (60.0, 20.0):
+        _wing_fractions_are_uniform(side)
+
+
+def _wing_fractions_are_uniform(side: float) -> None:
     fractions = []
     for seed in range(20):
-        city = generate_city(CityParams((60.0, 60.0), 4, (5.0, 10.0), street_width=6.0, courtyards=1), seed)
+        city = generate_city(CityParams((side, side), 4, (5.0, 10.0), street_width=6.0, courtyards=1), seed)
         r = rect_bounds(city)
         assert {b.complex_id for b in city.buildings} == {0}
         x_span, y_span = r[:, 2].max() - r[:, 0].min(), r[:, 3].max() - r[:, 1].min()
@@ -466,3 +504,15 @@ def test_courtyard_wings_are_drawn_between_the_narrowest_building_and_three_tent
             fractions.append((thickness - citygen.MIN_BUILDING_SIDE) / (top - citygen.MIN_BUILDING_SIDE))
     assert len(fractions) == 80
     assert np.mean(fractions) == pytest.approx(0.5, abs=0.12)   # uniform: sd of the mean 0.032
+
+
+def test_two_courtyards_take_every_arrangement_a_grid_allows() -> None:
+    # 18 x 24 m with 4 m streets is exactly 3 x 4 cells: two 2 x 2 blocks fit one above the
+    # other (in the left or the right two columns) or diagonally (two ways), and over 40
+    # seeds each of the four arrangements appears
+    arrangements = set()
+    for seed in range(40):
+        city = generate_city(CityParams((18.0, 24.0), 12, (5.0, 10.0), street_width=4.0, courtyards=2), seed)
+        arrangements.add(frozenset((y.centroid.x > 9.0, y.centroid.y > 12.0) for y in city.courtyards))
+    assert arrangements == {frozenset({(False, False), (False, True)}), frozenset({(True, False), (True, True)}),
+                            frozenset({(False, False), (True, True)}), frozenset({(True, False), (False, True)})}
