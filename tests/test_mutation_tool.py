@@ -95,3 +95,35 @@ def test_a_mutation_run_over_the_bounds_module_leaves_only_explained_survivors(t
 
     committed_json = json.loads((ROOT / "results" / "mutation" / "urbansim.bounds.json").read_text())
     assert caught(report["mutants"]) == caught(committed_json["mutants"])
+
+
+def test_a_fresh_session_carries_the_outcomes_of_a_report_written_under_its_key(tmp_path):
+    # a fresh clone has the committed report, not the session: a run goes on from the report
+    from mutate import carry_report, collect, pending_count
+
+    (tmp_path / "tiny.py").write_text("def f(x):\n    return x + 1 if x > 0 else x - 1\n")
+    config = tmp_path / "cr.toml"
+    config.write_text('[cosmic-ray]\nmodule-path = "tiny.py"\ntimeout = 10\nexcluded-modules = []\n'
+                      'test-command = "true"\n[cosmic-ray.distributor]\nname = "local"\n')
+    session = tmp_path / "session.sqlite"
+    cosmic_ray = Path(sys.executable).with_name("cosmic-ray")
+    subprocess.run([str(cosmic_ray), "init", str(config), str(session)], cwd=tmp_path, check=True)
+    from cosmic_ray.work_db import WorkDB, use_db
+
+    with use_db(str(session), WorkDB.Mode.open) as db:
+        items = [i.mutations[0] for i in db.work_items]
+    total = len(items)
+    assert total >= 6
+    statuses = ["killed", "survived", "timeout", "incompetent"]
+    held = [{"operator": m.operator_name.removeprefix("core/"), "occurrence": m.occurrence,
+             "line": m.start_pos[0], "col": m.start_pos[1], "status": statuses[k % 4], "diff": f"d{k}"}
+            for k, m in enumerate(items[: total // 2])]
+    report = tmp_path / "tiny.json"
+    report.write_text(json.dumps({"summary": {"key": "K"}, "mutants": held}))
+    assert carry_report(session, report, "another key") == 0 and pending_count(session) == total
+    moved = dict(held[0], line=held[0]["line"] + 1)   # the same operator elsewhere: not carried
+    report.write_text(json.dumps({"summary": {"key": "K"}, "mutants": [moved, *held[1:]]}))
+    assert carry_report(session, report, "K") == len(held) - 1
+    assert pending_count(session) == total - len(held) + 1
+    got = {(m["operator"], m["occurrence"]): (m["status"], m["diff"]) for m in collect(session)}
+    assert got == {(h["operator"], h["occurrence"]): (h["status"], h["diff"]) for h in held[1:]}

@@ -9,7 +9,8 @@ optionally only the lines changed since BASE, a baseline run that must pass, the
 mutant, one at a time, against the module's own tests (`python tools/mutate.py --run-tests
 MODULE`). The report goes to OUT/<module>.md and OUT/<module>.json. With --jobs N, N
 scratch copies each serve cosmic-ray's HTTP distributor from a worker on 127.0.0.1, so N
-mutants are tested at once.
+mutants are tested at once. A report written under the same key (`session_key`) hands its
+outcomes to a fresh session, so a fresh clone goes on from the committed reports.
 
 Numba: every kernel is `cache=True`, and numba's cache only checks the stamp of the file
 that defines a cached function, not of the files its callees (inlined or not) and the
@@ -197,10 +198,12 @@ def collect(session: Path) -> list[dict]:
 
 
 def write_report(module: str, mutants: list[dict], seconds: float, out_dir: Path, base: str | None,
-                 pending: int = 0) -> dict:
+                 pending: int = 0, key: str | None = None) -> dict:
+    """The module's report; `key` (the session's, `session_key`) lets a fresh session carry
+    these outcomes instead of running them again."""
     counts = {k: sum(m["status"] == k for m in mutants) for k in ("killed", "survived", "timeout", "incompetent", "error")}
     summary = {"module": module, "mutants": len(mutants), **counts, "not_yet_run": pending,
-               "seconds": round(seconds), "lines": f"changed since {base}" if base else "all"}
+               "seconds": round(seconds), "lines": f"changed since {base}" if base else "all", "key": key}
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / f"{slug(module)}.json").write_text(json.dumps({"summary": summary, "mutants": mutants}, indent=1) + "\n")
     md = out_dir / f"{slug(module)}.md"
@@ -224,6 +227,48 @@ def write_report(module: str, mutants: list[dict], seconds: float, out_dir: Path
         lines += [f"### {m['operator']} at line {m['line']}:{m['col']} (job {m['id'][:8]})", "", "```diff", m["diff"], "```", ""]
     md.write_text("\n".join(lines) + "\n" + HAND_MARK + (hand if hand else "\n"))
     return summary
+
+
+def session_key(module: str, base: str | None, plan: dict) -> str:
+    """What a module's results depend on: its source, the lines asked for, its tests and the
+    operators (not the other modules' entries, so adding one restarts no session)."""
+    import hashlib
+
+    lines = sorted(changed_lines(module, base)) if base else None
+    mine = (lines, plan["modules"][module], plan["operators"])
+    return hashlib.sha256((ROOT / module).read_bytes() + repr(mine).encode()).hexdigest()
+
+
+def carry_report(session: Path, report: Path, key: str) -> int:
+    """Give a fresh session the outcomes of the mutants a report written under the same key
+    holds (a committed report on a fresh clone: the run goes on from it). Returns how many."""
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import TestOutcome, WorkerOutcome, WorkResult
+
+    if not report.exists():
+        return 0
+    held = json.loads(report.read_text())
+    if held["summary"].get("key") != key:
+        return 0
+    outcomes = {(m["operator"], m["occurrence"]): m for m in held["mutants"]}
+    carried = 0
+    with use_db(str(session), WorkDB.Mode.open) as db:
+        for item in list(db.pending_work_items):
+            m = item.mutations[0]
+            found = outcomes.get((m.operator_name.removeprefix("core/"), m.occurrence))
+            if found is None or found["line"] != m.start_pos[0] or found["col"] != m.start_pos[1]:
+                continue
+            status = found["status"]
+            if status == "error":
+                result = WorkResult(worker_outcome=WorkerOutcome.ABNORMAL, diff=found["diff"])
+            else:
+                test = {"killed": TestOutcome.KILLED, "timeout": TestOutcome.KILLED,
+                        "survived": TestOutcome.SURVIVED, "incompetent": TestOutcome.INCOMPETENT}[status]
+                result = WorkResult(worker_outcome=WorkerOutcome.NORMAL, test_outcome=test, diff=found["diff"],
+                                    output="timeout" if status == "timeout" else None)
+            db.set_result(item.job_id, result)
+            carried += 1
+    return carried
 
 
 def free_port() -> int:
@@ -283,12 +328,10 @@ def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | N
     what is done: the session (out/mutation/, ignored by git) resumes where it stopped, as
     long as the module's source and the lines asked for are unchanged. With `jobs` > 1, that
     many mutants are tested at once, each worker in a scratch copy of its own."""
-    import hashlib
-
     plan = load_plan()
     entry = plan["modules"][module]
     state = state_dir / slug(module)
-    key = hashlib.sha256((ROOT / module).read_bytes() + repr((base and changed_lines(module, base), plan)).encode()).hexdigest()
+    key = session_key(module, base, plan)
     session, stamp = state / "session.sqlite", state / "key"
     if not (session.exists() and stamp.exists() and stamp.read_text() == key):
         shutil.rmtree(state, ignore_errors=True)
@@ -330,7 +373,11 @@ def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | N
         if not session.exists():
             cosmic(["init", str(config), str(session)], works[0])
             total, selected = filter_session(session, plan["operators"]["keep"], lines)
+            carried = carry_report(session, out_dir / f"{slug(module)}.json", key)
             stamp.write_text(key)
+            if carried:
+                print(f"mutate: {module}: {carried} mutants carried from {out_dir / (slug(module) + '.json')}",
+                      file=sys.stderr, flush=True)
             print(f"mutate: {module}: {selected} of {total} mutants, baseline {baseline:.1f} s, "
                   f"timeout {timeout:.0f} s, {jobs} at a time", file=sys.stderr, flush=True)
         exe = Path(sys.executable).with_name("cosmic-ray")
@@ -343,7 +390,8 @@ def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | N
             print(f"mutate: {module}: stopped after {budget:.0f} s; run again to go on", file=sys.stderr)
         mutants = collect(session)
         pending = pending_count(session)
-        return {**write_report(module, mutants, time.monotonic() - started, out_dir, base, pending), "pending": pending}
+        return {**write_report(module, mutants, time.monotonic() - started, out_dir, base, pending, key),
+                "pending": pending}
     finally:
         for worker in workers:
             stop(worker)
@@ -385,9 +433,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.report:
         for module in modules:
             session = Path(args.state) / slug(module) / "session.sqlite"
+            stamp = session.with_name("key")
             if session.exists():
                 pending = pending_count(session)
-                s = write_report(module, collect(session), 0.0, Path(args.out), args.changed, pending)
+                s = write_report(module, collect(session), 0.0, Path(args.out), args.changed, pending,
+                                 stamp.read_text() if stamp.exists() else None)
                 print(f"mutate: {module}: {s['mutants']} mutants run, {pending} not yet run", flush=True)
         return 0
     for module in modules:
