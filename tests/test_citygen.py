@@ -516,3 +516,37 @@ def test_two_courtyards_take_every_arrangement_a_grid_allows() -> None:
         arrangements.add(frozenset((y.centroid.x > 9.0, y.centroid.y > 12.0) for y in city.courtyards))
     assert arrangements == {frozenset({(False, False), (False, True)}), frozenset({(True, False), (True, True)}),
                             frozenset({(False, False), (True, True)}), frozenset({(True, False), (False, True)})}
+
+
+@pytest.mark.parametrize("extent", [(147.0, 59.0), (59.0, 147.0)])
+def test_the_map_edge_is_a_street_centreline_on_all_four_sides(extent: tuple[float, float]) -> None:
+    # lots start half a street from the map's edge as from any centreline, so on a dense map
+    # some building on each side stands close to that margin (within 0.51 m on every one of
+    # these seeds); the mixed map is cut along its longer side, either way round
+    from dataclasses import replace
+
+    params = replace(PRESETS.get("mixed"), extent=extent)
+    half = params.street_width / 2
+    gaps = []
+    for seed in range(10):
+        r = rect_bounds(generate_city(params, seed))
+        gaps.append([r[:, 0].min() - half, r[:, 1].min() - half,
+                     extent[0] - half - r[:, 2].max(), extent[1] - half - r[:, 3].max()])
+    gaps = np.asarray(gaps)
+    assert (gaps >= -1e-9).all()
+    assert (np.median(gaps, axis=0) < 1.0).all(), np.median(gaps, axis=0)
+
+
+def test_no_capacity_where_the_courtyards_do_not_fit() -> None:
+    # 12 x 12 m with 4 m streets: 2 x 2 cells, room for one courtyard block and no second
+    assert max_buildings((12.0, 12.0), 4.0, courtyards=1) == 4
+    assert max_buildings((12.0, 12.0), 4.0, courtyards=2) == 0
+    assert max_buildings((12.0, 11.0), 4.0, courtyards=1) == 0   # 2 x 1 cells: no 2 x 2 block
+
+
+@pytest.mark.parametrize("layout, says_district", [("grid", False), ("mixed", True)])
+def test_a_count_below_the_minimum_says_why(layout: str, says_district: bool) -> None:
+    with pytest.raises(ConfigError) as err:
+        check_params(CityParams((147.0, 59.0), 0, (5.0, 15.0), layout=layout))
+    assert err.value.field == "n_buildings"
+    assert ("one per district" in err.value.detail) == says_district
