@@ -550,3 +550,18 @@ def test_a_count_below_the_minimum_says_why(layout: str, says_district: bool) ->
         check_params(CityParams((147.0, 59.0), 0, (5.0, 15.0), layout=layout))
     assert err.value.field == "n_buildings"
     assert ("one per district" in err.value.detail) == says_district
+
+
+def test_a_mixed_map_whose_cuts_round_unevenly_is_generated_or_refused_in_one_line() -> None:
+    # the district cuts are rounded to 1 mm, so near a whole number of cells one district can
+    # be a column short of the others: the capacity is that of the narrowest district
+    for length in np.arange(31.990, 32.010, 0.00025):
+        params = CityParams((float(length), 20.0), 4, (5.0, 10.0), street_width=6.0, layout="mixed")
+        try:
+            city = generate_city(params, 0)
+        except ConfigError as err:
+            assert err.field == "extent" and "four districts" in err.detail
+            assert max_buildings(params.extent, 6.0, "mixed") == 0
+            continue
+        assert len(city.buildings) == 4 and max_buildings(params.extent, 6.0, "mixed") >= 4
+        check_geometry(city, 6.0)

@@ -184,11 +184,17 @@ def _layout_fits(extent: tuple[float, float], street_width: float, layout: str, 
         return _fits(extent[0], extent[1], n, courtyards, street_width)
     if n < 4:
         return False
-    x0, y0, x1, y1 = _mixed_bounds(extent)[0]
-    # the districts are all the same size and the split depends on class only, so one order
-    # stands for all
+    x0, y0, x1, y1 = _narrowest_district(extent)
+    # the split depends on class only, and any district may draw any class, so the
+    # narrowest district must hold every part of one order
     return all(_fits(x1 - x0, y1 - y0, c, y, street_width)
                for c, y in _mixed_split(n, courtyards, _ANY_ORDER))
+
+
+def _narrowest_district(extent: tuple[float, float]) -> tuple[float, float, float, float]:
+    """The mixed map's smallest district: the cuts are rounded to 1 mm, so the four may
+    differ by that much, enough to lose a column of cells."""
+    return min(_mixed_bounds(extent), key=lambda b: (b[2] - b[0]) * (b[3] - b[1]))
 
 
 def max_buildings(extent: tuple[float, float], street_width: float = 6.0, layout: str = "grid",
@@ -201,7 +207,7 @@ def max_buildings(extent: tuple[float, float], street_width: float = 6.0, layout
     if layout == "grid":
         nx, ny = _grid_capacity(extent[0], extent[1], street_width)
         return nx * ny if _fits(extent[0], extent[1], nx * ny, courtyards, street_width) else 0
-    x0, y0, x1, y1 = _mixed_bounds(extent)[0]
+    x0, y0, x1, y1 = _narrowest_district(extent)
     nx, ny = _grid_capacity(x1 - x0, y1 - y0, street_width)
     # a dense district takes 3/8 of the buildings, so no more than 8/3 of a district fits
     for n in range(min(4 * nx * ny, (8 * nx * ny) // 3 + 8), 3, -1):
@@ -239,6 +245,10 @@ def check_params(params: CityParams) -> None:
         _check_heights(params.short_height_range, "short_height_range", top=high)
     if not _layout_fits(extent, w, params.layout, n, k):
         cap = max_buildings(extent, w, params.layout)
+        if cap < minimum:
+            raise ConfigError("extent", f"{list(extent)} m holds no {params.layout} city with street width {w} m: "
+                                        f"each of its four districts needs room for a building "
+                                        f"({MIN_BUILDING_SIDE + w:g} m plus the rounding of the cuts)")
         if n > cap:
             raise ConfigError("n_buildings", f"at most {cap} fit in this extent {list(extent)} m with street "
                                              f"width {w} m; allowed range [{minimum}, {cap}], got {n}")
