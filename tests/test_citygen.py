@@ -151,6 +151,9 @@ def test_mixed_has_all_four_districts() -> None:
             assert tall or (h.min() >= short_low and h.max() <= short_top)
             classes.append((tall, len(h)))
         assert sorted(classes) == [(False, 8), (False, 24), (True, 8), (True, 24)]
+        # the courtyards are the dense districts' (24 buildings), one in each
+        yard_districts = [int(yard.centroid.x // width) for yard in city.courtyards]
+        assert sorted(yard_districts) == sorted(k for k in range(4) if classes[k][1] == 24)
         classes_seen.add(tuple(classes))
     assert len(classes_seen) > 1, "the district order should vary with the seed"
 
@@ -264,6 +267,7 @@ GOOD = CityParams(extent=(60.0, 40.0), n_buildings=10, height_range=(5.0, 15.0),
     ({"layout": "ring"}, "layout", "['grid', 'mixed']"),
     ({"courtyards": -1}, "courtyards", "[0, 2]"),
     ({"courtyards": 3}, "courtyards", "[0, 2]"),
+    ({"n_buildings": 14, "courtyards": 4}, "courtyards", "[0, 3]"),
     ({"extent": (15.0, 40.0), "n_buildings": 5, "courtyards": 1}, "courtyards", "[0, 0]"),
     ({"short_height_range": (1.0, 4.0)}, "short_height_range", "only used"),
     ({"layout": "mixed", "short_height_range": (1.0, 20.0)}, "short_height_range", "15.0"),
@@ -565,3 +569,64 @@ def test_a_mixed_map_whose_cuts_round_unevenly_is_generated_or_refused_in_one_li
             continue
         assert len(city.buildings) == 4 and max_buildings(params.extent, 6.0, "mixed") >= 4
         check_geometry(city, 6.0)
+
+
+def test_a_mixed_count_that_does_not_split_evenly_goes_to_the_tall_dense_district_first() -> None:
+    # 65 buildings at 3:3:1:1 are quotas of 24.375 and 8.125: the one left over goes to the
+    # largest remainder (a dense district), the tie between the two dense ones to the tall
+    # one, whatever order the districts come in
+    from dataclasses import replace
+
+    params = replace(PRESETS.get("mixed"), n_buildings=65)
+    tall_low = params.height_range[0]
+    width = params.extent[0] / 4
+    for seed in range(12):
+        city = generate_city(params, seed)
+        heights = np.array([b.height for b in city.buildings])
+        district = (np.array([np.mean(b.footprint, axis=0)[0] for b in city.buildings]) // width).astype(int)
+        counts = sorted((bool(heights[district == k].min() >= tall_low), int((district == k).sum())) for k in range(4))
+        assert counts == [(False, 8), (False, 24), (True, 8), (True, 25)], (seed, counts)
+
+
+def test_the_mixed_presets_districts_are_the_dense_presets_heights() -> None:
+    mixed = PRESETS.get("mixed")
+    assert mixed.height_range == PRESETS.get("tall-dense").height_range == (11.8, 29.5)
+    assert mixed.short_height_range == PRESETS.get("short-dense").height_range == (3.75, 12.5)
+
+
+def test_a_preset_defaults_to_seed_0() -> None:
+    for name in preset_names():
+        assert preset_city(name) == cities(name)[0]
+
+
+def test_a_mixed_map_too_small_for_a_building_per_district_has_no_capacity() -> None:
+    assert max_buildings((30.0, 10.0), 6.0, "mixed") == 0   # districts of 7.5 m, cells of 8 m
+
+
+def test_with_no_well_proportioned_grid_the_three_with_fewest_cells_are_drawn() -> None:
+    # 300 x 16 m with 6 m streets: one or two rows of cells of at least 8 m, none of them
+    # within a factor 2 of square for 4 buildings; found by brute force: the fewest cells,
+    # ties to the better proportioned
+    width, height, n = 300.0, 16.0, 4
+    shapes = [(nx, ny) for nx in range(1, 38) for ny in range(1, 3) if nx * ny >= n]
+    ratio = {s: abs(math.log((width / s[0]) / (height / s[1]))) for s in shapes}
+    assert all(ratio[s] > math.log(2) for s in shapes if s[0] * s[1] <= n + 3)
+    fewest = sorted(shapes, key=lambda s: (s[0] * s[1], ratio[s]))[:3]
+    chosen = {citygen._choose_grid(width, height, n, 0, 6.0, np.random.default_rng(seed)) for seed in range(40)}
+    assert chosen == set(fewest) == {(4, 1), (2, 2), (5, 1)}
+
+
+def test_a_spare_cell_is_merged_into_a_lot_or_left_as_a_square() -> None:
+    # 18 x 18 m with 4 m streets is exactly 3 x 3 cells of 6 m; 8 buildings leave one cell
+    # spare. A one-cell lot is 2 m wide, so every building there is 2 x 2 m; a lot of two
+    # cells is 8 m long. Over 12 seeds both happen.
+    merged = squares = 0
+    for seed in range(12):
+        r = rect_bounds(generate_city(CityParams((18.0, 18.0), 8, (5.0, 10.0), street_width=4.0), seed))
+        sides = np.sort(r[:, 2:] - r[:, :2], axis=1)
+        assert (abs(sides[:, 0] - 2.0) <= 2e-3).all() and (sides[:, 1] <= 8.0 + 2e-3).all()
+        long_ones = int((sides[:, 1] > 2.0 + 2e-3).sum())
+        assert long_ones <= 1
+        merged += long_ones
+        squares += long_ones == 0
+    assert merged > 0 and squares > 0
