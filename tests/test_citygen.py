@@ -520,6 +520,13 @@ def test_two_courtyards_take_every_arrangement_a_grid_allows() -> None:
         arrangements.add(frozenset((y.centroid.x > 9.0, y.centroid.y > 12.0) for y in city.courtyards))
     assert arrangements == {frozenset({(False, False), (False, True)}), frozenset({(True, False), (True, True)}),
                             frozenset({(False, False), (True, True)}), frozenset({(True, False), (False, True)})}
+    # and 24 x 18 m, 4 x 3 cells: side by side (in the lower or the upper two rows) or diagonally
+    arrangements = set()
+    for seed in range(40):
+        city = generate_city(CityParams((24.0, 18.0), 12, (5.0, 10.0), street_width=4.0, courtyards=2), seed)
+        arrangements.add(frozenset((y.centroid.x > 12.0, y.centroid.y > 9.0) for y in city.courtyards))
+    assert arrangements == {frozenset({(False, False), (True, False)}), frozenset({(False, True), (True, True)}),
+                            frozenset({(False, False), (True, True)}), frozenset({(False, True), (True, False)})}
 
 
 @pytest.mark.parametrize("extent", [(147.0, 59.0), (59.0, 147.0)])
