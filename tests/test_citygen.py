@@ -449,10 +449,12 @@ def test_the_tallest_limits_are_inclusive() -> None:
 
 
 def test_a_height_class_is_its_fractions_of_the_tallest_to_a_micrometre() -> None:
-    for tallest in (12.345678, 29.5, 7.777777):
+    for tallest in (12.345678, 29.5, 7.777777, 12.3456789):
         for height_class, (low, high) in citygen.HEIGHT_CLASSES.items():
             lowest, top = citygen.height_range_for(tallest, height_class)
             assert abs(lowest - low * tallest) <= 5e-7 and abs(top - high * tallest) <= 5e-7
+            for h in (lowest, top):   # whole micrometres, so the JSON holds short decimals
+                assert h == round(h, 6)
 
 
 def test_a_courtyard_may_stand_on_every_2_by_2_block_of_a_grid() -> None:
@@ -578,13 +580,19 @@ def test_a_mixed_map_whose_cuts_round_unevenly_is_generated_or_refused_in_one_li
         check_geometry(city, 6.0)
 
 
-def test_a_mixed_count_that_does_not_split_evenly_goes_to_the_tall_dense_district_first() -> None:
-    # 65 buildings at 3:3:1:1 are quotas of 24.375 and 8.125: the one left over goes to the
-    # largest remainder (a dense district), the tie between the two dense ones to the tall
-    # one, whatever order the districts come in
+@pytest.mark.parametrize("n, expected", [
+    # 65 at 3:3:1:1 are quotas of 24.375 and 8.125: the one left over goes to the largest
+    # remainder (a dense district), the tie between the two dense ones to the tall one
+    (65, [(False, 8), (False, 24), (True, 8), (True, 25)]),
+    # 67: quotas of 25.125 and 8.375, so the sparse districts have the larger remainder
+    (67, [(False, 8), (False, 25), (True, 9), (True, 25)]),
+])
+def test_a_mixed_count_that_does_not_split_evenly_goes_by_largest_remainder_then_class(
+        n: int, expected: list[tuple[bool, int]]) -> None:
+    # whatever order the districts come in
     from dataclasses import replace
 
-    params = replace(PRESETS.get("mixed"), n_buildings=65)
+    params = replace(PRESETS.get("mixed"), n_buildings=n)
     tall_low = params.height_range[0]
     width = params.extent[0] / 4
     for seed in range(12):
@@ -592,7 +600,7 @@ def test_a_mixed_count_that_does_not_split_evenly_goes_to_the_tall_dense_distric
         heights = np.array([b.height for b in city.buildings])
         district = (np.array([np.mean(b.footprint, axis=0)[0] for b in city.buildings]) // width).astype(int)
         counts = sorted((bool(heights[district == k].min() >= tall_low), int((district == k).sum())) for k in range(4))
-        assert counts == [(False, 8), (False, 24), (True, 8), (True, 25)], (seed, counts)
+        assert counts == expected, (seed, counts)
 
 
 def test_the_mixed_presets_districts_are_the_dense_presets_heights() -> None:
@@ -637,3 +645,36 @@ def test_a_spare_cell_is_merged_into_a_lot_or_left_as_a_square() -> None:
         merged += long_ones
         squares += long_ones == 0
     assert merged > 0 and squares > 0
+
+
+@pytest.mark.parametrize("extent", [(20.0, 20.0), (30.0, 30.0)])
+def test_a_city_has_its_count_even_where_the_grid_has_spare_cells_to_merge(extent: tuple[float, float]) -> None:
+    # one or two buildings on maps of 2 x 2 and 3 x 3 cells: more spare cells than buildings
+    for n in (1, 2):
+        for seed in range(30):
+            city = generate_city(CityParams(extent, n, (5.0, 10.0)), seed)
+            assert len(city.buildings) == n
+            check_geometry(city, 6.0)
+
+
+def test_the_mixed_short_districts_default_to_their_class_below_the_tall_ones() -> None:
+    # no short_height_range: short districts draw from 0.3..1.0 x the tall range's lowest
+    from dataclasses import replace
+
+    params = replace(PRESETS.get("mixed"), short_height_range=None)
+    tall_low = params.height_range[0]
+    short_heights = []
+    for seed in range(8):
+        city = generate_city(params, seed)
+        short_heights += [b.height for b in city.buildings if b.height < tall_low]
+    assert len(short_heights) >= 8 * 30   # the two short districts hold 32 of the 64
+    assert min(short_heights) >= 0.3 * tall_low - 0.01 and min(short_heights) < 0.4 * tall_low
+
+
+def test_city_params_takes_its_numbers_by_name_only() -> None:
+    with pytest.raises(TypeError):
+        city_params((60.0, 40.0), 5, None, 10.0)   # type: ignore[misc]
+
+
+def test_a_density_too_low_for_one_building_still_gives_one() -> None:
+    assert city_params((60.0, 40.0), density=0.5, tallest=10.0).n_buildings == 1   # 0.12 by the density
