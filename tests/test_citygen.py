@@ -678,3 +678,20 @@ def test_city_params_takes_its_numbers_by_name_only() -> None:
 
 def test_a_density_too_low_for_one_building_still_gives_one() -> None:
     assert city_params((60.0, 40.0), density=0.5, tallest=10.0).n_buildings == 1   # 0.12 by the density
+
+
+def test_a_mixed_map_refuses_more_courtyards_than_its_dense_districts_hold() -> None:
+    # 16 buildings split 6 / 6 / 2 / 2: four courtyards would be two 4-wing yards in each
+    # 6-building dense district, 8 wings for 6 buildings
+    from dataclasses import replace
+
+    params = replace(PRESETS.get("mixed"), n_buildings=16, courtyards=4)
+    with pytest.raises(ConfigError) as err:
+        generate_city(params, 0)
+    assert err.value.field == "courtyards" and "allowed range [0, 2]" in err.value.detail
+    assert courtyard_count(generate_city(replace(params, courtyards=2), 0)) == 2
+
+
+def test_the_density_count_is_buildings_per_hectare_times_hectares_rounded() -> None:
+    for density, count in ((40.999, 20), (41.002, 21), (10.0, 5)):   # 0.5 ha: 20.4995, 20.501, 5
+        assert city_params((100.0, 50.0), density=density, tallest=20.0).n_buildings == count
