@@ -581,6 +581,10 @@ def test_a_mixed_map_whose_cuts_round_unevenly_is_generated_or_refused_in_one_li
 
 
 @pytest.mark.parametrize("n, expected", [
+    # 12 and 20 are quotas with remainders of 0.5 in every district: the two left over go to
+    # the dense districts, the class that ranks first
+    (12, [(False, 1), (False, 5), (True, 1), (True, 5)]),
+    (20, [(False, 2), (False, 8), (True, 2), (True, 8)]),
     # 65 at 3:3:1:1 are quotas of 24.375 and 8.125: the one left over goes to the largest
     # remainder (a dense district), the tie between the two dense ones to the tall one
     (65, [(False, 8), (False, 24), (True, 8), (True, 25)]),
@@ -592,7 +596,8 @@ def test_a_mixed_count_that_does_not_split_evenly_goes_by_largest_remainder_then
     # whatever order the districts come in
     from dataclasses import replace
 
-    params = replace(PRESETS.get("mixed"), n_buildings=n)
+    # short heights well below the tall ones, so a district's class shows in one building
+    params = replace(PRESETS.get("mixed"), n_buildings=n, short_height_range=(3.0, 8.0))
     tall_low = params.height_range[0]
     width = params.extent[0] / 4
     for seed in range(12):
@@ -695,3 +700,26 @@ def test_a_mixed_map_refuses_more_courtyards_than_its_dense_districts_hold() -> 
 def test_the_density_count_is_buildings_per_hectare_times_hectares_rounded() -> None:
     for density, count in ((40.999, 20), (41.002, 21), (10.0, 5)):   # 0.5 ha: 20.4995, 20.501, 5
         assert city_params((100.0, 50.0), density=density, tallest=20.0).n_buildings == count
+
+
+@pytest.mark.parametrize("nx, ny, k", [(4, 4, 4), (6, 3, 3), (4, 3, 2), (5, 5, 4), (3, 6, 3)])
+def test_courtyard_blocks_are_disjoint_and_inside_the_grid_on_every_seed(nx: int, ny: int, k: int) -> None:
+    # a packing as tight as these fails its random tries on some seeds (4 x 4: about one in
+    # five; 6 x 3: one in two hundred), and the aligned tiling stands in: 1000 seeds reach it
+    for seed in range(1000):
+        anchors = citygen._place_courtyards(nx, ny, k, np.random.default_rng(seed))
+        cells = [(i + di, j + dj) for i, j in anchors for di in (0, 1) for dj in (0, 1)]
+        assert len(anchors) == k and len(set(cells)) == 4 * k
+        assert all(0 <= i < nx and 0 <= j < ny for i, j in cells), (seed, anchors)
+
+
+def test_with_a_courtyard_in_a_3_by_3_grid_both_other_buildings_may_take_two_cells() -> None:
+    # 18 x 18 m with 4 m streets, 6 buildings of which one courtyard's four: on the 3 x 3
+    # grid the two others have five cells, and each may merge two (a lot 8 m long, so a
+    # building over 5.6 m); the 2 x 3 and 3 x 2 grids leave one cell each (at most 5 m)
+    both_merged = 0
+    for seed in range(100):
+        city = generate_city(CityParams((18.0, 18.0), 6, (5.0, 10.0), street_width=4.0, courtyards=1), seed)
+        r = np.array([rect_bounds(city)[i] for i, b in enumerate(city.buildings) if b.complex_id is None])
+        both_merged += int(((r[:, 2:] - r[:, :2]).max(axis=1) > 5.5).sum() == 2)
+    assert both_merged >= 1   # 10 of these 100 seeds
