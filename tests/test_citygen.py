@@ -309,6 +309,8 @@ def test_unknown_preset_lists_the_known_ones() -> None:
     ({"n_buildings": 5, "tallest": "20 m"}, "tallest"),
     ({"density": math.nan, "tallest": 10.0}, "density"),
     ({"density": "dense", "tallest": 10.0}, "density"),
+    ({"n_buildings": 5, "tallest": 10.0, "courtyards": 3}, "courtyards"),
+    ({"density": 10.0, "tallest": 10.0, "courtyards": 9}, "courtyards"),   # not the density's fault
 ])
 def test_city_params_checks(kwargs: dict, field: str) -> None:
     with pytest.raises(ConfigError) as err:
@@ -723,3 +725,9 @@ def test_with_a_courtyard_in_a_3_by_3_grid_both_other_buildings_may_take_two_cel
         r = np.array([rect_bounds(city)[i] for i, b in enumerate(city.buildings) if b.complex_id is None])
         both_merged += int(((r[:, 2:] - r[:, :2]).max(axis=1) > 5.5).sum() == 2)
     assert both_merged >= 1   # 10 of these 100 seeds
+
+
+def test_a_mixed_map_of_one_cell_per_district_holds_four_buildings() -> None:
+    # 32 x 8 m with 6 m streets: four districts of 8 x 8 m, one cell each
+    assert max_buildings((32.0, 8.0), 6.0, "mixed") == 4
+    assert len(generate_city(CityParams((32.0, 8.0), 4, (5.0, 10.0), layout="mixed"), 0).buildings) == 4
