@@ -330,6 +330,7 @@ def test_loose_parameter_types_still_round_trip() -> None:
 # -- height profiles -------------------------------------------------------------------------
 @pytest.mark.parametrize("name", preset_names())
 def test_skewed_heights_keep_the_layout_the_count_and_the_tallest(name: str) -> None:
+    steps_of_10_cm = []
     for seed in range(10):
         uniform, skewed = preset_city(name, seed), preset_city(name, seed, "skewed")
         # one draw per building from the same stream: the same streets and lots, other heights
@@ -340,8 +341,11 @@ def test_skewed_heights_keep_the_layout_the_count_and_the_tallest(name: str) -> 
         heights = np.array([b.height for b in skewed.buildings])
         assert skewed.tallest == tallest and (heights >= citygen.SKEW_FLOOR).all()
         assert np.allclose(np.round(heights * 100), heights * 100, atol=1e-6)  # 1 cm steps
+        steps_of_10_cm.append(np.isclose(np.round(heights * 10), heights * 10, atol=1e-6))
         # the same building stands at the tallest under either profile
         assert int(np.argmax(heights)) == int(np.argmax([b.height for b in uniform.buildings]))
+    # and not coarser: about one height in ten falls on a whole 10 cm
+    assert np.mean(np.concatenate(steps_of_10_cm)) < 0.5
 
 
 def test_skewed_heights_follow_the_truncated_log_normal_fitted_to_the_tallest() -> None:
@@ -567,11 +571,14 @@ def test_a_count_below_the_minimum_says_why(layout: str, says_district: bool) ->
     assert ("one per district" in err.value.detail) == says_district
 
 
-def test_a_mixed_map_whose_cuts_round_unevenly_is_generated_or_refused_in_one_line() -> None:
+@pytest.mark.parametrize("along_x", [True, False])
+def test_a_mixed_map_whose_cuts_round_unevenly_is_generated_or_refused_in_one_line(along_x: bool) -> None:
     # the district cuts are rounded to 1 mm, so near a whole number of cells one district can
-    # be a column short of the others: the capacity is that of the narrowest district
+    # be a column short of the others: the capacity is that of the narrowest district (the
+    # map is cut along its longer side, either way round)
     for length in np.arange(31.990, 32.010, 0.00025):
-        params = CityParams((float(length), 20.0), 4, (5.0, 10.0), street_width=6.0, layout="mixed")
+        extent = (float(length), 20.0) if along_x else (20.0, float(length))
+        params = CityParams(extent, 4, (5.0, 10.0), street_width=6.0, layout="mixed")
         try:
             city = generate_city(params, 0)
         except ConfigError as err:
