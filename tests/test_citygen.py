@@ -518,23 +518,26 @@ def _wing_fractions_are_uniform(side: float) -> None:
     assert np.mean(fractions) == pytest.approx(0.5, abs=0.12)   # uniform: sd of the mean 0.032
 
 
+def _two_yard_arrangements(extent: tuple[float, float]) -> set[frozenset[tuple[bool, bool]]]:
+    """The halves of the map (east?, north?) that two courtyards take, over 40 seeds."""
+    arrangements = set()
+    for seed in range(40):
+        city = generate_city(CityParams(extent, 12, (5.0, 10.0), street_width=4.0, courtyards=2), seed)
+        arrangements.add(frozenset((y.centroid.x > extent[0] / 2, y.centroid.y > extent[1] / 2)
+                                   for y in city.courtyards))
+    return arrangements
+
+
 def test_two_courtyards_take_every_arrangement_a_grid_allows() -> None:
     # 18 x 24 m with 4 m streets is exactly 3 x 4 cells: two 2 x 2 blocks fit one above the
     # other (in the left or the right two columns) or diagonally (two ways), and over 40
     # seeds each of the four arrangements appears
-    arrangements = set()
-    for seed in range(40):
-        city = generate_city(CityParams((18.0, 24.0), 12, (5.0, 10.0), street_width=4.0, courtyards=2), seed)
-        arrangements.add(frozenset((y.centroid.x > 9.0, y.centroid.y > 12.0) for y in city.courtyards))
-    assert arrangements == {frozenset({(False, False), (False, True)}), frozenset({(True, False), (True, True)}),
-                            frozenset({(False, False), (True, True)}), frozenset({(True, False), (False, True)})}
+    sw, se, nw, ne = (False, False), (True, False), (False, True), (True, True)
+    assert _two_yard_arrangements((18.0, 24.0)) == {
+        frozenset({sw, nw}), frozenset({se, ne}), frozenset({sw, ne}), frozenset({se, nw})}
     # and 24 x 18 m, 4 x 3 cells: side by side (in the lower or the upper two rows) or diagonally
-    arrangements = set()
-    for seed in range(40):
-        city = generate_city(CityParams((24.0, 18.0), 12, (5.0, 10.0), street_width=4.0, courtyards=2), seed)
-        arrangements.add(frozenset((y.centroid.x > 12.0, y.centroid.y > 9.0) for y in city.courtyards))
-    assert arrangements == {frozenset({(False, False), (True, False)}), frozenset({(False, True), (True, True)}),
-                            frozenset({(False, False), (True, True)}), frozenset({(False, True), (True, False)})}
+    assert _two_yard_arrangements((24.0, 18.0)) == {
+        frozenset({sw, se}), frozenset({nw, ne}), frozenset({sw, ne}), frozenset({nw, se})}
 
 
 @pytest.mark.parametrize("extent", [(147.0, 59.0), (59.0, 147.0)])
