@@ -281,6 +281,15 @@ def test_bad_parameters_name_the_field(change: dict, field: str, says: str) -> N
     assert says in err.value.detail
 
 
+@pytest.mark.parametrize("width", [MIN_STREET_WIDTH, citygen.MAX_STREET_WIDTH])
+def test_a_street_width_at_either_limit_is_accepted(width: float) -> None:
+    side = 2 * (citygen.MIN_BUILDING_SIDE + width)
+    city = generate_city(CityParams(extent=(side, side), n_buildings=1, height_range=(5.0, 15.0),
+                                    street_width=width), 0)
+    assert len(city.buildings) == 1
+    check_geometry(city, width)
+
+
 @pytest.mark.parametrize("seed", [-1, 1.5, "3", None])
 def test_bad_seed(seed: object) -> None:
     with pytest.raises(ConfigError) as err:

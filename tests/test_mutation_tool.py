@@ -1,5 +1,6 @@
 """The mutation-testing tool (tools/mutate.py): which numba kernels a mutant may find stale,
-the warm cache without them, and one real run of the tool over a small module with kernels."""
+the warm cache without them, the tests a mutant runs first, and one real run of the tool over a
+small module with kernels."""
 
 import json
 import re
@@ -12,7 +13,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 
-from mutate import copy_warm_cache, kernel_dependents  # noqa: E402
+from mutate import (copy_warm_cache, coverage_args, kernel_dependents, mutated_lines,  # noqa: E402
+                    selected_tests, test_mutant, tests_by_line)
 
 
 def _tree(root: Path, files: dict[str, str]) -> Path:
@@ -127,3 +129,82 @@ def test_a_fresh_session_carries_the_outcomes_of_a_report_written_under_its_key(
     assert pending_count(session) == total - len(held) + 1
     got = {(m["operator"], m["occurrence"]): (m["status"], m["diff"]) for m in collect(session)}
     assert got == {(h["operator"], h["occurrence"]): (h["status"], h["diff"]) for h in held[1:]}
+
+
+def test_a_mutant_is_located_by_the_lines_it_rewrote():
+    original = "a = 1\nb = a + 2\nc = b * 3\n"
+    assert mutated_lines(original, original) == set()
+    assert mutated_lines(original, "a = 1\nb = a - 2\nc = b * 3\n") == {2}
+    assert mutated_lines(original, "a = 0\nb = a + 2\nc = b / 3\n") == {1, 3}
+    assert mutated_lines(original, "a = 1\nb = a + 2\n") is None          # a line gone
+    assert mutated_lines(original, original + "d = c\n") is None
+
+
+def test_only_lines_that_tests_alone_run_narrow_the_first_run():
+    selection = {"lines": {"3": ["t.py::a"], "5": ["t.py::b", "t.py::a"], "1": ["t.py::a"]},
+                 "outside_tests": [1]}
+    assert selected_tests(selection, {3}) == ["t.py::a"]
+    assert selected_tests(selection, {3, 5}) == ["t.py::a", "t.py::b"]
+    assert selected_tests(selection, {1}) is None        # run at import: every test may see it
+    assert selected_tests(selection, {3, 7}) is None     # line 7: run by no test (or compiled)
+    assert selected_tests(selection, None) is None and selected_tests(selection, set()) is None
+
+
+CALC = """LIMIT = 3
+
+
+def double(x):
+    return 2 * x
+
+
+def clamp(x):
+    return min(x, LIMIT)
+"""
+CALC_TESTS = """import pytest
+from tinypkg.calc import clamp, double
+
+
+@pytest.fixture(scope="module")
+def clamped():
+    return clamp(10)
+
+
+def test_double():
+    assert double(3) == 6
+
+
+def test_clamp_is_not_negative(clamped):
+    assert clamped >= 0
+
+
+def test_clamp_holds_the_limit(clamped):
+    assert clamped == 3
+"""
+
+
+def test_a_mutant_runs_the_tests_of_its_line_first_and_survives_only_all_of_them(tmp_path):
+    # real coverage of a real pytest run over a tiny package: the fixture's clamp(10) runs once,
+    # in the first test that asks for it, so coverage credits that (weak) test alone with the
+    # clamp line; a mutant there that only the second test catches must still be killed
+    work = _tree(tmp_path, {"tinypkg/__init__.py": "", "tinypkg/calc.py": CALC,
+                            "tests/test_calc.py": CALC_TESTS})
+    module, args = "tinypkg/calc.py", ["tests/test_calc.py", "-x", "-q", "-p", "no:cacheprovider"]
+    env = {**__import__("os").environ, "PYTHONPATH": str(work), "COVERAGE_FILE": str(work / ".cov")}
+    assert subprocess.call([sys.executable, "-m", "pytest", *args, *coverage_args(module)], cwd=work, env=env,
+                           stdout=subprocess.DEVNULL) == 0
+    selection = tests_by_line(work / ".cov", work / module)
+    assert selection["lines"]["5"] == ["tests/test_calc.py::test_double"]
+    assert selection["lines"]["9"] == ["tests/test_calc.py::test_clamp_is_not_negative"]
+    assert 1 in selection["outside_tests"] and "1" not in selection["lines"]
+    (work / ".mutate-original").write_text(CALC)
+    (work / ".mutate-selection.json").write_text(json.dumps(selection))
+
+    def outcome(mutant: str) -> int:
+        (work / module).write_text(mutant)
+        return test_mutant(module, work, args, env)
+
+    assert outcome(CALC) == 0
+    assert outcome(CALC.replace("2 * x", "2 + x")) != 0                # caught by the test of its line
+    assert outcome(CALC.replace("min(x, LIMIT)", "min(x, LIMIT + 1)")) != 0   # only by the rest
+    assert outcome(CALC.replace("2 * x", "x + x")) == 0                # equivalent: survives all
+    assert outcome(CALC.replace("LIMIT = 3", "LIMIT = 4")) != 0        # run at import: the whole list

@@ -22,12 +22,21 @@ which compile again. A mutant of a module no kernel depends on (planners/rectang
 eval/mission.py, ...) then loads every kernel from the cache instead of compiling the whole
 loop; NUMBA_DISABLE_JIT would make the closed-loop tests minutes each (and would test the
 interpreted code, not the compiled one).
+
+Test selection: the baseline runs under coverage with a context per test (pytest-cov), which
+maps each line of the module to the tests that execute it. A mutant runs first against the
+tests that execute its line, then, only if they all pass, against the rest: a survivor is one
+that the module's whole test list lets through, as without selection, and a mutant killed
+early costs a few tests instead of all of them. A line run at import (a constant, a default,
+a decorator), inside a compiled kernel (coverage does not see numba's machine code) or by no
+test runs the whole list at once.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import difflib
 import json
 import os
 import re
@@ -63,6 +72,10 @@ def pytest_args(entry: dict) -> list[str]:
 
 PACKAGES = ("urbansim", "controllers", "planners", "eval")
 WARM_ENV = "URBANSIM_MUTATE_WARM_CACHE"
+# in each scratch copy: the module as it was before any mutant, and which tests run each line
+ORIGINAL = ".mutate-original"
+SELECTION = ".mutate-selection.json"
+COVERAGE_DATA = ".mutate-coverage"
 
 
 def module_name(path: str) -> str:
@@ -110,9 +123,83 @@ def copy_warm_cache(warm: Path, dest: Path, drop: set[str]) -> None:
                 shutil.copy2(f, dest / folder.name / f.name)
 
 
+def coverage_args(module: str) -> list[str]:
+    """pytest-cov flags of the baseline: the module's package measured, a context per test."""
+    return [f"--cov={Path(module).parent}", "--cov-context=test", "--cov-report="]
+
+
+def tests_by_line(data_file: Path, source: Path) -> dict:
+    """From the baseline's coverage data: for each line of `source` the node ids of the tests
+    that executed it (in a test's setup, call or teardown), and the lines executed outside any
+    test (at import or collection)."""
+    from coverage import CoverageData
+
+    data = CoverageData(basename=str(data_file))
+    data.read()
+    measured = [f for f in data.measured_files() if Path(f).resolve() == source.resolve()]
+    lines: dict[str, list[str]] = {}
+    outside: list[int] = []
+    for line, contexts in (data.contexts_by_lineno(measured[0]) if measured else {}).items():
+        tests = sorted({c.rsplit("|", 1)[0] for c in contexts if c})
+        if "" in contexts:
+            outside.append(line)
+        if tests:
+            lines[str(line)] = tests
+    return {"lines": lines, "outside_tests": sorted(outside)}
+
+
+def mutated_lines(original: str, mutated: str) -> set[int] | None:
+    """The lines (numbered as in `original`) a mutant rewrote, when it rewrote lines one for
+    one; None when it added or removed lines."""
+    a, b = original.splitlines(), mutated.splitlines()
+    changed: set[int] = set()
+    for tag, i1, i2, j1, j2 in difflib.SequenceMatcher(None, a, b, autojunk=False).get_opcodes():
+        if tag == "equal":
+            continue
+        if tag != "replace" or i2 - i1 != j2 - j1:
+            return None
+        changed.update(range(i1 + 1, i2 + 1))
+    return changed
+
+
+def selected_tests(selection: dict, lines: set[int] | None) -> list[str] | None:
+    """The tests to run first for a mutant of `lines`; None where only the whole list will do
+    (lines unknown, run outside tests, or by no test: inside a kernel or never)."""
+    if not lines:
+        return None
+    chosen: set[str] = set()
+    outside = set(selection["outside_tests"])
+    for line in lines:
+        tests = selection["lines"].get(str(line))
+        if not tests or line in outside:
+            return None
+        chosen.update(tests)
+    return sorted(chosen)
+
+
+def test_mutant(module: str, work: Path, args: list[str], env: dict) -> int:
+    """pytest's exit code for the mutant now in `work`: the tests that run its line first (when
+    the baseline left a selection), then, if they pass, the rest of `args`."""
+    run = [sys.executable, "-m", "pytest"]
+    first = None
+    if (work / SELECTION).exists() and (work / ORIGINAL).exists():
+        first = selected_tests(json.loads((work / SELECTION).read_text()),
+                               mutated_lines((work / ORIGINAL).read_text(), (work / module).read_text()))
+    if not first:
+        return subprocess.call([*run, *args], cwd=work, env=env)
+    code = subprocess.call([*run, *first, "-x", "-q", "-p", "no:cacheprovider", "-o", "addopts="], cwd=work, env=env)
+    if code == 5:   # none of them collected (renamed since the baseline): the whole list
+        return subprocess.call([*run, *args], cwd=work, env=env)
+    if code != 0:
+        return code
+    code = subprocess.call([*run, *args, *(x for t in first for x in ("--deselect", t))], cwd=work, env=env)
+    return 0 if code == 5 else code   # 5: the first run held every test there was
+
+
 def run_tests(module: str) -> int:
     """The test command of one mutant: the module's tests in a numba cache of their own,
-    warm (`copy_warm_cache`) when the mutation run made one."""
+    warm (`copy_warm_cache`) when the mutation run made one, those that run the mutated line
+    first (`test_mutant`)."""
     entry = load_plan()["modules"][module]
     cache = tempfile.mkdtemp(prefix="urbansim-numba-")
     warm = os.environ.get(WARM_ENV)
@@ -120,7 +207,7 @@ def run_tests(module: str) -> int:
         copy_warm_cache(Path(warm), Path(cache), kernel_dependents(module, Path.cwd()))
     try:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(Path.cwd())}
-        return subprocess.call([sys.executable, "-m", "pytest", *pytest_args(entry)], env=env)
+        return test_mutant(module, Path.cwd(), pytest_args(entry), env)
     finally:
         shutil.rmtree(cache, ignore_errors=True)
 
@@ -212,7 +299,8 @@ def write_report(module: str, mutants: list[dict], seconds: float, out_dir: Path
         hand = md.read_text().split(HAND_MARK, 1)[1]
     caught = counts["killed"] + counts["timeout"]
     lines = [f"# Mutation report: `{module}`", "",
-             f"cosmic-ray, operators and tests of tools/mutation.toml ({', '.join(load_plan()['modules'][module]['tests'])}); "
+             f"cosmic-ray, operators and tests of tools/mutation.toml ({', '.join(load_plan()['modules'][module]['tests'])}; "
+             "those that run a mutant's line first, then the rest); "
              f"lines: {summary['lines']}; {summary['seconds']} s this run"
              + (f"; **{pending} mutants not yet run** (the run was stopped; `./dev mutate {module}` goes on)" if pending else "")
              + ".", "",
@@ -348,16 +436,22 @@ def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | N
         # the unmutated tests, once per scratch copy (all at once, as the mutants will run):
         # they must pass, and the kernels they compile (with this copy's paths and stamps) are
         # the warm cache of every mutant's run in that copy
+        # under coverage, which tells each mutant's run which tests to try first (`test_mutant`)
         t0 = time.monotonic()
         baselines = []
         for work in works:
             (work / ".numba-warm").mkdir()
+            shutil.copy2(work / module, work / ORIGINAL)
             baselines.append(subprocess.Popen(
-                [sys.executable, "-m", "pytest", *pytest_args(entry)], cwd=work, stdout=subprocess.DEVNULL,
-                env={**os.environ, "NUMBA_CACHE_DIR": str(work / ".numba-warm"), "PYTHONPATH": str(work)}))
+                [sys.executable, "-m", "pytest", *pytest_args(entry), *coverage_args(module)], cwd=work,
+                stdout=subprocess.DEVNULL,
+                env={**os.environ, "NUMBA_CACHE_DIR": str(work / ".numba-warm"), "PYTHONPATH": str(work),
+                     "COVERAGE_FILE": str(work / COVERAGE_DATA)}))
         if any(b.wait() != 0 for b in baselines):
             raise SystemExit(f"mutate: {module}: the unmutated tests fail; fix them first")
         baseline = time.monotonic() - t0
+        for work in works:
+            (work / SELECTION).write_text(json.dumps(tests_by_line(work / COVERAGE_DATA, work / module)))
         os.environ[WARM_ENV] = str(works[0] / ".numba-warm")   # the local distributor's test commands inherit it
         if session.exists() and config.exists():
             with open(config, "rb") as f:
