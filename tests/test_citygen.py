@@ -308,6 +308,7 @@ def test_unknown_preset_lists_the_known_ones() -> None:
     ({"n_buildings": 5, "density": 10.0, "tallest": 10.0}, "n_buildings"),
     ({"tallest": 10.0}, "n_buildings"),
     ({"density": -1.0, "tallest": 10.0}, "density"),
+    ({"density": 0.0, "tallest": 10.0}, "density"),
     ({"n_buildings": 5}, "height_range"),
     ({"n_buildings": 5, "tallest": 10.0, "height_range": (3.0, 10.0)}, "height_range"),
     ({"n_buildings": 5, "tallest": 10.0, "height_class": "huge"}, "height_class"),
@@ -483,7 +484,7 @@ def test_a_courtyard_may_stand_on_every_2_by_2_block_of_a_grid() -> None:
     assert corners == {(False, False), (False, True), (True, False), (True, True)}
 
 
-@pytest.mark.parametrize("extent, n", [((60.0, 60.0), 4), ((60.0, 60.0), 16), ((120.0, 40.0), 9),
+@pytest.mark.parametrize("extent, n", [((60.0, 60.0), 2), ((60.0, 60.0), 4), ((60.0, 60.0), 16), ((120.0, 40.0), 9),
                                        ((40.0, 90.0), 12), ((97.0, 31.0), 7)])
 def test_the_grid_prefers_cells_within_a_factor_2_of_square(extent: tuple[float, float], n: int) -> None:
     # the rule of the grid shape, found by brute force over every shape that holds n: cells
@@ -695,6 +696,29 @@ def test_the_mixed_short_districts_default_to_their_class_below_the_tall_ones() 
         short_heights += [b.height for b in city.buildings if b.height < tall_low]
     assert len(short_heights) >= 8 * 30   # the two short districts hold 32 of the 64
     assert min(short_heights) >= 0.3 * tall_low - 0.01 and min(short_heights) < 0.4 * tall_low
+
+
+def test_the_mixed_short_districts_span_a_given_short_range() -> None:
+    from dataclasses import replace
+
+    params = replace(PRESETS.get("mixed"), short_height_range=(3.0, 8.0))
+    short_heights = [b.height for seed in range(4) for b in generate_city(params, seed).buildings
+                     if b.height < params.height_range[0]]
+    assert len(short_heights) >= 4 * 30
+    assert min(short_heights) >= 3.0 and max(short_heights) <= 8.0
+    assert min(short_heights) < 3.5 and max(short_heights) > 7.5     # uniform over the range
+
+
+@pytest.mark.parametrize("profile", ["uniform", "skewed"])
+@pytest.mark.parametrize("name", ["short-dense", "mixed"])
+def test_heights_are_whole_centimetres(name: str, profile: str) -> None:
+    from dataclasses import replace
+
+    params = replace(PRESETS.get(name), height_profile=profile)
+    for seed in range(3):
+        cm = np.array([b.height for b in generate_city(params, seed).buildings]) * 100
+        assert np.abs(cm - np.round(cm)).max() < 1e-6
+        assert len(np.unique(cm)) > 10   # drawn, not one value
 
 
 def test_city_params_takes_its_numbers_by_name_only() -> None:
