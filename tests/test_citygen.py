@@ -254,6 +254,7 @@ GOOD = CityParams(extent=(60.0, 40.0), n_buildings=10, height_range=(5.0, 15.0),
     ({"extent": (math.nan, 40.0)}, "extent", "finite"),
     ({"extent": (60.0,)}, "extent", "two"),
     ({"extent": (7.0, 40.0)}, "extent", "at least 8.0 m"),
+    ({"extent": (0.5, 40.0)}, "extent", "at least 8.0 m"),      # positive: too small, not out of range
     ({"n_buildings": 0}, "n_buildings", ">= 1"),
     ({"n_buildings": 2.5}, "n_buildings", ">= 1"),
     ({"n_buildings": True}, "n_buildings", ">= 1"),
@@ -264,11 +265,14 @@ GOOD = CityParams(extent=(60.0, 40.0), n_buildings=10, height_range=(5.0, 15.0),
     ({"height_range": (5.0, 2000.0)}, "height_range", "1000.0"),
     ({"street_width": 3.9}, "street_width", "[4.0, 100.0]"),
     ({"street_width": math.inf}, "street_width", "[4.0, 100.0]"),
+    ({"street_width": "6"}, "street_width", "[4.0, 100.0]"),
     ({"layout": "ring"}, "layout", "['grid', 'mixed']"),
     ({"courtyards": -1}, "courtyards", "[0, 2]"),
     ({"courtyards": 3}, "courtyards", "[0, 2]"),
     ({"n_buildings": 14, "courtyards": 4}, "courtyards", "[0, 3]"),
     ({"extent": (15.0, 40.0), "n_buildings": 5, "courtyards": 1}, "courtyards", "[0, 0]"),
+    # 6 x 7 cells hold 40 buildings and 3 x 3 blocks nine courtyards: the tenth does not fit
+    ({"extent": (50.0, 60.0), "n_buildings": 40, "courtyards": 10}, "courtyards", "[0, 9]"),
     ({"short_height_range": (1.0, 4.0)}, "short_height_range", "only used"),
     ({"layout": "mixed", "short_height_range": (1.0, 20.0)}, "short_height_range", "15.0"),
     ({"layout": "mixed", "n_buildings": 3}, "n_buildings", ">= 4"),
@@ -279,6 +283,11 @@ def test_bad_parameters_name_the_field(change: dict, field: str, says: str) -> N
         generate_city(params, 0)
     assert err.value.field == field
     assert says in err.value.detail
+
+
+def test_a_side_of_the_largest_extent_is_accepted() -> None:
+    check_params(CityParams(extent=(citygen.MAX_EXTENT, 40.0), n_buildings=10, height_range=(5.0, 15.0),
+                            street_width=6.0))
 
 
 @pytest.mark.parametrize("width", [MIN_STREET_WIDTH, citygen.MAX_STREET_WIDTH])
