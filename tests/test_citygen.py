@@ -270,6 +270,8 @@ GOOD = CityParams(extent=(60.0, 40.0), n_buildings=10, height_range=(5.0, 15.0),
     ({"courtyards": -1}, "courtyards", "[0, 2]"),
     ({"courtyards": 3}, "courtyards", "[0, 2]"),
     ({"n_buildings": 14, "courtyards": 4}, "courtyards", "[0, 3]"),
+    ({"n_buildings": 14, "courtyards": 4}, "courtyards", "each courtyard is 4 of the 14 buildings"),
+    ({"extent": (8.0, 8.0), "n_buildings": 2}, "n_buildings", "at most 1 fit"),   # room for one: not none
     ({"extent": (15.0, 40.0), "n_buildings": 5, "courtyards": 1}, "courtyards", "[0, 0]"),
     # 6 x 7 cells hold 40 buildings and 3 x 3 blocks nine courtyards: the tenth does not fit
     ({"extent": (50.0, 60.0), "n_buildings": 40, "courtyards": 10}, "courtyards", "[0, 9]"),
@@ -749,6 +751,26 @@ def test_a_mixed_map_refuses_more_courtyards_than_its_dense_districts_hold() -> 
         generate_city(params, 0)
     assert err.value.field == "courtyards" and "allowed range [0, 2]" in err.value.detail
     assert courtyard_count(generate_city(replace(params, courtyards=2), 0)) == 2
+
+
+def test_each_courtyard_of_a_mixed_map_is_one_complex_of_four_wings() -> None:
+    # four courtyards are dealt two to each dense district: ids must not run into the next district's
+    from collections import Counter
+    from dataclasses import replace
+
+    params = replace(PRESETS.get("mixed"), courtyards=4)
+    for seed in range(3):
+        ids = Counter(b.complex_id for b in generate_city(params, seed).buildings if b.complex_id is not None)
+        assert len(ids) == 4 and set(ids.values()) == {4}, (seed, ids)
+
+
+def test_a_square_mixed_map_is_cut_along_x() -> None:
+    # the longer side is cut; on a square map the tie goes to x, so a seed's city stays the same
+    city = generate_city(CityParams(extent=(80.0, 80.0), n_buildings=16, height_range=(10.0, 20.0),
+                                    layout="mixed"), 0)
+    column = np.array([np.mean(b.footprint, axis=0)[0] // 20.0 for b in city.buildings])
+    # 16 buildings split 6 / 6 / 2 / 2 between dense and sparse districts, one per 20 m column
+    assert sorted(int((column == k).sum()) for k in range(4)) == [2, 2, 6, 6]
 
 
 def test_the_density_count_is_buildings_per_hectare_times_hectares_rounded() -> None:
