@@ -495,7 +495,8 @@ def test_a_courtyard_may_stand_on_every_2_by_2_block_of_a_grid() -> None:
     assert corners == {(False, False), (False, True), (True, False), (True, True)}
 
 
-@pytest.mark.parametrize("extent, n", [((60.0, 60.0), 2), ((60.0, 60.0), 4), ((60.0, 60.0), 16), ((120.0, 40.0), 9),
+@pytest.mark.parametrize("extent, n", [((60.0, 60.0), 1), ((60.0, 60.0), 2), ((60.0, 60.0), 4),
+                                       ((60.0, 60.0), 5), ((60.0, 60.0), 16), ((120.0, 40.0), 9),
                                        ((40.0, 90.0), 12), ((97.0, 31.0), 7)])
 def test_the_grid_prefers_cells_within_a_factor_2_of_square(extent: tuple[float, float], n: int) -> None:
     # the rule of the grid shape, found by brute force over every shape that holds n: cells
