@@ -279,6 +279,8 @@ GOOD = CityParams(extent=(60.0, 40.0), n_buildings=10, height_range=(5.0, 15.0),
     ({"short_height_range": (1.0, 4.0)}, "short_height_range", "only used"),
     ({"layout": "mixed", "short_height_range": (1.0, 20.0)}, "short_height_range", "15.0"),
     ({"layout": "mixed", "n_buildings": 3}, "n_buildings", ">= 4"),
+    # 5 m districts: a building and a street need 2 + 6 m
+    ({"layout": "mixed", "extent": (20.0, 20.0), "n_buildings": 4}, "extent", "room for a building (8 m"),
 ])
 def test_bad_parameters_name_the_field(change: dict, field: str, says: str) -> None:
     params = CityParams(**(GOOD.to_dict() | change))
@@ -801,6 +803,24 @@ def test_with_a_courtyard_in_a_3_by_3_grid_both_other_buildings_may_take_two_cel
         r = np.array([rect_bounds(city)[i] for i, b in enumerate(city.buildings) if b.complex_id is None])
         both_merged += int(((r[:, 2:] - r[:, :2]).max(axis=1) > 5.5).sum() == 2)
     assert both_merged >= 1   # 10 of these 100 seeds
+
+
+@pytest.mark.parametrize("extent", [(320.0, 80.0), (330.0, 90.0), (200.0, 150.0), (96.0, 60.0), (33.0, 9.0)])
+def test_the_mixed_capacity_is_the_most_buildings_the_checks_admit(extent: tuple[float, float]) -> None:
+    # brute force over every count up to four full districts (each at most a quarter of the
+    # long side by the whole short side, in 8 m cells)
+    long_side, short_side = max(extent), min(extent)
+    bound = 4 * int(long_side / 4 // 8) * int(short_side // 8)
+
+    def admitted(n: int) -> bool:
+        try:
+            check_params(CityParams(extent=extent, n_buildings=n, height_range=(5.0, 15.0), layout="mixed"))
+        except ConfigError:
+            return False
+        return True
+
+    most = max((n for n in range(4, bound + 1) if admitted(n)), default=0)
+    assert most > 0 and max_buildings(extent, 6.0, "mixed") == most
 
 
 def test_a_mixed_map_of_one_cell_per_district_holds_four_buildings() -> None:

@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tools"))
 
 from mutate import (copy_warm_cache, coverage_args, kernel_dependents, mutated_lines,  # noqa: E402
-                    selected_tests, test_mutant, tests_by_line)
+                    select_by_coverage, selected_tests, run_mutant, lines_to_tests)
 
 
 def _tree(root: Path, files: dict[str, str]) -> Path:
@@ -192,7 +192,7 @@ def test_a_mutant_runs_the_tests_of_its_line_first_and_survives_only_all_of_them
     env = {**__import__("os").environ, "PYTHONPATH": str(work), "COVERAGE_FILE": str(work / ".cov")}
     assert subprocess.call([sys.executable, "-m", "pytest", *args, *coverage_args(module)], cwd=work, env=env,
                            stdout=subprocess.DEVNULL) == 0
-    selection = tests_by_line(work / ".cov", work / module)
+    selection = lines_to_tests(work / ".cov", work / module)
     assert selection["lines"]["5"] == ["tests/test_calc.py::test_double"]
     assert selection["lines"]["9"] == ["tests/test_calc.py::test_clamp_is_not_negative"]
     assert 1 in selection["outside_tests"] and "1" not in selection["lines"]
@@ -201,10 +201,44 @@ def test_a_mutant_runs_the_tests_of_its_line_first_and_survives_only_all_of_them
 
     def outcome(mutant: str) -> int:
         (work / module).write_text(mutant)
-        return test_mutant(module, work, args, env)
+        return run_mutant(module, work, args, env)
 
     assert outcome(CALC) == 0
     assert outcome(CALC.replace("2 * x", "2 + x")) != 0                # caught by the test of its line
     assert outcome(CALC.replace("min(x, LIMIT)", "min(x, LIMIT + 1)")) != 0   # only by the rest
     assert outcome(CALC.replace("2 * x", "x + x")) == 0                # equivalent: survives all
     assert outcome(CALC.replace("LIMIT = 3", "LIMIT = 4")) != 0        # run at import: the whole list
+
+
+KERNEL = """import numba
+
+
+@numba.njit(cache=True)
+def scaled(x, k):
+    return x * k
+
+
+def outside(x):
+    return scaled(x, 2.0)
+"""
+KERNEL_TESTS = """from tinypkg.kern import outside, scaled
+
+
+def test_scaled():
+    assert scaled(2.0, 3.0) == 6.0
+
+
+def test_outside():
+    assert outside(1.0) == 2.0
+"""
+
+
+def test_a_kernels_lines_are_mapped_to_the_tests_that_run_them_interpreted(tmp_path):
+    # compiled, the kernel's body is invisible to coverage; the interpreted run sees it
+    work = _tree(tmp_path, {"tinypkg/__init__.py": "", "tinypkg/kern.py": KERNEL,
+                            "tests/test_kern.py": KERNEL_TESTS})
+    select_by_coverage("tinypkg/kern.py", {"tests": ["tests/test_kern.py"]}, [work], limit=120.0)
+    selection = json.loads((work / ".mutate-selection.json").read_text())
+    assert selection["lines"]["6"] == ["tests/test_kern.py::test_outside", "tests/test_kern.py::test_scaled"]
+    assert selection["lines"]["10"] == ["tests/test_kern.py::test_outside"]
+    assert 5 in selection["outside_tests"]   # the def line runs at import

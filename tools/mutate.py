@@ -23,13 +23,15 @@ eval/mission.py, ...) then loads every kernel from the cache instead of compilin
 loop; NUMBA_DISABLE_JIT would make the closed-loop tests minutes each (and would test the
 interpreted code, not the compiled one).
 
-Test selection: the baseline runs under coverage with a context per test (pytest-cov), which
-maps each line of the module to the tests that execute it. A mutant runs first against the
-tests that execute its line, then, only if they all pass, against the rest: a survivor is one
-that the module's whole test list lets through, as without selection, and a mutant killed
-early costs a few tests instead of all of them. A line run at import (a constant, a default,
-a decorator), inside a compiled kernel (coverage does not see numba's machine code) or by no
-test runs the whole list at once.
+Test selection: coverage with a context per test (pytest-cov) maps each line of the module
+to the tests that execute it, measured in the baseline run or, for a module with kernels
+(whose machine code coverage cannot see), in one more run of its tests interpreted
+(NUMBA_DISABLE_JIT). A mutant runs first against the tests that execute its line, then, only
+if they all pass, against the rest: a survivor is one that the module's whole test list lets
+through, as without selection, and a mutant killed early costs a few tests instead of all of
+them. A line run at import (a constant, a default, a decorator) or by no test runs the whole
+list at once. The interpreted run only chooses which tests go first; every verdict comes
+from the compiled code.
 """
 
 from __future__ import annotations
@@ -128,7 +130,7 @@ def coverage_args(module: str) -> list[str]:
     return [f"--cov={Path(module).parent}", "--cov-context=test", "--cov-report="]
 
 
-def tests_by_line(data_file: Path, source: Path) -> dict:
+def lines_to_tests(data_file: Path, source: Path) -> dict:
     """From the baseline's coverage data: for each line of `source` the node ids of the tests
     that executed it (in a test's setup, call or teardown), and the lines executed outside any
     test (at import or collection)."""
@@ -146,6 +148,28 @@ def tests_by_line(data_file: Path, source: Path) -> dict:
         if tests:
             lines[str(line)] = tests
     return {"lines": lines, "outside_tests": sorted(outside)}
+
+
+def select_by_coverage(module: str, entry: dict, works: list[Path], limit: float) -> None:
+    """The selection of a module with kernels: its tests once more, interpreted
+    (NUMBA_DISABLE_JIT), so that coverage sees the kernels' lines, every test run (no -x: one
+    that fails interpreted leaves its lines to the whole list). Past `limit` s, no selection."""
+    work = works[0]
+    args = [a for a in pytest_args(entry) if a != "-x"]
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1", "PYTHONPATH": str(work),
+           "COVERAGE_FILE": str(work / COVERAGE_DATA)}
+    t0 = time.monotonic()
+    try:
+        subprocess.run([sys.executable, "-m", "pytest", *args, *coverage_args(module)], cwd=work, env=env,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=limit)
+    except subprocess.TimeoutExpired:
+        print(f"mutate: {module}: the interpreted coverage run took over {limit:.0f} s; "
+              "every mutant runs the whole list", file=sys.stderr, flush=True)
+        return
+    selection = json.dumps(lines_to_tests(work / COVERAGE_DATA, work / module))
+    for w in works:
+        (w / SELECTION).write_text(selection)
+    print(f"mutate: {module}: interpreted coverage run {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
 
 
 def mutated_lines(original: str, mutated: str) -> set[int] | None:
@@ -177,7 +201,7 @@ def selected_tests(selection: dict, lines: set[int] | None) -> list[str] | None:
     return sorted(chosen)
 
 
-def test_mutant(module: str, work: Path, args: list[str], env: dict) -> int:
+def run_mutant(module: str, work: Path, args: list[str], env: dict) -> int:
     """pytest's exit code for the mutant now in `work`: the tests that run its line first (when
     the baseline left a selection), then, if they pass, the rest of `args`."""
     run = [sys.executable, "-m", "pytest"]
@@ -199,7 +223,7 @@ def test_mutant(module: str, work: Path, args: list[str], env: dict) -> int:
 def run_tests(module: str) -> int:
     """The test command of one mutant: the module's tests in a numba cache of their own,
     warm (`copy_warm_cache`) when the mutation run made one, those that run the mutated line
-    first (`test_mutant`)."""
+    first (`run_mutant`)."""
     entry = load_plan()["modules"][module]
     cache = tempfile.mkdtemp(prefix="urbansim-numba-")
     warm = os.environ.get(WARM_ENV)
@@ -207,7 +231,7 @@ def run_tests(module: str) -> int:
         copy_warm_cache(Path(warm), Path(cache), kernel_dependents(module, Path.cwd()))
     try:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(Path.cwd())}
-        return test_mutant(module, Path.cwd(), pytest_args(entry), env)
+        return run_mutant(module, Path.cwd(), pytest_args(entry), env)
     finally:
         shutil.rmtree(cache, ignore_errors=True)
 
@@ -435,23 +459,27 @@ def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | N
         config = state / "cosmic-ray.toml"
         # the unmutated tests, once per scratch copy (all at once, as the mutants will run):
         # they must pass, and the kernels they compile (with this copy's paths and stamps) are
-        # the warm cache of every mutant's run in that copy
-        # under coverage, which tells each mutant's run which tests to try first (`test_mutant`)
+        # the warm cache of every mutant's run in that copy. A module without kernels runs
+        # them under coverage too; one with kernels gets a coverage run of its own (`select_by_coverage`)
+        compiled = "numba" in (ROOT / module).read_text()
         t0 = time.monotonic()
         baselines = []
         for work in works:
             (work / ".numba-warm").mkdir()
             shutil.copy2(work / module, work / ORIGINAL)
             baselines.append(subprocess.Popen(
-                [sys.executable, "-m", "pytest", *pytest_args(entry), *coverage_args(module)], cwd=work,
-                stdout=subprocess.DEVNULL,
+                [sys.executable, "-m", "pytest", *pytest_args(entry), *([] if compiled else coverage_args(module))],
+                cwd=work, stdout=subprocess.DEVNULL,
                 env={**os.environ, "NUMBA_CACHE_DIR": str(work / ".numba-warm"), "PYTHONPATH": str(work),
                      "COVERAGE_FILE": str(work / COVERAGE_DATA)}))
         if any(b.wait() != 0 for b in baselines):
             raise SystemExit(f"mutate: {module}: the unmutated tests fail; fix them first")
         baseline = time.monotonic() - t0
-        for work in works:
-            (work / SELECTION).write_text(json.dumps(tests_by_line(work / COVERAGE_DATA, work / module)))
+        if compiled:
+            select_by_coverage(module, entry, works, limit=max(10.0 * baseline, 600.0))
+        else:
+            for work in works:
+                (work / SELECTION).write_text(json.dumps(lines_to_tests(work / COVERAGE_DATA, work / module)))
         os.environ[WARM_ENV] = str(works[0] / ".numba-warm")   # the local distributor's test commands inherit it
         if session.exists() and config.exists():
             with open(config, "rb") as f:
