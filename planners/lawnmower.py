@@ -77,6 +77,9 @@ class LawnmowerConfig(FlyoverConfig):
 EDGE_IN = 1.0   # m, no pass lies nearer the map edge than this (the map-bounds margin)
 
 
+LANE_TOLERANCE = 1e-9   # m, how far a lane may miss the half-swath line by rounding alone
+
+
 def lane_offsets(width: float, swath: float, phase: float | None = None) -> np.ndarray:
     """Pass positions across a sweep of `width`, ascending, an even count where there are two or more.
 
@@ -96,9 +99,11 @@ def lane_offsets(width: float, swath: float, phase: float | None = None) -> np.n
     edge = min(EDGE_IN, half)
     start = (phase % 1.0) * swath
     lanes = [y for y in start + swath * np.arange(int(math.ceil(width / swath)) + 2) if edge <= y <= width - edge]
-    if not lanes or lanes[0] > half:
+    # a grid lane that lands on the half-swath line up to rounding (k x swath in floating
+    # point) already serves the edge: one added there too would fly the same lane twice
+    if not lanes or lanes[0] > half + LANE_TOLERANCE:
         lanes.insert(0, edge)
-    if lanes[-1] < width - half:
+    if lanes[-1] < width - half - LANE_TOLERANCE:
         lanes.append(width - edge)
     if len(lanes) % 2:
         walls = [edge] + lanes + [width - edge]

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import pytest
 import shapely
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from planners import PLANNERS, make_planner, planner_config, planner_names
@@ -226,6 +226,8 @@ def test_boustrophedon_sweeps_the_rectangle(extent, overlap):
 @settings(max_examples=150, deadline=None, derandomize=True)
 @given(l1=st.floats(6.0, 160.0), l2=st.floats(6.0, 160.0), overlap=st.floats(0.0, 0.8),
        axis=st.sampled_from(["auto", "x", "y"]), phase=st.one_of(st.none(), st.floats(0.0, 1.0)))
+# 22 x 1.6 m lands 1e-14 m short of the far half-swath line: an edge lane was added beside it
+@example(l1=6.0, l2=36.0, overlap=0.8, axis="x", phase=0.0)
 def test_every_boustrophedon_leg_runs_along_the_sweep_or_turns_at_a_pass_end(l1, l2, overlap, axis, phase):
     # the cycle is passes along the sweep axis joined by short turns across it at the pass
     # ends; an odd pass count would have to close with a diagonal back to the start
