@@ -1043,3 +1043,168 @@ def test_the_ergodic_law_is_mirrored_back_into_the_map_at_its_edge():
     # at the edge the outward part turns inward, the part along the edge is kept; inside nothing changes
     assert np.allclose(out, [[0.8, 0.6], [0.6, -0.8], [-0.6, -0.8], [-0.6, 0.8]])
     assert np.allclose(np.linalg.norm(out, axis=1), 1.0)
+
+
+def test_a_grid_lane_on_the_half_swath_line_serves_the_edge_itself():
+    from planners.lawnmower import lane_offsets
+
+    # phase 0.5 of a 4 m swath puts grid lanes at 2, 6, 10, 14, 18 on a 20 m sweep: the
+    # outer two lie exactly swath / 2 in, so no edge lane (at 1 m) is added; the odd count
+    # gets one lane in the widest gap next to the map edge walls at 1 and 19 (2..6)
+    np.testing.assert_allclose(lane_offsets(20.0, 4.0, 0.5), [2.0, 4.0, 6.0, 10.0, 14.0, 18.0], atol=1e-12)
+    # shifted by 0.04 m, the first grid lane (2.04) leaves the low edge uncovered: an edge
+    # lane joins at 1 m; the last (18.04) is within swath / 2 of the high edge, which gets none
+    lanes = lane_offsets(20.0, 4.0, 0.51)
+    np.testing.assert_allclose(lanes, [1.0, 2.04, 6.04, 10.04, 14.04, 18.04], atol=1e-12)
+
+
+def test_the_cycle_times_level_legs_at_the_level_speed_and_vertical_legs_at_the_climb_limits():
+    from planners.lawnmower import Cycle
+
+    path = np.array([[0.0, 0.0, 5.0], [10.0, 0.0, 5.0], [10.0, 0.0, 8.0], [0.0, 0.0, 8.0], [0.0, 0.0, 5.0]])
+    cycle = Cycle(path, level_speed=2.0, climb_speed=1.0, descent_speed=0.5)
+    # 10 m at 2 m/s, 3 m up at 1 m/s, 10 m at 2 m/s, 3 m down at 0.5 m/s
+    np.testing.assert_allclose(cycle.times, [0.0, 5.0, 8.0, 13.0, 19.0])
+    assert cycle.length == pytest.approx(26.0) and cycle.period == pytest.approx(19.0)
+    pos, vel = cycle.state_at(np.array([6.5, 16.0, 19.0 + 2.5]))
+    np.testing.assert_allclose(pos, [[10.0, 0.0, 6.5], [0.0, 0.0, 6.5], [5.0, 0.0, 5.0]])
+    np.testing.assert_allclose(vel, [[0.0, 0.0, 1.0], [0.0, 0.0, -0.5], [2.0, 0.0, 0.0]])
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_drones_due_in_one_call_get_intercepts_apart_from_each_other(axis):
+    from planners.lawnmower import INTERCEPT_APART, _intercepts
+
+    # three drones on one spot with one schedule time: alone, each would wait at the same point
+    table = np.zeros((200, 2))
+    table[:, axis] = np.arange(200) * 0.5            # a straight schedule at 2.5 m/s, 0.2 s a row
+    pos = np.zeros((3, 3))
+    pos[:, axis] = 10.0
+    base = np.zeros(3)
+    taken = np.empty((3, 2))
+    index = np.zeros(3, dtype=np.int64)
+    wait = np.zeros(3)
+    _intercepts(pos, base, table, 0.2, 5.0, 0.5, taken, 0, INTERCEPT_APART, index, wait)
+    points = table[index]
+    gaps = np.linalg.norm(points[:, None] - points[None], axis=2) + np.eye(3) * 99
+    assert gaps.min() >= INTERCEPT_APART
+    # each is the first row far enough from those before it that the drone can reach in time
+    reach = np.abs(table[:, axis] - 10.0) - 0.5 <= 5.0 * np.arange(200) * 0.2
+    assert index[0] == np.flatnonzero(reach)[0]
+    np.testing.assert_allclose(wait, index * 0.2)
+
+
+# Every numeric planner option's range and default, as the planner docs give them:
+# "[" / "]" a bound that is allowed, "(" / ")" one that is not. Ticks are 0.1 s.
+OPTION_RANGES = {
+    "yaw": ("[", -math.pi, math.pi, "]", 0.0),            # any heading, one turn
+    "separation_radius": ("(", 0.0, 20.0, "]", 3.0),      # reset also asks for 3 vehicle half-widths
+    "flyover_margin": ("(", 0.0, 10.0, "]", 1.0),
+    "climb_lead": ("[", 0.5, 50.0, "]", 2.0),
+    "wall_margin": ("[", 0.0, 5.0, "]", 0.5),
+    "lookahead": ("[", 0.0, 5.0, "]", 0.05),              # half a tick
+    "K": ("[", 1, 64, "]", 10),                           # the paper's 10 terms per axis
+    "accel": ("(", 0.0, 100.0, "]", 4.0),
+    "leash": ("[", 0.0, 10.0, "]", 0.2),
+    "quadrature": ("[", 0.005, 1.0, "]", 0.05),
+    "influence": ("[", 0.5, 50.0, "]", 3.5),
+    "vanish": ("[", 0.0, 1.0, "]", 0.5),
+    "stuck_time": ("[", 0.1, 600.0, "]", 2.0),
+    "escape_time": ("[", 0.1, 600.0, "]", 3.0),
+    "overlap": ("[", 0.0, 1.0, ")", 0.1),                 # a share of the footprint; all of it is no sweep
+    "schedule_speed": ("[", 0.1, 1.0, ")", 0.9),          # below u_max, so late drones catch up
+    "placement_floor": ("[", 0.0, 1.0, "]", 0.6),         # a share of the best placement's share
+    "placement_candidates": ("[", 1, 256, "]", 12),
+    "chase_refresh": ("[", 1, 1000, "]", 10),             # once a second
+    "refresh_ticks": ("[", 1, 1000, "]", 10),             # the paper's partition update: once a second
+}
+
+
+def _option_configs() -> list[type]:
+    from planners import AvoidanceConfig
+
+    return [*{type(planner_config(name)) for name in NAMES}, AvoidanceConfig]
+
+
+@pytest.mark.parametrize("config_type", _option_configs(), ids=lambda c: c.__name__)
+def test_each_numeric_planner_option_takes_its_documented_range_and_default(config_type):
+    numeric = [info for info in config_type.describe() if info.kind in ("int", "float")]
+    assert numeric and {info.name for info in numeric} <= set(OPTION_RANGES), config_type
+    for info in numeric:
+        left, low, high, right, default = OPTION_RANGES[info.name]
+        assert info.default == default, info.name
+        step = 1 if info.kind == "int" else 1e-6 * max(1.0, abs(high - low))
+        for value, allowed in ((low, left == "["), (high, right == "]"), (low - step, False), (high + step, False),
+                               (low + step, True), (high - step, True)):
+            if allowed:
+                assert getattr(config_type(**{info.name: value}).validate(), info.name) == value
+            else:
+                with pytest.raises(ConfigError) as err:
+                    config_type(**{info.name: value}).validate()
+                assert err.value.field == info.name, (info.name, value)
+
+
+@pytest.mark.parametrize("phase", [None, 0.0, 0.3, 0.5, 0.99])
+def test_a_sweep_one_swath_wide_is_one_pass_down_its_middle(phase):
+    from planners.lawnmower import lane_offsets
+
+    np.testing.assert_allclose(lane_offsets(7.2, 7.2, phase), [3.6])
+    assert len(lane_offsets(7.3, 7.2, phase)) == 2
+
+
+def test_passes_end_at_least_a_metre_inside_the_map_without_overlap():
+    # overlap 0: the footprint reaches the edge from the pass end itself, but no pass comes
+    # nearer the map edge than 1 m (EDGE_IN)
+    for extent in ((60.0, 40.0), (40.0, 60.0), (10.0, 3.0)):
+        cycle = boustrophedon(extent, 4.0, 0.0, "auto")
+        assert (cycle >= 1.0 - 1e-12).all() and (cycle <= np.array(extent) - 1.0 + 1e-12).all(), cycle
+
+
+def test_a_time_a_hair_before_a_whole_period_is_the_closing_vertex():
+    from planners.lawnmower import Cycle
+
+    path = np.array([[0.0, 0.0, 5.0], [10.0, 0.0, 5.0], [10.0, 0.0, 8.0], [0.0, 0.0, 8.0], [0.0, 0.0, 5.0]])
+    cycle = Cycle(path, level_speed=2.0, climb_speed=1.0, descent_speed=0.5)
+    # -1e-20 wraps to the period itself in floating point: the end of the last segment
+    pos, vel = cycle.state_at(np.array([-1e-20]))
+    np.testing.assert_allclose(pos, [[0.0, 0.0, 5.0]])
+    np.testing.assert_allclose(vel, [[0.0, 0.0, -0.5]])
+
+
+def test_the_lawnmower_cycle_climbs_and_descends_at_eight_tenths_of_the_limits():
+    spec = MissionSpec(city=empty_city())
+    planner = make_planner("lawnmower", separation=False, flyover=False)
+    planner.reset(spec, starts(spec.city, 3, separation=4.0), np.random.default_rng(0))
+    cycle = planner.core.cycle
+    step = np.diff(cycle.vertices, axis=0)
+    duration = np.diff(cycle.times)
+    vertical = np.hypot(step[:, 0], step[:, 1]) < 1e-9
+    up, down = vertical & (step[:, 2] > 0), vertical & (step[:, 2] < 0)
+    assert up.any() and down.any()     # the lifted return leg: a climb onto it, a descent off it
+    np.testing.assert_allclose(duration[up], step[up, 2] / (0.8 * spec.climb_rate))
+    np.testing.assert_allclose(duration[down], -step[down, 2] / (0.8 * spec.descent_rate))
+
+
+class _RecordingRng:
+    """A Generator that notes each uniform draw's bounds."""
+
+    def __init__(self, seed: int) -> None:
+        self.rng, self.uniform_bounds = np.random.default_rng(seed), []
+
+    def uniform(self, low=0.0, high=1.0, size=None):
+        self.uniform_bounds.append((low, high))
+        return self.rng.uniform(low, high, size)
+
+    def __getattr__(self, name):
+        return getattr(self.rng, name)
+
+
+def test_the_lawnmower_team_phase_is_drawn_on_the_whole_cycle_once():
+    city = empty_city()
+    from planners.lawnmower import LawnmowerConfig, LawnmowerCore
+
+    rng = _RecordingRng(3)
+    core = LawnmowerCore(LawnmowerConfig(separation=False))
+    core.reset(MissionSpec(city=city), starts(city, 4, separation=4.0), rng)
+    length = core.cycle_length
+    assert rng.uniform_bounds == [(0.0, length)]     # phi_0 uniform on [0, L)
