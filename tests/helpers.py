@@ -52,3 +52,36 @@ def help_entries(text: str) -> dict[str, str]:
         elif not line.strip() or not line.startswith(" "):
             current = None
     return {flag: " ".join(parts) for flag, parts in entries.items()}  # type: ignore[arg-type]
+
+
+def assert_documented_ranges(config_type: type, ranges: dict) -> None:
+    """Each numeric field of `config_type` (an `urbansim.config.Config`) takes the range and
+    default `ranges` gives it, as (left, low, high, right, default): "[" / "]" a bound that
+    is allowed, "(" / ")" one that is not, None for no bound; (default,) alone for a field
+    whose range depends on another's (tested with that rule). A field missing from `ranges`
+    fails, so a new option must be given its range."""
+    from urbansim.errors import ConfigError
+
+    numeric = [info for info in config_type.describe() if info.kind in ("int", "float")]
+    assert numeric and {info.name for info in numeric} <= set(ranges), \
+        sorted({info.name for info in numeric} - set(ranges))
+    for info in numeric:
+        if len(ranges[info.name]) == 1:
+            assert info.default == ranges[info.name][0], info.name
+            continue
+        left, low, high, right, default = ranges[info.name]
+        assert info.default == default, info.name
+        span = max(1.0, abs(high - low)) if low is not None and high is not None else 1.0
+        step = 1 if info.kind == "int" else 1e-6 * span
+        cases = []
+        if low is not None:
+            cases += [(low, left == "["), (low - step, False), (low + step, True)]
+        if high is not None:
+            cases += [(high, right == "]"), (high + step, False), (high - step, True)]
+        for value, allowed in cases:
+            if allowed:
+                assert getattr(config_type(**{info.name: value}).validate(), info.name) == value
+            else:
+                with pytest.raises(ConfigError) as err:
+                    config_type(**{info.name: value}).validate()
+                assert err.value.field.split(".")[-1] == info.name, (info.name, value)

@@ -137,3 +137,39 @@ def test_the_trial_seed_reaches_every_draw_and_the_map_seed_only_the_map():
     np.testing.assert_array_equal(more[3], headings)
     other = _draws(seed=1, planner="biased-ergodic")
     np.testing.assert_array_equal(other[2], points)
+
+
+# Every numeric mission field's range and default (docs/paper.md's defaults where the paper
+# is silent; the quick start's mission: 10 drones for 600 ticks, 60 s)
+MISSION_RANGES = {
+    "city_seed": ("[", 0, None, None, 0),
+    "agents": ("[", 1, 1000, "]", 10),
+    "steps": ("[", 1, 10_000_000, "]", 600),
+    "seed": ("[", 0, None, None, 0),
+    "tick": (0.1,),          # a whole number of physics steps (tests/test_spec.py)
+    "timestep": (0.004,),
+    "altitude": (4.0,),      # the band must stay clear of the ground (tests/test_spec.py)
+    "band": (0.5,),
+    "max_tilt_deg": ("[", 0.0, 90.0, "]", 25.0),
+    "fov_deg": ("(", 0.0, 170.0, "]", 90.0),
+    "clearance": ("[", 0.5, 50.0, "]", 2.0),
+    "points": ("[", 1, 1_000_000, "]", 10000),
+    "log_every": ("[", 1, None, None, 10),
+    "climb_scale": ("(", 0.0, 4.0, "]", 1.0),
+    "intruder_count": ("[", 1, 1_000_000, "]", 10000),
+    "intruder_walk_speed": ("(", 0.0, 20.0, "]", None),
+    "wind_speed": ("[", 0.0, 20.0, "]", 0.0),
+    "wind_direction_deg": ("[", -360.0, 360.0, "]", 0.0),
+    "gust_speed": ("[", 0.0, 20.0, "]", 4.0),
+    "gust_interval": ("[", 0.1, 100_000.0, "]", 30.0),
+}
+
+
+def test_each_numeric_mission_field_takes_its_documented_range_and_default():
+    from helpers import assert_documented_ranges
+
+    assert_documented_ranges(MissionConfig, MISSION_RANGES)
+    defaults = MissionConfig()
+    # the switches: the paper's planners keep drones apart; the extras are off until asked for
+    assert defaults.separation and not defaults.intruders and not defaults.gusts
+    assert (defaults.city, defaults.planner, defaults.height_profile) == ("tall-dense", "ergodic", None)

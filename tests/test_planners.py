@@ -17,6 +17,7 @@ import shapely
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+from helpers import assert_documented_ranges
 from planners import PLANNERS, make_planner, planner_config, planner_names
 from planners.base import MISSION_QUANTITIES
 from planners.geometry import pack_buildings, signed_distance
@@ -1128,20 +1129,7 @@ def _option_configs() -> list[type]:
 
 @pytest.mark.parametrize("config_type", _option_configs(), ids=lambda c: c.__name__)
 def test_each_numeric_planner_option_takes_its_documented_range_and_default(config_type):
-    numeric = [info for info in config_type.describe() if info.kind in ("int", "float")]
-    assert numeric and {info.name for info in numeric} <= set(OPTION_RANGES), config_type
-    for info in numeric:
-        left, low, high, right, default = OPTION_RANGES[info.name]
-        assert info.default == default, info.name
-        step = 1 if info.kind == "int" else 1e-6 * max(1.0, abs(high - low))
-        for value, allowed in ((low, left == "["), (high, right == "]"), (low - step, False), (high + step, False),
-                               (low + step, True), (high - step, True)):
-            if allowed:
-                assert getattr(config_type(**{info.name: value}).validate(), info.name) == value
-            else:
-                with pytest.raises(ConfigError) as err:
-                    config_type(**{info.name: value}).validate()
-                assert err.value.field == info.name, (info.name, value)
+    assert_documented_ranges(config_type, OPTION_RANGES)
 
 
 @pytest.mark.parametrize("phase", [None, 0.0, 0.3, 0.5, 0.99])
