@@ -1077,7 +1077,8 @@ def test_drones_due_in_one_call_get_intercepts_apart_from_each_other(axis):
     from planners.lawnmower import INTERCEPT_APART, _intercepts
 
     # three drones on one spot with one schedule time: alone, each would wait at the same point
-    table = np.zeros((200, 2))
+    table = np.full((200, 3), 4.0)
+    table[:, 1 - axis] = 0.0
     table[:, axis] = np.arange(200) * 0.5            # a straight schedule at 2.5 m/s, 0.2 s a row
     pos = np.zeros((3, 3))
     pos[:, axis] = 10.0
@@ -1086,7 +1087,7 @@ def test_drones_due_in_one_call_get_intercepts_apart_from_each_other(axis):
     index = np.zeros(3, dtype=np.int64)
     wait = np.zeros(3)
     _intercepts(pos, base, table, 0.2, 5.0, 0.5, taken, 0, INTERCEPT_APART, index, wait)
-    points = table[index]
+    points = table[index, :2]
     gaps = np.linalg.norm(points[:, None] - points[None], axis=2) + np.eye(3) * 99
     assert gaps.min() >= INTERCEPT_APART
     # each is the first row far enough from those before it that the drone can reach in time
@@ -1196,3 +1197,63 @@ def test_the_lawnmower_team_phase_is_drawn_on_the_whole_cycle_once():
     core.reset(MissionSpec(city=city), starts(city, 4, separation=4.0), rng)
     length = core.cycle_length
     assert rng.uniform_bounds == [(0.0, length)]     # phi_0 uniform on [0, L)
+
+
+def test_a_map_too_small_for_a_pass_is_refused_not_flown_as_a_bounce():
+    # 2.5 m across: the one pass ends 1.25 m in from both ends, so it is a point; lifting
+    # a return leg off it would leave a cycle that only climbs and descends
+    city = City("tiny", (2.5, 2.5), ())
+    planner = make_planner("lawnmower", separation=False)
+    with pytest.raises(ConfigError) as err:
+        planner.reset(MissionSpec(city=city), np.array([[1.25, 1.25, 0.2]]), np.random.default_rng(0))
+    assert err.value.field == "extent" and "too small" in err.value.detail
+
+
+@pytest.mark.parametrize("extent, axis, placement", [((60.0, 40.0), "auto", "paper"), ((40.0, 60.0), "auto", "paper"),
+                                                     ((60.0, 40.0), "y", "seeded"), ((40.0, 60.0), "any", "best")])
+def test_the_reported_sweep_axis_is_the_one_the_passes_run_along(extent, axis, placement):
+    city = empty_city(extent)
+    planner = make_planner("lawnmower", separation=False, axis=axis, placement=placement)
+    planner.reset(MissionSpec(city=city), starts(city, 2, separation=4.0), np.random.default_rng(1))
+    report = planner.core.report()
+    planar = planner.core.planar
+    first_pass = np.abs(planar[1] - planar[0])     # the cycle starts down its first pass
+    assert report["sweep_axis"] == ("x" if first_pass[0] > first_pass[1] else "y")
+    if placement == "paper":
+        assert report["sweep_axis"] == ("x" if extent[0] >= extent[1] else "y") and report["lane_phase"] is None
+    elif axis in ("x", "y"):
+        assert report["sweep_axis"] == axis and 0.0 <= report["lane_phase"] < 1.0
+
+
+def test_a_chasing_drone_gets_a_new_intercept_every_chase_refresh_ticks():
+    city = empty_city((50.0, 40.0))
+    planner = make_planner("lawnmower", separation=False, chase_refresh=10)
+    far = np.array([[25.0, 20.0, 30.0]])          # 26 m above the lanes: a long chase
+    planner.reset(MissionSpec(city=city), far, np.random.default_rng(0))
+    planner.plan(0.0, far, np.zeros_like(far))
+    first, due = planner.core.intercept.copy(), planner.core.intercept_time[0]
+    assert due > 1.0                               # the first intercept is still ahead at tick 10
+    moved = np.array([[5.0, 5.0, 4.0]])            # the drone is somewhere else now, off schedule
+    for k in range(1, 10):
+        planner.plan(0.1 * k, moved, np.zeros_like(moved))
+        np.testing.assert_array_equal(planner.core.intercept, first)   # kept between refreshes
+    planner.plan(1.0, moved, np.zeros_like(moved))
+    assert not np.allclose(planner.core.intercept, first)            # recomputed from where it is
+
+
+def test_with_no_clear_intercept_a_drone_takes_the_first_it_can_reach_or_else_the_last_row():
+    from planners.lawnmower import INTERCEPT_APART, _intercepts
+
+    table = np.full((20, 3), 4.0)
+    table[:, 0], table[:, 1] = np.arange(20) * 0.5, 0.0       # 0 .. 9.5 m along x, 0.2 s a row
+    taken = np.zeros((3, 2))
+    taken[:2, 0] = (2.5, 7.5)                                  # every row within 4 m of one of these
+    index, wait = np.zeros(1, dtype=np.int64), np.zeros(1)
+    # from x = 8 at 5 m/s (less 0.5 m slack) the first row in reach is x = 2.5 after 1 s
+    _intercepts(np.array([[8.0, 0.0, 4.0]]), np.zeros(1), table, 0.2, 5.0, 0.5, taken, 2, INTERCEPT_APART,
+                index, wait)
+    assert index[0] == 5 and wait[0] == pytest.approx(1.0)
+    # 100 m away nothing is in reach within the table: the last row, as late as the table goes
+    _intercepts(np.array([[8.0, 100.0, 4.0]]), np.zeros(1), table, 0.2, 5.0, 0.5, taken, 2, INTERCEPT_APART,
+                index, wait)
+    assert index[0] == 19 and wait[0] == pytest.approx(19 * 0.2)
