@@ -1070,6 +1070,9 @@ def test_the_cycle_times_level_legs_at_the_level_speed_and_vertical_legs_at_the_
     pos, vel = cycle.state_at(np.array([6.5, 16.0, 19.0 + 2.5]))
     np.testing.assert_allclose(pos, [[10.0, 0.0, 6.5], [0.0, 0.0, 6.5], [5.0, 0.0, 5.0]])
     np.testing.assert_allclose(vel, [[0.0, 0.0, 1.0], [0.0, 0.0, -0.5], [2.0, 0.0, 0.0]])
+    arcs, times = np.array([0.0, 5.0, 10.0, 11.5, 23.0, 24.5]), np.array([0.0, 2.5, 5.0, 6.5, 13.0, 16.0])
+    np.testing.assert_allclose(cycle.time_at(arcs), times)
+    np.testing.assert_allclose(cycle.arc_at(times), arcs)
 
 
 @pytest.mark.parametrize("axis", [0, 1])
@@ -1237,8 +1240,10 @@ def test_a_chasing_drone_gets_a_new_intercept_every_chase_refresh_ticks():
     for k in range(1, 10):
         planner.plan(0.1 * k, moved, np.zeros_like(moved))
         np.testing.assert_array_equal(planner.core.intercept, first)   # kept between refreshes
-    planner.plan(1.0, moved, np.zeros_like(moved))
+    targets = planner.core.plan(1.0, moved, np.zeros_like(moved))   # the core's own targets, before flying over
     assert not np.allclose(planner.core.intercept, first)            # recomputed from where it is
+    np.testing.assert_array_equal(targets.position, planner.core.intercept)
+    np.testing.assert_array_equal(targets.velocity, 0.0)              # it waits there if early
 
 
 def test_with_no_clear_intercept_a_drone_takes_the_first_it_can_reach_or_else_the_last_row():
@@ -1257,3 +1262,39 @@ def test_with_no_clear_intercept_a_drone_takes_the_first_it_can_reach_or_else_th
     _intercepts(np.array([[8.0, 100.0, 4.0]]), np.zeros(1), table, 0.2, 5.0, 0.5, taken, 2, INTERCEPT_APART,
                 index, wait)
     assert index[0] == 19 and wait[0] == pytest.approx(19 * 0.2)
+
+
+def test_a_drone_on_schedule_starts_chasing_only_past_four_metres_off_it():
+    city = empty_city((50.0, 40.0))
+    planner = make_planner("lawnmower", separation=False)
+    spot = np.array([[25.0, 20.0, 4.0]])
+    planner.reset(MissionSpec(city=city), spot, np.random.default_rng(0))
+    core = planner.core
+
+    def plan_at(t, offset):
+        scheduled, _ = core.schedule(t)
+        at = scheduled + np.array([[offset, 0.0, 0.0]])
+        return core.plan(t, at, np.zeros_like(at)), scheduled      # before flying over leads them
+
+    # 1.4 m off joins the schedule; from then on up to 4 m off it is kept (hysteresis)
+    for k, offset in enumerate([1.4, 3.9, -3.9, 2.0]):
+        targets, scheduled = plan_at(0.1 * k, offset)
+        assert core.on_schedule[0], offset
+        np.testing.assert_allclose(targets.position, scheduled)
+    targets, scheduled = plan_at(0.4, 4.1)
+    assert not core.on_schedule[0] and not np.allclose(targets.position, scheduled)
+    # chasing, it joins again only within 1.5 m
+    plan_at(0.5, 2.0)
+    assert not core.on_schedule[0]
+    plan_at(0.6, 1.4)
+    assert core.on_schedule[0]
+
+
+def test_a_path_that_never_passes_the_last_pass_end_keeps_its_return_leg_as_it_is():
+    from planners.lawnmower import lift_return_leg
+
+    path = np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 5.0, 4.0], [0.0, 0.0, 4.0]])
+    planar = np.array([[0.0, 0.0], [20.0, 0.0], [0.0, 0.0]])       # its last pass ends at (20, 0)
+    np.testing.assert_array_equal(lift_return_leg(path, planar, 6.0), path)
+    lifted = lift_return_leg(path, np.array([[0.0, 0.0], [10.0, 5.0], [0.0, 0.0]]), 6.0)
+    np.testing.assert_allclose(lifted[:, 2], [4.0, 4.0, 4.0, 10.0, 10.0, 4.0])
