@@ -148,6 +148,23 @@ def test_only_lines_that_tests_alone_run_narrow_the_first_run():
     assert selected_tests(selection, {1}) is None        # run at import: every test may see it
     assert selected_tests(selection, {3, 7}) is None     # line 7: run by no test (or compiled)
     assert selected_tests(selection, None) is None and selected_tests(selection, set()) is None
+    # with the baseline's durations, the fastest first (a test without one last)
+    timed = {**selection, "durations": {"t.py::b": 0.2, "t.py::a": 3.0}}
+    assert selected_tests(timed, {3, 5}) == ["t.py::b", "t.py::a"]
+    assert selected_tests({**selection, "lines": {"5": ["t.py::c", "t.py::b", "t.py::a"]},
+                           "durations": {"t.py::c": 0.1, "t.py::a": 0.5}}, {5}) == ["t.py::c", "t.py::a", "t.py::b"]
+
+
+def test_the_baseline_records_each_tests_duration_by_node_id(tmp_path):
+    work = _tree(tmp_path, {"tests/test_timed.py": "import time\n\n\ndef test_quick():\n    pass\n\n\n"
+                                                   "def test_slow():\n    time.sleep(0.3)\n"})
+    out = tmp_path / "durations.json"
+    env = {**__import__("os").environ, "PYTHONPATH": str(ROOT / "tools"), "URBANSIM_MUTATE_DURATIONS": str(out)}
+    assert subprocess.call([sys.executable, "-m", "pytest", "tests", "-q", "-p", "no:cacheprovider",
+                            "-p", "mutate_timing"], cwd=work, env=env, stdout=subprocess.DEVNULL) == 0
+    durations = json.loads(out.read_text())
+    assert set(durations) == {"tests/test_timed.py::test_quick", "tests/test_timed.py::test_slow"}
+    assert durations["tests/test_timed.py::test_slow"] >= 0.3 > durations["tests/test_timed.py::test_quick"]
 
 
 CALC = """LIMIT = 3

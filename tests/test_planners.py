@@ -1046,7 +1046,7 @@ def test_the_ergodic_law_is_mirrored_back_into_the_map_at_its_edge():
     assert np.allclose(np.linalg.norm(out, axis=1), 1.0)
 
 
-def test_a_grid_lane_on_the_half_swath_line_serves_the_edge_itself():
+def test_a_lawnmower_grid_lane_on_the_half_swath_line_serves_the_edge_itself():
     from planners.lawnmower import lane_offsets
 
     # phase 0.5 of a 4 m swath puts grid lanes at 2, 6, 10, 14, 18 on a 20 m sweep: the
@@ -1059,7 +1059,7 @@ def test_a_grid_lane_on_the_half_swath_line_serves_the_edge_itself():
     np.testing.assert_allclose(lanes, [1.0, 2.04, 6.04, 10.04, 14.04, 18.04], atol=1e-12)
 
 
-def test_the_cycle_times_level_legs_at_the_level_speed_and_vertical_legs_at_the_climb_limits():
+def test_the_lawnmower_cycle_times_level_legs_at_the_level_speed_and_vertical_legs_at_the_climb_limits():
     from planners.lawnmower import Cycle
 
     path = np.array([[0.0, 0.0, 5.0], [10.0, 0.0, 5.0], [10.0, 0.0, 8.0], [0.0, 0.0, 8.0], [0.0, 0.0, 5.0]])
@@ -1076,7 +1076,7 @@ def test_the_cycle_times_level_legs_at_the_level_speed_and_vertical_legs_at_the_
 
 
 @pytest.mark.parametrize("axis", [0, 1])
-def test_drones_due_in_one_call_get_intercepts_apart_from_each_other(axis):
+def test_lawnmower_drones_due_in_one_call_get_intercepts_apart_from_each_other(axis):
     from planners.lawnmower import INTERCEPT_APART, _intercepts
 
     # three drones on one spot with one schedule time: alone, each would wait at the same point
@@ -1137,14 +1137,14 @@ def test_each_numeric_planner_option_takes_its_documented_range_and_default(conf
 
 
 @pytest.mark.parametrize("phase", [None, 0.0, 0.3, 0.5, 0.99])
-def test_a_sweep_one_swath_wide_is_one_pass_down_its_middle(phase):
+def test_a_lawnmower_sweep_one_swath_wide_is_one_pass_down_its_middle(phase):
     from planners.lawnmower import lane_offsets
 
     np.testing.assert_allclose(lane_offsets(7.2, 7.2, phase), [3.6])
     assert len(lane_offsets(7.3, 7.2, phase)) == 2
 
 
-def test_passes_end_at_least_a_metre_inside_the_map_without_overlap():
+def test_lawnmower_passes_end_at_least_a_metre_inside_the_map_without_overlap():
     # overlap 0: the footprint reaches the edge from the pass end itself, but no pass comes
     # nearer the map edge than 1 m (EDGE_IN)
     for extent in ((60.0, 40.0), (40.0, 60.0), (10.0, 3.0)):
@@ -1152,7 +1152,7 @@ def test_passes_end_at_least_a_metre_inside_the_map_without_overlap():
         assert (cycle >= 1.0 - 1e-12).all() and (cycle <= np.array(extent) - 1.0 + 1e-12).all(), cycle
 
 
-def test_a_time_a_hair_before_a_whole_period_is_the_closing_vertex():
+def test_a_lawnmower_cycle_time_a_hair_before_a_whole_period_is_the_closing_vertex():
     from planners.lawnmower import Cycle
 
     path = np.array([[0.0, 0.0, 5.0], [10.0, 0.0, 5.0], [10.0, 0.0, 8.0], [0.0, 0.0, 8.0], [0.0, 0.0, 5.0]])
@@ -1202,7 +1202,7 @@ def test_the_lawnmower_team_phase_is_drawn_on_the_whole_cycle_once():
     assert rng.uniform_bounds == [(0.0, length)]     # phi_0 uniform on [0, L)
 
 
-def test_a_map_too_small_for_a_pass_is_refused_not_flown_as_a_bounce():
+def test_a_map_too_small_for_a_lawnmower_pass_is_refused_not_flown_as_a_bounce():
     # 2.5 m across: the one pass ends 1.25 m in from both ends, so it is a point; lifting
     # a return leg off it would leave a cycle that only climbs and descends
     city = City("tiny", (2.5, 2.5), ())
@@ -1214,7 +1214,7 @@ def test_a_map_too_small_for_a_pass_is_refused_not_flown_as_a_bounce():
 
 @pytest.mark.parametrize("extent, axis, placement", [((60.0, 40.0), "auto", "paper"), ((40.0, 60.0), "auto", "paper"),
                                                      ((60.0, 40.0), "y", "seeded"), ((40.0, 60.0), "any", "best")])
-def test_the_reported_sweep_axis_is_the_one_the_passes_run_along(extent, axis, placement):
+def test_the_lawnmower_reports_the_sweep_axis_its_passes_run_along(extent, axis, placement):
     city = empty_city(extent)
     planner = make_planner("lawnmower", separation=False, axis=axis, placement=placement)
     planner.reset(MissionSpec(city=city), starts(city, 2, separation=4.0), np.random.default_rng(1))
@@ -1228,7 +1228,7 @@ def test_the_reported_sweep_axis_is_the_one_the_passes_run_along(extent, axis, p
         assert report["sweep_axis"] == axis and 0.0 <= report["lane_phase"] < 1.0
 
 
-def test_a_chasing_drone_gets_a_new_intercept_every_chase_refresh_ticks():
+def test_a_chasing_lawnmower_drone_gets_a_new_intercept_every_chase_refresh_ticks():
     city = empty_city((50.0, 40.0))
     planner = make_planner("lawnmower", separation=False, chase_refresh=10)
     far = np.array([[25.0, 20.0, 30.0]])          # 26 m above the lanes: a long chase
@@ -1246,7 +1246,7 @@ def test_a_chasing_drone_gets_a_new_intercept_every_chase_refresh_ticks():
     np.testing.assert_array_equal(targets.velocity, 0.0)              # it waits there if early
 
 
-def test_with_no_clear_intercept_a_drone_takes_the_first_it_can_reach_or_else_the_last_row():
+def test_with_no_clear_intercept_a_lawnmower_drone_takes_the_first_it_can_reach_or_else_the_last_row():
     from planners.lawnmower import INTERCEPT_APART, _intercepts
 
     table = np.full((20, 3), 4.0)
@@ -1264,7 +1264,7 @@ def test_with_no_clear_intercept_a_drone_takes_the_first_it_can_reach_or_else_th
     assert index[0] == 19 and wait[0] == pytest.approx(19 * 0.2)
 
 
-def test_a_drone_on_schedule_starts_chasing_only_past_four_metres_off_it():
+def test_a_lawnmower_drone_on_schedule_starts_chasing_only_past_four_metres_off_it():
     city = empty_city((50.0, 40.0))
     planner = make_planner("lawnmower", separation=False)
     spot = np.array([[25.0, 20.0, 4.0]])
@@ -1290,7 +1290,7 @@ def test_a_drone_on_schedule_starts_chasing_only_past_four_metres_off_it():
     assert core.on_schedule[0]
 
 
-def test_a_path_that_never_passes_the_last_pass_end_keeps_its_return_leg_as_it_is():
+def test_a_lawnmower_path_that_never_passes_the_last_pass_end_keeps_its_return_leg_as_it_is():
     from planners.lawnmower import lift_return_leg
 
     path = np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 5.0, 4.0], [0.0, 0.0, 4.0]])

@@ -26,7 +26,8 @@ interpreted code, not the compiled one).
 Test selection: coverage with a context per test (pytest-cov) maps each line of the module
 to the tests that execute it, measured in the baseline run or, for a module with kernels
 (whose machine code coverage cannot see), in one more run of its tests interpreted
-(NUMBA_DISABLE_JIT). A mutant runs first against the tests that execute its line, then, only
+(NUMBA_DISABLE_JIT). A mutant runs first against the tests that execute its line, fastest
+first by the compiled baseline's durations (`tools/mutate_timing.py`), then, only
 if they all pass, against the rest: a survivor is one that the module's whole test list lets
 through, as without selection, and a mutant killed early costs a few tests instead of all of
 them. A line run at import (a constant, a default, a decorator) or by no test runs the whole
@@ -40,6 +41,7 @@ import argparse
 import ast
 import difflib
 import json
+import math
 import os
 import re
 import shutil
@@ -50,6 +52,8 @@ import tempfile
 import time
 import tomllib
 from pathlib import Path
+
+from mutate_timing import DURATIONS_ENV
 
 ROOT = Path(__file__).resolve().parent.parent
 PLAN = ROOT / "tools" / "mutation.toml"
@@ -77,6 +81,7 @@ WARM_ENV = "URBANSIM_MUTATE_WARM_CACHE"
 # in each scratch copy: the module as it was before any mutant, and which tests run each line
 ORIGINAL = ".mutate-original"
 SELECTION = ".mutate-selection.json"
+DURATIONS = ".mutate-durations.json"
 COVERAGE_DATA = ".mutate-coverage"
 
 
@@ -172,6 +177,16 @@ def select_by_coverage(module: str, entry: dict, works: list[Path], limit: float
     print(f"mutate: {module}: interpreted coverage run {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
 
 
+def add_durations(works: list[Path]) -> None:
+    """Put the compiled baseline's test durations (`tools/mutate_timing.py`) into each scratch
+    copy's selection, so that a mutant's first run takes its line's tests fastest first."""
+    for work in works:
+        if (work / SELECTION).exists() and (work / DURATIONS).exists():
+            selection = json.loads((work / SELECTION).read_text())
+            selection["durations"] = json.loads((work / DURATIONS).read_text())
+            (work / SELECTION).write_text(json.dumps(selection))
+
+
 def mutated_lines(original: str, mutated: str) -> set[int] | None:
     """The lines (numbered as in `original`) a mutant rewrote, when it rewrote lines one for
     one; None when it added or removed lines."""
@@ -187,8 +202,9 @@ def mutated_lines(original: str, mutated: str) -> set[int] | None:
 
 
 def selected_tests(selection: dict, lines: set[int] | None) -> list[str] | None:
-    """The tests to run first for a mutant of `lines`; None where only the whole list will do
-    (lines unknown, run outside tests, or by no test: inside a kernel or never)."""
+    """The tests to run first for a mutant of `lines`, fastest first where the selection
+    holds the baseline's durations; None where only the whole list will do (lines unknown,
+    run outside tests, or by no test: inside a kernel or never)."""
     if not lines:
         return None
     chosen: set[str] = set()
@@ -198,7 +214,8 @@ def selected_tests(selection: dict, lines: set[int] | None) -> list[str] | None:
         if not tests or line in outside:
             return None
         chosen.update(tests)
-    return sorted(chosen)
+    durations = selection.get("durations", {})
+    return sorted(chosen, key=lambda t: (durations.get(t, math.inf), t))
 
 
 def run_mutant(module: str, work: Path, args: list[str], env: dict) -> int:
@@ -468,10 +485,11 @@ def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | N
             (work / ".numba-warm").mkdir()
             shutil.copy2(work / module, work / ORIGINAL)
             baselines.append(subprocess.Popen(
-                [sys.executable, "-m", "pytest", *pytest_args(entry), *([] if compiled else coverage_args(module))],
+                [sys.executable, "-m", "pytest", *pytest_args(entry), *([] if compiled else coverage_args(module)),
+                 "-p", "tools.mutate_timing"],
                 cwd=work, stdout=subprocess.DEVNULL,
                 env={**os.environ, "NUMBA_CACHE_DIR": str(work / ".numba-warm"), "PYTHONPATH": str(work),
-                     "COVERAGE_FILE": str(work / COVERAGE_DATA)}))
+                     "COVERAGE_FILE": str(work / COVERAGE_DATA), DURATIONS_ENV: str(work / DURATIONS)}))
         if any(b.wait() != 0 for b in baselines):
             raise SystemExit(f"mutate: {module}: the unmutated tests fail; fix them first")
         baseline = time.monotonic() - t0
@@ -480,6 +498,7 @@ def mutate(module: str, base: str | None, out_dir: Path, jobs_timeout: float | N
         else:
             for work in works:
                 (work / SELECTION).write_text(json.dumps(lines_to_tests(work / COVERAGE_DATA, work / module)))
+        add_durations(works)
         os.environ[WARM_ENV] = str(works[0] / ".numba-warm")   # the local distributor's test commands inherit it
         if session.exists() and config.exists():
             with open(config, "rb") as f:
