@@ -1007,8 +1007,6 @@ def test_a_stuck_drone_escapes_along_the_nearest_wall():
 
 
 def test_the_lawnmower_return_leg_flies_above_the_turns_it_runs_along():
-    from planners.lawnmower import RETURN_LIFT
-
     city = empty_city((50.0, 40.0))
     planner = make_planner("lawnmower", placement="paper")
     planner.reset(MissionSpec(city=city), starts(city, 2), np.random.default_rng(0))
@@ -1016,9 +1014,9 @@ def test_the_lawnmower_return_leg_flies_above_the_turns_it_runs_along():
     planar = planner.core.planar
     lanes = v[:-3]
     assert np.allclose(lanes[:, 2], 4.0)                       # every pass and turn at h~
-    assert np.allclose(v[-3:-1, 2], 4.0 + RETURN_LIFT)         # the return leg above them
+    # the return leg 6 m above them (planners/README.md), beyond the separation layer's 5 m stacked band
+    assert np.allclose(v[-3:-1, 2], 4.0 + 6.0)
     assert np.allclose(v[-4, :2], planar[-2]) and np.allclose(v[-1], v[0])
-    assert RETURN_LIFT > 5.0                                   # beyond the separation layer's stacked band
 
 
 def test_lawnmower_drones_waiting_for_their_schedule_wait_apart():
@@ -1298,3 +1296,68 @@ def test_a_lawnmower_path_that_never_passes_the_last_pass_end_keeps_its_return_l
     np.testing.assert_array_equal(lift_return_leg(path, planar, 6.0), path)
     lifted = lift_return_leg(path, np.array([[0.0, 0.0], [10.0, 5.0], [0.0, 0.0]]), 6.0)
     np.testing.assert_allclose(lifted[:, 2], [4.0, 4.0, 4.0, 10.0, 10.0, 4.0])
+
+
+def test_a_lawnmower_path_of_no_length_has_no_share_in_the_band():
+    from planners.lawnmower import observing_share
+
+    assert observing_share(np.array([[3.0, 3.0, 4.0], [3.0, 3.0, 4.0]]), ceiling=4.5) == 0.0
+    assert observing_share(np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 0.0, 8.0]]), ceiling=6.0) == \
+        pytest.approx(12.0 / 14.0)
+
+
+def test_lawnmower_lanes_lie_one_swath_of_2_r_1_minus_overlap_apart():
+    city = empty_city((60.0, 40.0))
+    spec = MissionSpec(city=city)
+    planner = make_planner("lawnmower", separation=False, overlap=0.25, placement="paper", axis="x")
+    planner.reset(spec, starts(city, 2, separation=4.0), np.random.default_rng(0))
+    swath = 2.0 * spec.footprint_radius * 0.75
+    assert planner.core.swath == pytest.approx(swath)
+    lanes = np.unique(np.round(planner.core.planar[:, 1], 9))
+    # the paper's placement: the outer passes swath / 2 in, the rest at most a swath apart
+    assert lanes[0] == pytest.approx(swath / 2) and lanes[-1] == pytest.approx(40.0 - swath / 2)
+    assert np.diff(lanes).max() <= swath + 1e-9
+
+
+def test_with_a_band_of_zero_a_lawnmower_drone_at_the_altitude_is_observing():
+    from urbansim.spec import SensingSpec
+
+    city = empty_city((50.0, 40.0))
+    spec = MissionSpec(city=city, sensing=SensingSpec(band=0.0))
+    planner = make_planner("lawnmower", separation=False, flyover=False)
+    planner.reset(spec, np.array([[25.0, 20.0, 4.0]]), np.random.default_rng(0))
+    core = planner.core
+    on_lane = 0.0
+    while core.schedule(on_lane)[0][0, 2] != spec.altitude:     # a time on a pass, not the lifted return leg
+        on_lane += 1.0
+    at, _ = core.schedule(on_lane)
+    core.on_schedule[:] = True
+    assert core.plan(on_lane, at, np.zeros_like(at)).observing[0]    # |z - h~| <= 0: in the band
+
+
+def test_a_lawnmower_drone_exactly_four_metres_off_schedule_is_still_on_it():
+    city = empty_city((50.0, 40.0))
+    planner = make_planner("lawnmower", separation=False)
+    planner.reset(MissionSpec(city=city), np.array([[25.0, 20.0, 4.0]]), np.random.default_rng(0))
+    core = planner.core
+    at, _ = core.schedule(0.0)
+    core.plan(0.0, at, np.zeros_like(at))
+    assert core.on_schedule[0]
+    above, _ = core.schedule(0.1)
+    above = above + np.array([[0.0, 0.0, 4.0]])                # exactly 4 m: 4 + 4 - 4 has no round-off
+    core.plan(0.1, above, np.zeros_like(above))
+    assert core.on_schedule[0]
+
+
+def test_a_chasing_lawnmower_drone_right_below_its_schedule_point_needs_no_wait():
+    city = empty_city((50.0, 40.0))
+    planner = make_planner("lawnmower", separation=False)
+    planner.reset(MissionSpec(city=city), np.array([[25.0, 20.0, 4.0]]), np.random.default_rng(0))
+    core = planner.core
+    below, _ = core.schedule(0.0)
+    below = below - np.array([[0.0, 0.0, 2.0]])                # 2 m off, so chasing; horizontally on it
+    core.plan(0.0, below, np.zeros_like(below))
+    assert not core.on_schedule[0]
+    # within the 0.5 m slack the row of the schedule's own time is in reach at once
+    assert core.intercept_time[0] == 0.0
+    assert np.linalg.norm(core.intercept[0, :2] - below[0, :2]) <= 0.5
