@@ -1088,12 +1088,15 @@ def test_lawnmower_drones_due_in_one_call_get_intercepts_apart_from_each_other(a
     index = np.zeros(3, dtype=np.int64)
     wait = np.zeros(3)
     _intercepts(pos, base, table, 0.2, 5.0, 0.5, taken, 0, INTERCEPT_APART, index, wait)
-    points = table[index, :2]
-    gaps = np.linalg.norm(points[:, None] - points[None], axis=2) + np.eye(3) * 99
-    assert gaps.min() >= INTERCEPT_APART
-    # each is the first row far enough from those before it that the drone can reach in time
+    # each is the first row in reach in time (0.5 m slack) that lies 4 m (beyond the 3 m
+    # separation radius) from the intercepts chosen before it
     reach = np.abs(table[:, axis] - 10.0) - 0.5 <= 5.0 * np.arange(200) * 0.2
-    assert index[0] == np.flatnonzero(reach)[0]
+    expected: list[int] = []
+    for _ in range(3):
+        clear = [j for j in np.flatnonzero(reach)
+                 if all(np.linalg.norm(table[j, :2] - table[e, :2]) >= 4.0 for e in expected)]
+        expected.append(clear[0])
+    np.testing.assert_array_equal(index, expected)
     np.testing.assert_allclose(wait, index * 0.2)
 
 
@@ -1361,3 +1364,30 @@ def test_a_chasing_lawnmower_drone_right_below_its_schedule_point_needs_no_wait(
     # within the 0.5 m slack the row of the schedule's own time is in reach at once
     assert core.intercept_time[0] == 0.0
     assert np.linalg.norm(core.intercept[0, :2] - below[0, :2]) <= 0.5
+
+
+@pytest.mark.parametrize("waits_until", [0.0, 5.0])
+def test_a_new_lawnmower_intercept_keeps_clear_of_one_another_drone_already_waits_at(waits_until):
+    city = empty_city((50.0, 40.0))
+    planner = make_planner("lawnmower", separation=False)
+    planner.reset(MissionSpec(city=city), np.array([[25.0, 20.0, 4.0], [20.0, 10.0, 4.0]]), np.random.default_rng(0))
+    core = planner.core
+    scheduled, _ = core.schedule(0.0)
+    spot = scheduled[1]                                  # drone 1 could intercept here at once...
+    core.intercept[0] = spot                             # ...but drone 0 already waits there, not due
+    core.intercept_time[0] = waits_until                 # (its schedule reaches it now, or in 5 s)
+    core.last_refresh[0] = core.tick_index
+    at = np.vstack([scheduled[0] + [0.0, 0.0, 10.0], spot - [0.0, 0.0, 2.0]])   # both off schedule
+    core.plan(0.0, at, np.zeros_like(at))
+    np.testing.assert_array_equal(core.intercept[0], spot)
+    assert np.linalg.norm(core.intercept[1, :2] - spot[:2]) >= 4.0
+
+
+def test_a_lawnmower_cycle_that_repeats_its_closing_vertex_stays_finite_to_the_period_end():
+    from planners.lawnmower import Cycle
+
+    path = np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 5.0, 4.0], [0.0, 0.0, 4.0], [0.0, 0.0, 4.0]])
+    cycle = Cycle(path, level_speed=2.0, climb_speed=1.0, descent_speed=1.0)
+    pos, vel = cycle.state_at(np.array([-1e-20, 1.0, cycle.period / 2]))
+    assert np.isfinite(pos).all() and np.isfinite(vel).all()
+    np.testing.assert_allclose(pos[0], [0.0, 0.0, 4.0])
