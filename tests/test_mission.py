@@ -12,6 +12,7 @@ from eval.metrics import CoverageMetrics
 from eval.mission import MissionConfig, run_mission
 from planners import make_planner
 from urbansim.city import City
+from urbansim.errors import ConfigError
 from urbansim.sensing import DownwardCamera, sample_ground_points
 from urbansim.sim import Simulation
 from urbansim.spec import MissionSpec
@@ -173,3 +174,134 @@ def test_each_numeric_mission_field_takes_its_documented_range_and_default():
     # the switches: the paper's planners keep drones apart; the extras are off until asked for
     assert defaults.separation and not defaults.intruders and not defaults.gusts
     assert (defaults.city, defaults.planner, defaults.height_profile) == ("tall-dense", "ergodic", None)
+
+
+# -- the result, its files and the runner's small parts ----------------------------------------
+def _result(**kw):
+    from eval.mission import MissionResult
+
+    fields = dict(config=MissionConfig(steps=50, tick=0.2), metrics={"coverage_percent": 12.5},
+                  timeseries=[], wall_time=2.0)
+    return MissionResult(**{**fields, **kw})
+
+
+def test_a_results_simulated_time_and_real_time_factor():
+    result = _result()
+    assert result.simulated_time == pytest.approx(10.0)          # 50 ticks of 0.2 s
+    assert result.real_time_factor == pytest.approx(5.0)         # 10 s flown in 2 s
+    assert _result(wall_time=0.0).real_time_factor == math.inf
+
+
+def test_metrics_json_keeps_its_block_order_and_says_no_warnings_when_there_were_none():
+    text = _result(metrics={"z": np.float64(1.5), "a": np.arange(3), "n": np.int64(4)}).to_json()
+    doc = json.loads(text)
+    assert list(doc) == ["format", "config", "versions", "metrics", "mujoco_warnings", "timing"]
+    assert list(doc["metrics"]) == ["z", "a", "n"]                # as the metrics gave them, not sorted
+    assert doc["metrics"] == {"z": 1.5, "a": [0, 1, 2], "n": 4}
+    assert doc["mujoco_warnings"] == {"counts": {}, "texts": []}
+    assert text.startswith('{\n  "format": "urbansim.metrics/1"')   # two-space indents
+    assert doc["timing"] == {"wall_time_s": 2.0, "real_time_factor": 5.0, "stages_s": None}
+    warned = json.loads(_result(mujoco_warnings={"counts": {"mjWARN_BADQACC": 2}, "texts": ["x"]}).to_json())
+    assert warned["mujoco_warnings"] == {"counts": {"mjWARN_BADQACC": 2}, "texts": ["x"]}
+    with pytest.raises(TypeError, match="not JSON serialisable: object"):
+        _result(metrics={"bad": object()}).to_json()
+
+
+def test_timeseries_csv_has_a_header_every_row_and_round_trip_floats():
+    import csv
+    import io
+
+    rows = [{"ticks": 10, "coverage_percent": 0.1 + 0.2, "revisit_s": None},
+            {"ticks": 20, "coverage_percent": 1.0 / 3.0, "revisit_s": 4.5}]
+    text = _result(timeseries=rows).timeseries_csv()
+    back = list(csv.DictReader(io.StringIO(text)))
+    assert text.splitlines()[0] == "ticks,coverage_percent,revisit_s"
+    assert [r["ticks"] for r in back] == ["10", "20"]
+    assert [float(r["coverage_percent"]) for r in back] == [0.1 + 0.2, 1.0 / 3.0]   # repr: every bit kept
+    assert back[0]["revisit_s"] == "" and back[1]["revisit_s"] == "4.5"
+    assert _result(timeseries=[]).timeseries_csv() == ""
+
+
+def test_planner_options_are_parsed_from_key_value_text():
+    from eval.mission import parse_planner_options
+
+    assert parse_planner_options(["overlap=0.2", " axis =x", "flyover=false", "K=12", "overlap=0.3"]) == \
+        (("K", 12), ("axis", "x"), ("flyover", False), ("overlap", 0.3))    # sorted, the last one wins
+    assert parse_planner_options(["note=a=b"]) == (("note", "a=b"),)
+    for bad in ["overlap", "=0.2", " =1"]:
+        with pytest.raises(ConfigError) as err:
+            parse_planner_options([bad])
+        assert err.value.field == "--planner-option" and repr(bad) in err.value.detail
+
+
+def test_a_city_label_names_a_presets_map_seed_and_a_file_as_it_is(tmp_path):
+    from eval.mission import city_label
+
+    assert city_label(MissionConfig(city="mixed", city_seed=3)) == "mixed (map seed 3)"
+    path = str(tmp_path / "town.json")
+    assert city_label(MissionConfig(city=path)) == path
+
+
+def test_load_city_reads_presets_and_files_and_names_what_it_cannot(tmp_path):
+    from eval.mission import load_city
+    from urbansim.citygen import preset_city
+
+    assert load_city("short-sparse", 2) == preset_city("short-sparse", 2)
+    town = City("town", (30.0, 20.0), ())
+    (tmp_path / "town.json").write_text(town.to_json())
+    assert load_city(str(tmp_path / "town.json"), 0) == town
+    extensionless = tmp_path / "town"
+    extensionless.write_text(town.to_json())
+    assert load_city(str(extensionless), 0) == town               # an existing file, whatever its name
+    with pytest.raises(ConfigError) as err:
+        load_city(str(tmp_path / "town.json"), 0, "skewed")
+    assert err.value.field == "height_profile" and "city file" in err.value.detail
+    with pytest.raises(ConfigError) as err:
+        load_city("downtown", 0)
+    assert err.value.field == "city" and "neither a preset" in err.value.detail and "tall-dense" in err.value.detail
+    with pytest.raises(ConfigError):
+        load_city(str(tmp_path / "missing.json"), 0)              # a city file that is not there
+
+
+def test_climb_scale_scales_both_vertical_rate_limits_and_nothing_else():
+    from controllers import load_gains
+    from eval.mission import mission_gains
+
+    base = load_gains(None)
+    assert mission_gains(MissionConfig()) == base
+    doubled = mission_gains(MissionConfig(climb_scale=2.0))
+    assert doubled.climb_rate == pytest.approx(2.0 * base.climb_rate)
+    assert doubled.descent_rate == pytest.approx(2.0 * base.descent_rate)
+    assert doubled.replace(climb_rate=base.climb_rate, descent_rate=base.descent_rate) == base
+    slower = mission_gains(MissionConfig(climb_scale=2.0 / 3.0))
+    for rate, limit in ((slower.climb_rate, base.climb_rate), (slower.descent_rate, base.descent_rate)):
+        assert rate == pytest.approx(limit * 2.0 / 3.0, abs=5e-7)
+        assert abs(rate * 1e6 - round(rate * 1e6)) < 1e-6        # whole micrometres a second: a readable config
+
+
+@pytest.mark.parametrize("steps, rows", [(15, [10, 15]), (20, [10, 20])])
+def test_the_time_series_ends_at_the_last_tick_once(steps, rows):
+    config = MissionConfig(city="short-sparse", planner="voronoi", agents=2, steps=steps, log_every=10, points=500)
+    result = run_mission(config)
+    assert [row["ticks"] for row in result.timeseries] == rows
+    assert "planner_report" not in result.metrics and result.metrics["target_clips"] == 0
+
+
+def test_a_lawnmower_mission_reports_its_cycle_in_the_metrics():
+    result = run_mission(MissionConfig(city="short-sparse", planner="lawnmower", agents=2, steps=5, points=500))
+    report = result.metrics["planner_report"]
+    assert report["sweep_axis"] in ("x", "y") and report["cycle_length_m"] > 0
+    assert 0.0 <= report["cycle_observing_share"] <= report["best_placement_observing_share"] <= 1.0
+
+
+def test_the_mission_figure_samples_a_drone_every_steps_over_2000_ticks(tmp_path, monkeypatch):
+    import eval.plots
+
+    drawn = []
+    monkeypatch.setattr(eval.plots, "plot_mission", lambda path, city, points, visits, trajectories, *a, **k:
+                        (drawn.append(trajectories.shape), path.write_bytes(b"")))
+    # every max(1, steps // 2000) ticks: under 4000 samples a drone, however long the mission
+    for steps, samples in ((30, 30), (3998, 3998), (4000, 2000)):
+        config = MissionConfig(city="short-sparse", planner="voronoi", agents=1, steps=steps, points=200)
+        run_mission(config, tmp_path / str(steps))
+        assert drawn[-1] == (1, samples, 3), steps
