@@ -1214,6 +1214,7 @@ def test_a_map_too_small_for_a_lawnmower_pass_is_refused_not_flown_as_a_bounce()
 
 
 @pytest.mark.parametrize("extent, axis, placement", [((60.0, 40.0), "auto", "paper"), ((40.0, 60.0), "auto", "paper"),
+                                                     ((50.0, 50.0), "auto", "paper"),
                                                      ((60.0, 40.0), "y", "seeded"), ((40.0, 60.0), "any", "best")])
 def test_the_lawnmower_reports_the_sweep_axis_its_passes_run_along(extent, axis, placement):
     city = empty_city(extent)
@@ -1305,6 +1306,7 @@ def test_a_lawnmower_path_of_no_length_has_no_share_in_the_band():
     from planners.lawnmower import observing_share
 
     assert observing_share(np.array([[3.0, 3.0, 4.0], [3.0, 3.0, 4.0]]), ceiling=4.5) == 0.0
+    assert observing_share(np.array([[0.0, 0.0, 4.5], [10.0, 0.0, 4.5]]), ceiling=4.5) == 1.0   # at it: in the band
     assert observing_share(np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 0.0, 8.0]]), ceiling=6.0) == \
         pytest.approx(12.0 / 14.0)
 
@@ -1391,3 +1393,43 @@ def test_a_lawnmower_cycle_that_repeats_its_closing_vertex_stays_finite_to_the_p
     pos, vel = cycle.state_at(np.array([-1e-20, 1.0, cycle.period / 2]))
     assert np.isfinite(pos).all() and np.isfinite(vel).all()
     np.testing.assert_allclose(pos[0], [0.0, 0.0, 4.0])
+
+
+def test_a_lawnmower_cycle_times_a_short_climb_at_the_climb_limit():
+    from planners.lawnmower import Cycle
+
+    path = np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 0.0, 4.5], [0.0, 0.0, 4.5], [0.0, 0.0, 4.0]])
+    cycle = Cycle(path, level_speed=2.0, climb_speed=1.0, descent_speed=0.25)
+    np.testing.assert_allclose(cycle.times, [0.0, 5.0, 5.5, 10.5, 12.5])   # 0.5 m up at 1, down at 0.25 m/s
+
+
+def test_the_lawnmower_return_leg_is_lifted_from_the_last_visit_of_the_last_pass_end():
+    from planners.lawnmower import lift_return_leg
+
+    planar = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 5.0], [0.0, 5.0], [0.0, 0.0]])
+    # the repaired path reaches the last pass's end (0, 5) high, then descends onto it
+    path = np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 5.0, 4.0], [0.0, 5.0, 8.0], [0.0, 5.0, 4.0],
+                     [0.0, 0.0, 4.0]])
+    lifted = lift_return_leg(path, planar, 6.0)
+    np.testing.assert_allclose(lifted, [[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 5.0, 4.0], [0.0, 5.0, 8.0],
+                                        [0.0, 5.0, 4.0], [0.0, 5.0, 10.0], [0.0, 0.0, 10.0], [0.0, 0.0, 4.0]])
+
+
+def test_a_lawnmower_intercept_is_the_first_schedule_point_reachable_at_0_95_u_max():
+    city = empty_city((50.0, 40.0))
+    spec = MissionSpec(city=city)
+    planner = make_planner("lawnmower", separation=False)
+    planner.reset(spec, np.array([[25.0, 20.0, 4.0]]), np.random.default_rng(0))
+    core = planner.core
+    at = np.array([[25.0, 20.0, 4.0]])
+    core.plan(0.0, at, np.zeros_like(at))
+    # the schedule sampled every table step from the drone's place on it now: each row before
+    # the intercept lies further than 0.95 u_max x its lead (less 0.5 m of slack) from the drone
+    step = core.table_step
+    base = int(np.floor((core.time_offsets[0] % core.cycle.period) / step))
+    lead = np.arange(int(round(core.intercept_time[0] / step)) + 1)
+    ahead, _ = core.cycle.state_at((base + lead) * step)
+    distance = np.linalg.norm(ahead[:, :2] - at[0, :2], axis=1)
+    reachable = distance - 0.5 <= 0.95 * spec.u_max * lead * step
+    assert reachable[-1] and not reachable[:-1].any()
+    np.testing.assert_allclose(core.intercept[0], ahead[-1], atol=1e-6)
