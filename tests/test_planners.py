@@ -1260,6 +1260,10 @@ def test_with_no_clear_intercept_a_lawnmower_drone_takes_the_first_it_can_reach_
     _intercepts(np.array([[8.0, 0.0, 4.0]]), np.zeros(1), table, 0.2, 5.0, 0.5, taken, 2, INTERCEPT_APART,
                 index, wait)
     assert index[0] == 5 and wait[0] == pytest.approx(1.0)
+    # on the schedule's own point, that is the row of now
+    _intercepts(np.array([[0.0, 0.0, 4.0]]), np.zeros(1), table, 0.2, 5.0, 0.5, taken, 2, INTERCEPT_APART,
+                index, wait)
+    assert index[0] == 0 and wait[0] == 0.0
     # 100 m away nothing is in reach within the table: the last row, as late as the table goes
     _intercepts(np.array([[8.0, 100.0, 4.0]]), np.zeros(1), table, 0.2, 5.0, 0.5, taken, 2, INTERCEPT_APART,
                 index, wait)
@@ -1433,3 +1437,10 @@ def test_a_lawnmower_intercept_is_the_first_schedule_point_reachable_at_0_95_u_m
     reachable = distance - 0.5 <= 0.95 * spec.u_max * lead * step
     assert reachable[-1] and not reachable[:-1].any()
     np.testing.assert_allclose(core.intercept[0], ahead[-1], atol=1e-6)
+
+
+def test_lawnmower_passes_end_at_most_half_a_swath_inside_the_map():
+    # overlap 0.5: the footprint (r = 4) would reach the edge from 3.46 m in, but a pass ends
+    # at most swath / 2 = r (1 - overlap) = 2 m in, so neighbouring turns stay a swath apart
+    cycle = boustrophedon((60.0, 40.0), 4.0, 0.5, "x")
+    np.testing.assert_allclose(np.unique(cycle[:, 0]), [2.0, 58.0])
