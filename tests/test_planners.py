@@ -1311,6 +1311,8 @@ def test_a_lawnmower_path_of_no_length_has_no_share_in_the_band():
 
     assert observing_share(np.array([[3.0, 3.0, 4.0], [3.0, 3.0, 4.0]]), ceiling=4.5) == 0.0
     assert observing_share(np.array([[0.0, 0.0, 4.5], [10.0, 0.0, 4.5]]), ceiling=4.5) == 1.0   # at it: in the band
+    assert observing_share(np.array([[0.0, 0.0, 4.0], [0.0, 0.0, 4.5]]), ceiling=4.25) == pytest.approx(0.5)
+    assert observing_share(np.array([[0.0, 0.0, 4.0], [0.5, 0.0, 4.0]]), ceiling=4.5) == 1.0   # short, but all in
     assert observing_share(np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 0.0, 8.0]]), ceiling=6.0) == \
         pytest.approx(12.0 / 14.0)
 
