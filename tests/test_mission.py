@@ -305,3 +305,75 @@ def test_the_mission_figure_samples_a_drone_every_steps_over_2000_ticks(tmp_path
         config = MissionConfig(city="short-sparse", planner="voronoi", agents=1, steps=steps, points=200)
         run_mission(config, tmp_path / str(steps))
         assert drawn[-1] == (1, samples, 3), steps
+
+
+def test_a_mission_config_is_frozen_and_its_planner_options_are_key_value_pairs():
+    import dataclasses
+
+    config = MissionConfig()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        config.agents = 3
+    for bad in ([("overlap", 0.2)], (("overlap",),), ((1, 0.2),), ("overlap",)):
+        with pytest.raises(ConfigError) as err:
+            MissionConfig(planner="lawnmower", planner_options=bad).validate()
+        assert err.value.field == "planner_options", bad
+    MissionConfig(planner="lawnmower", planner_options=(("overlap", 0.2),)).validate()
+    assert MissionConfig.from_dict({"agents": 3}).agents == 3          # no planner options given: none
+
+
+def test_a_height_profile_shapes_a_preset_and_is_refused_for_a_city_file(tmp_path):
+    from eval.mission import load_city
+
+    assert MissionConfig(city="mixed", height_profile="skewed").validate().height_profile == "skewed"
+    for path in (tmp_path / "town.json", tmp_path / "town.osm", tmp_path / "town.geojson"):   # none of them there
+        with pytest.raises(ConfigError) as err:
+            MissionConfig(city=str(path), height_profile="skewed").validate()
+        assert err.value.field == "height_profile"
+        with pytest.raises(ConfigError) as err:
+            load_city(str(path), 0, "skewed")
+        assert err.value.field == "height_profile", path
+
+
+def test_a_mission_reports_progress_and_stage_times_only_when_asked(tmp_path):
+    config = MissionConfig(city="short-sparse", planner="voronoi", agents=2, steps=12, points=200)
+    calls = []
+    plain = run_mission(config, progress=lambda ticks, wall: calls.append((ticks, wall)))
+    assert [t for t, _ in calls] == list(range(1, 13))
+    walls = [w for _, w in calls]
+    assert walls == sorted(walls) and 0.0 <= walls[0] and walls[-1] <= plain.wall_time < 60.0
+    assert plain.stage_times is None
+    profiled = run_mission(config, profile=True)
+    assert set(profiled.stage_times) and all(v >= 0.0 for v in profiled.stage_times.values())
+    assert plain.metrics == profiled.metrics                           # timing the stages changes nothing
+    from eval.mission import build_mission
+
+    assert build_mission(config).simulation.times is None              # built on its own: not profiled either
+
+
+def test_the_mission_figure_is_titled_with_the_mission(tmp_path, monkeypatch):
+    import eval.plots
+
+    titles = []
+    monkeypatch.setattr(eval.plots, "plot_mission", lambda path, *a, title, **k:
+                        (titles.append(title), path.write_bytes(b"")))
+    config = MissionConfig(city="short-sparse", city_seed=2, planner="voronoi", agents=2, steps=30, tick=0.2, points=200)
+    result = run_mission(config, tmp_path / "out")
+    assert titles == [f"voronoi, 2 drones, short-sparse (map seed 2), 6 s: "
+                      f"{result.metrics['coverage_percent']:.1f}% covered"]
+
+
+def test_a_sweep_output_folder_is_made_with_its_parents_and_may_exist(tmp_path):
+    from eval.mission import prepare_out_dir
+
+    nested = tmp_path / "a" / "b" / "c"
+    assert prepare_out_dir(nested) == nested and nested.is_dir()
+    assert prepare_out_dir(nested) == nested                           # again: it may exist
+    assert not any(p.name.startswith(".probe") for p in nested.iterdir())
+    for empty in ("", "  "):
+        with pytest.raises(ConfigError) as err:
+            prepare_out_dir(empty)
+        assert err.value.field == "out"
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ConfigError) as err:
+        prepare_out_dir(tmp_path / "file" / "inside")
+    assert err.value.field == "out" and "cannot write to" in err.value.detail
