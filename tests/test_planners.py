@@ -1419,6 +1419,13 @@ def test_the_lawnmower_return_leg_is_lifted_from_the_last_visit_of_the_last_pass
     lifted = lift_return_leg(path, planar, 6.0)
     np.testing.assert_allclose(lifted, [[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 5.0, 4.0], [0.0, 5.0, 8.0],
                                         [0.0, 5.0, 4.0], [0.0, 5.0, 10.0], [0.0, 0.0, 10.0], [0.0, 0.0, 4.0]])
+    # a return leg repaired over a roof 0.6 m past that end is lifted from the end itself
+    path = np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 5.0, 4.0], [0.0, 5.0, 4.0], [0.0, 4.4, 4.0],
+                     [0.0, 4.4, 8.0], [0.0, 0.0, 8.0], [0.0, 0.0, 4.0]])
+    lifted = lift_return_leg(path, planar, 6.0)
+    np.testing.assert_allclose(lifted, [[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 5.0, 4.0], [0.0, 5.0, 4.0],
+                                        [0.0, 5.0, 10.0], [0.0, 4.4, 10.0], [0.0, 4.4, 14.0], [0.0, 0.0, 14.0],
+                                        [0.0, 0.0, 10.0], [0.0, 0.0, 4.0]])
 
 
 def test_a_lawnmower_intercept_is_the_first_schedule_point_reachable_at_0_95_u_max():
