@@ -1401,12 +1401,16 @@ def test_a_lawnmower_cycle_that_repeats_its_closing_vertex_stays_finite_to_the_p
     np.testing.assert_allclose(pos[0], [0.0, 0.0, 4.0])
 
 
-def test_a_lawnmower_cycle_times_a_short_climb_at_the_climb_limit():
+def test_a_lawnmower_cycle_times_short_legs_at_their_own_speeds():
     from planners.lawnmower import Cycle
 
     path = np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 0.0, 4.5], [0.0, 0.0, 4.5], [0.0, 0.0, 4.0]])
     cycle = Cycle(path, level_speed=2.0, climb_speed=1.0, descent_speed=0.25)
     np.testing.assert_allclose(cycle.times, [0.0, 5.0, 5.5, 10.5, 12.5])   # 0.5 m up at 1, down at 0.25 m/s
+    # a level leg shorter than a metre is timed at the level speed too
+    short = Cycle(np.array([[0.0, 0.0, 4.0], [0.5, 0.0, 4.0], [0.5, 0.2, 4.0], [0.0, 0.0, 4.0]]),
+                  level_speed=2.0, climb_speed=1.0, descent_speed=0.25)
+    np.testing.assert_allclose(np.diff(short.times), np.array([0.5, 0.2, math.hypot(0.5, 0.2)]) / 2.0)
 
 
 def test_the_lawnmower_return_leg_is_lifted_from_the_last_visit_of_the_last_pass_end():
