@@ -1203,6 +1203,13 @@ def test_the_lawnmower_team_phase_is_drawn_on_the_whole_cycle_once():
     assert rng.uniform_bounds == [(0.0, length)]     # phi_0 uniform on [0, L)
 
 
+def _open_map_lawnmower(starts_=((25.0, 20.0, 4.0),), **options):
+    """The lawnmower's core, reset without separation on an empty 50 x 40 m map."""
+    planner = make_planner("lawnmower", separation=False, **options)
+    planner.reset(MissionSpec(city=empty_city((50.0, 40.0))), np.array(starts_, dtype=float), np.random.default_rng(0))
+    return planner.core
+
+
 def test_a_map_too_small_for_a_lawnmower_pass_is_refused_not_flown_as_a_bounce():
     # 2.5 m across: the one pass ends 1.25 m in from both ends, so it is a point; lifting
     # a return leg off it would leave a cycle that only climbs and descends
@@ -1271,11 +1278,7 @@ def test_with_no_clear_intercept_a_lawnmower_drone_takes_the_first_it_can_reach_
 
 
 def test_a_lawnmower_drone_on_schedule_starts_chasing_only_past_four_metres_off_it():
-    city = empty_city((50.0, 40.0))
-    planner = make_planner("lawnmower", separation=False)
-    spot = np.array([[25.0, 20.0, 4.0]])
-    planner.reset(MissionSpec(city=city), spot, np.random.default_rng(0))
-    core = planner.core
+    core = _open_map_lawnmower()
 
     def plan_at(t, offset):
         scheduled, _ = core.schedule(t)
@@ -1347,10 +1350,7 @@ def test_with_a_band_of_zero_a_lawnmower_drone_at_the_altitude_is_observing():
 
 
 def test_a_lawnmower_drone_exactly_four_metres_off_schedule_is_still_on_it():
-    city = empty_city((50.0, 40.0))
-    planner = make_planner("lawnmower", separation=False)
-    planner.reset(MissionSpec(city=city), np.array([[25.0, 20.0, 4.0]]), np.random.default_rng(0))
-    core = planner.core
+    core = _open_map_lawnmower()
     at, _ = core.schedule(0.0)
     core.plan(0.0, at, np.zeros_like(at))
     assert core.on_schedule[0]
@@ -1361,10 +1361,7 @@ def test_a_lawnmower_drone_exactly_four_metres_off_schedule_is_still_on_it():
 
 
 def test_a_chasing_lawnmower_drone_right_below_its_schedule_point_needs_no_wait():
-    city = empty_city((50.0, 40.0))
-    planner = make_planner("lawnmower", separation=False)
-    planner.reset(MissionSpec(city=city), np.array([[25.0, 20.0, 4.0]]), np.random.default_rng(0))
-    core = planner.core
+    core = _open_map_lawnmower()
     below, _ = core.schedule(0.0)
     below = below - np.array([[0.0, 0.0, 2.0]])                # 2 m off, so chasing; horizontally on it
     core.plan(0.0, below, np.zeros_like(below))
@@ -1376,10 +1373,7 @@ def test_a_chasing_lawnmower_drone_right_below_its_schedule_point_needs_no_wait(
 
 @pytest.mark.parametrize("waits_until", [0.0, 5.0])
 def test_a_new_lawnmower_intercept_keeps_clear_of_one_another_drone_already_waits_at(waits_until):
-    city = empty_city((50.0, 40.0))
-    planner = make_planner("lawnmower", separation=False)
-    planner.reset(MissionSpec(city=city), np.array([[25.0, 20.0, 4.0], [20.0, 10.0, 4.0]]), np.random.default_rng(0))
-    core = planner.core
+    core = _open_map_lawnmower([[25.0, 20.0, 4.0], [20.0, 10.0, 4.0]])
     scheduled, _ = core.schedule(0.0)
     spot = scheduled[1]                                  # drone 1 could intercept here at once...
     core.intercept[0] = spot                             # ...but drone 0 already waits there, not due
@@ -1433,11 +1427,8 @@ def test_the_lawnmower_return_leg_is_lifted_from_the_last_visit_of_the_last_pass
 
 
 def test_a_lawnmower_intercept_is_the_first_schedule_point_reachable_at_0_95_u_max():
-    city = empty_city((50.0, 40.0))
-    spec = MissionSpec(city=city)
-    planner = make_planner("lawnmower", separation=False)
-    planner.reset(spec, np.array([[25.0, 20.0, 4.0]]), np.random.default_rng(0))
-    core = planner.core
+    core = _open_map_lawnmower()
+    spec = core.spec
     at = np.array([[25.0, 20.0, 4.0]])
     core.plan(0.0, at, np.zeros_like(at))
     # the schedule sampled every table step from the drone's place on it now: each row before
