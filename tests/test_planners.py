@@ -1305,7 +1305,9 @@ def test_a_lawnmower_path_that_never_passes_the_last_pass_end_keeps_its_return_l
     path = np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 5.0, 4.0], [0.0, 0.0, 4.0]])
     planar = np.array([[0.0, 0.0], [20.0, 0.0], [0.0, 0.0]])       # its last pass ends at (20, 0)
     np.testing.assert_array_equal(lift_return_leg(path, planar, 6.0), path)
-    lifted = lift_return_leg(path, np.array([[0.0, 0.0], [10.0, 5.0], [0.0, 0.0]]), 6.0)
+    passing = np.array([[0.0, 0.0], [10.0, 5.0], [0.0, 0.0]])
+    np.testing.assert_array_equal(lift_return_leg(path, passing, 0.0), path)       # no lift: nothing added
+    lifted = lift_return_leg(path, passing, 6.0)
     np.testing.assert_allclose(lifted[:, 2], [4.0, 4.0, 4.0, 10.0, 10.0, 4.0])
 
 
