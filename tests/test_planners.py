@@ -1436,6 +1436,7 @@ def test_a_lawnmower_intercept_is_the_first_schedule_point_reachable_at_0_95_u_m
     # the schedule sampled every table step from the drone's place on it now: each row before
     # the intercept lies further than 0.95 u_max x its lead (less 0.5 m of slack) from the drone
     step = core.table_step
+    assert 0.19 < step <= 0.2          # the schedule is searched every 0.2 s (or a little less)
     base = int(np.floor((core.time_offsets[0] % core.cycle.period) / step))
     lead = np.arange(int(round(core.intercept_time[0] / step)) + 1)
     ahead, _ = core.cycle.state_at((base + lead) * step)
@@ -1450,3 +1451,6 @@ def test_lawnmower_passes_end_at_most_half_a_swath_inside_the_map():
     # at most swath / 2 = r (1 - overlap) = 2 m in, so neighbouring turns stay a swath apart
     cycle = boustrophedon((60.0, 40.0), 4.0, 0.5, "x")
     np.testing.assert_allclose(np.unique(cycle[:, 0]), [2.0, 58.0])
+    # overlap 0.1: where the footprint reaches the edge midway to the next pass, r sqrt(1 - 0.9^2) in
+    reach = 4.0 * math.sqrt(1.0 - 0.9 ** 2)
+    np.testing.assert_allclose(np.unique(boustrophedon((60.0, 40.0), 4.0, 0.1, "x")[:, 0]), [reach, 60.0 - reach])
