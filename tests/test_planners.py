@@ -1351,7 +1351,7 @@ def test_with_a_band_of_zero_a_lawnmower_drone_at_the_altitude_is_observing():
     assert core.plan(on_lane, at, np.zeros_like(at)).observing[0]    # |z - h~| <= 0: in the band
 
 
-def test_a_lawnmower_drone_exactly_four_metres_off_schedule_is_still_on_it():
+def test_a_lawnmower_drone_exactly_four_metres_off_schedule_stays_on_it_and_one_and_a_half_joins_it():
     core = _open_map_lawnmower()
     at, _ = core.schedule(0.0)
     core.plan(0.0, at, np.zeros_like(at))
@@ -1360,6 +1360,10 @@ def test_a_lawnmower_drone_exactly_four_metres_off_schedule_is_still_on_it():
     above = above + np.array([[0.0, 0.0, 4.0]])                # exactly 4 m: 4 + 4 - 4 has no round-off
     core.plan(0.1, above, np.zeros_like(above))
     assert core.on_schedule[0]
+    core.plan(0.2, core.schedule(0.2)[0] + np.array([[0.0, 0.0, 4.5]]), np.zeros((1, 3)))
+    assert not core.on_schedule[0]
+    core.plan(0.3, core.schedule(0.3)[0] + np.array([[0.0, 0.0, 1.5]]), np.zeros((1, 3)))
+    assert core.on_schedule[0]                                 # and exactly 1.5 m off joins it again
 
 
 def test_a_chasing_lawnmower_drone_right_below_its_schedule_point_needs_no_wait():
