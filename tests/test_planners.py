@@ -1253,6 +1253,14 @@ def test_a_chasing_lawnmower_drone_gets_a_new_intercept_every_chase_refresh_tick
     assert not np.allclose(planner.core.intercept, first)            # recomputed from where it is
     np.testing.assert_array_equal(targets.position, planner.core.intercept)
     np.testing.assert_array_equal(targets.velocity, 0.0)              # it waits there if early
+    second = planner.core.intercept.copy()
+    assert planner.core.intercept_time[0] > 2.0                      # still ahead when the next refresh is due
+    moved_again = np.array([[45.0, 35.0, 4.0]])
+    for k in range(11, 20):
+        planner.core.plan(0.1 * k, moved_again, np.zeros_like(moved_again))
+        np.testing.assert_array_equal(planner.core.intercept, second)  # ten ticks between refreshes, every time
+    planner.core.plan(2.0, moved_again, np.zeros_like(moved_again))
+    assert not np.allclose(planner.core.intercept, second)
 
 
 def test_with_no_clear_intercept_a_lawnmower_drone_takes_the_first_it_can_reach_or_else_the_last_row():
@@ -1307,6 +1315,7 @@ def test_a_lawnmower_path_that_never_passes_the_last_pass_end_keeps_its_return_l
     np.testing.assert_array_equal(lift_return_leg(path, planar, 6.0), path)
     passing = np.array([[0.0, 0.0], [10.0, 5.0], [0.0, 0.0]])
     np.testing.assert_array_equal(lift_return_leg(path, passing, 0.0), path)       # no lift: nothing added
+    np.testing.assert_allclose(lift_return_leg(path, passing, 0.5)[:, 2], [4.0, 4.0, 4.0, 4.5, 4.5, 4.0])
     lifted = lift_return_leg(path, passing, 6.0)
     np.testing.assert_allclose(lifted[:, 2], [4.0, 4.0, 4.0, 10.0, 10.0, 4.0])
 
