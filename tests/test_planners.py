@@ -1467,3 +1467,21 @@ def test_lawnmower_passes_end_at_most_half_a_swath_inside_the_map():
     # overlap 0.1: where the footprint reaches the edge midway to the next pass, r sqrt(1 - 0.9^2) in
     reach = 4.0 * math.sqrt(1.0 - 0.9 ** 2)
     np.testing.assert_allclose(np.unique(boustrophedon((60.0, 40.0), 4.0, 0.1, "x")[:, 0]), [reach, 60.0 - reach])
+
+
+def test_a_narrow_lawnmower_sweep_fills_its_widest_inner_gap_and_stays_a_metre_in():
+    from planners.lawnmower import lane_offsets
+
+    # 5 m across, a 4 m swath at phase 0.6: the grid lane at 2.4, edge lanes at 1 and 4, and
+    # the odd count evened in the widest gap between them (2.4 .. 4), never at the map edge
+    np.testing.assert_allclose(lane_offsets(5.0, 4.0, 0.6), [1.0, 2.4, 3.2, 4.0], atol=1e-12)
+    for phase in np.arange(0.0, 1.0, 0.05):
+        lanes = lane_offsets(5.0, 4.0, phase)
+        assert lanes.min() >= 1.0 - 1e-12 and lanes.max() <= 4.0 + 1e-12, phase
+
+
+def test_paper_lawnmower_lanes_two_swaths_wide_are_two_passes():
+    from planners.lawnmower import lane_offsets
+
+    # (width - swath) / swath is exactly 1: two passes a swath apart, no third for round-off
+    np.testing.assert_allclose(lane_offsets(14.4, 7.2), [3.6, 10.8])
