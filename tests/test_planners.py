@@ -1344,11 +1344,12 @@ def test_lawnmower_lanes_lie_one_swath_of_2_r_1_minus_overlap_apart():
     assert np.diff(lanes).max() <= swath + 1e-9
 
 
-def test_with_a_band_of_zero_a_lawnmower_drone_at_the_altitude_is_observing():
+@pytest.mark.parametrize("band", [0.0, 0.5])
+def test_a_lawnmower_drone_on_its_pass_at_the_altitude_is_observing_with_a_band_of_zero_too(band):
     from urbansim.spec import SensingSpec
 
     city = empty_city((50.0, 40.0))
-    spec = MissionSpec(city=city, sensing=SensingSpec(band=0.0))
+    spec = MissionSpec(city=city, sensing=SensingSpec(band=band))
     planner = make_planner("lawnmower", separation=False, flyover=False)
     planner.reset(spec, np.array([[25.0, 20.0, 4.0]]), np.random.default_rng(0))
     core = planner.core
@@ -1357,7 +1358,12 @@ def test_with_a_band_of_zero_a_lawnmower_drone_at_the_altitude_is_observing():
         on_lane += 1.0
     at, _ = core.schedule(on_lane)
     core.on_schedule[:] = True
-    assert core.plan(on_lane, at, np.zeros_like(at)).observing[0]    # |z - h~| <= 0: in the band
+    assert core.plan(on_lane, at, np.zeros_like(at)).observing[0]    # |z - h~| <= band: in the band
+    lifted = on_lane
+    while core.schedule(lifted)[0][0, 2] <= spec.above_band:        # on the lifted return leg, above it
+        lifted += 1.0
+    high, _ = core.schedule(lifted)
+    assert not core.plan(lifted, high, np.zeros_like(high)).observing[0]
 
 
 def test_a_lawnmower_drone_exactly_four_metres_off_schedule_stays_on_it_and_one_and_a_half_joins_it():
