@@ -1164,7 +1164,7 @@ def test_a_lawnmower_cycle_time_a_hair_before_a_whole_period_is_the_closing_vert
     np.testing.assert_allclose(vel, [[0.0, 0.0, -0.5]])
 
 
-def test_the_lawnmower_cycle_climbs_and_descends_at_eight_tenths_of_the_limits():
+def test_the_lawnmower_cycle_flies_level_at_0_9_u_max_and_climbs_and_descends_at_0_8_of_the_limits():
     spec = MissionSpec(city=empty_city())
     planner = make_planner("lawnmower", separation=False, flyover=False)
     planner.reset(spec, starts(spec.city, 3, separation=4.0), np.random.default_rng(0))
@@ -1176,6 +1176,8 @@ def test_the_lawnmower_cycle_climbs_and_descends_at_eight_tenths_of_the_limits()
     assert up.any() and down.any()     # the lifted return leg: a climb onto it, a descent off it
     np.testing.assert_allclose(duration[up], step[up, 2] / (0.8 * spec.climb_rate))
     np.testing.assert_allclose(duration[down], -step[down, 2] / (0.8 * spec.descent_rate))
+    level = ~vertical
+    np.testing.assert_allclose(duration[level], np.linalg.norm(step[level], axis=1) / (0.9 * spec.u_max))
 
 
 class _RecordingRng:
@@ -1326,6 +1328,7 @@ def test_a_lawnmower_path_of_no_length_has_no_share_in_the_band():
     assert observing_share(np.array([[3.0, 3.0, 4.0], [3.0, 3.0, 4.0]]), ceiling=4.5) == 0.0
     assert observing_share(np.array([[0.0, 0.0, 4.5], [10.0, 0.0, 4.5]]), ceiling=4.5) == 1.0   # at it: in the band
     assert observing_share(np.array([[0.0, 0.0, 4.0], [0.0, 0.0, 4.5]]), ceiling=4.25) == pytest.approx(0.5)
+    assert observing_share(np.array([[0.0, 0.0, 4.0], [0.0, 0.0, 4.5]]), ceiling=10.0) == 1.0   # all of it, no more
     assert observing_share(np.array([[0.0, 0.0, 4.0], [0.5, 0.0, 4.0]]), ceiling=4.5) == 1.0   # short, but all in
     assert observing_share(np.array([[0.0, 0.0, 4.0], [10.0, 0.0, 4.0], [10.0, 0.0, 8.0]]), ceiling=6.0) == \
         pytest.approx(12.0 / 14.0)
