@@ -377,3 +377,15 @@ def test_a_sweep_output_folder_is_made_with_its_parents_and_may_exist(tmp_path):
     with pytest.raises(ConfigError) as err:
         prepare_out_dir(tmp_path / "file" / "inside")
     assert err.value.field == "out" and "cannot write to" in err.value.detail
+
+
+def test_an_output_folder_that_cannot_be_made_is_refused_with_the_systems_reason(tmp_path):
+    from eval.mission import open_out_dir, prepare_out_dir
+
+    too_long = tmp_path / ("x" * 300)                  # longer than a file name may be
+    for claim in (open_out_dir, prepare_out_dir):
+        with pytest.raises(ConfigError) as err:
+            claim(too_long)
+        assert err.value.field == "out"
+        assert err.value.detail == f"cannot write to {str(too_long)!r}: File name too long", claim
+    assert list(tmp_path.iterdir()) == []
