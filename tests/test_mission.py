@@ -389,3 +389,16 @@ def test_an_output_folder_that_cannot_be_made_is_refused_with_the_systems_reason
         assert err.value.field == "out"
         assert err.value.detail == f"cannot write to {str(too_long)!r}: File name too long", claim
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_mission_that_fails_after_claiming_its_folder_leaves_nothing(tmp_path, monkeypatch):
+    import eval.plots
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("the figure failed")
+
+    monkeypatch.setattr(eval.plots, "plot_mission", broken)
+    config = MissionConfig(city="short-sparse", planner="voronoi", agents=1, steps=5, points=200)
+    with pytest.raises(RuntimeError, match="the figure failed"):
+        run_mission(config, tmp_path / "runs" / "one")
+    assert list(tmp_path.iterdir()) == []           # no folder, no staging folder, no parent made for it
