@@ -263,12 +263,15 @@ def test_load_city_reads_presets_and_files_and_names_what_it_cannot(tmp_path):
         load_city(str(tmp_path / "missing.json"), 0)              # a city file that is not there
 
 
-def test_climb_scale_scales_both_vertical_rate_limits_and_nothing_else():
-    from controllers import load_gains
+def test_climb_scale_scales_both_vertical_rate_limits_and_nothing_else(tmp_path):
+    from controllers import load_gains, save_gains
     from eval.mission import mission_gains
 
     base = load_gains(None)
     assert mission_gains(MissionConfig()) == base
+    fine = tmp_path / "gains.toml"                                    # a rate finer than a micrometre a second
+    save_gains(base.replace(climb_rate=2.1234567), fine)
+    assert mission_gains(MissionConfig(gains=str(fine))).climb_rate == 2.1234567   # scale 1: the file as it is
     doubled = mission_gains(MissionConfig(climb_scale=2.0))
     assert doubled.climb_rate == pytest.approx(2.0 * base.climb_rate)
     assert doubled.descent_rate == pytest.approx(2.0 * base.descent_rate)
@@ -402,3 +405,22 @@ def test_a_mission_that_fails_after_claiming_its_folder_leaves_nothing(tmp_path,
     with pytest.raises(RuntimeError, match="the figure failed"):
         run_mission(config, tmp_path / "runs" / "one")
     assert list(tmp_path.iterdir()) == []           # no folder, no staging folder, no parent made for it
+
+
+def test_a_flight_stopped_by_an_error_raises_that_error_and_leaves_its_log_readable(tmp_path):
+    from mcap.reader import make_reader
+
+    config = MissionConfig(city="short-sparse", planner="voronoi", agents=1, steps=20, points=200)
+
+    def stop_at_tick_5(ticks, wall):
+        if ticks == 5:
+            raise RuntimeError("stopped at tick 5")
+
+    with pytest.raises(RuntimeError, match="stopped at tick 5"):
+        run_mission(config, progress=stop_at_tick_5)              # no log: the error itself
+    log = tmp_path / "run.mcap"
+    with pytest.raises(RuntimeError, match="stopped at tick 5"):
+        run_mission(config, progress=stop_at_tick_5, log_path=log)
+    with open(log, "rb") as f:                                     # closed: a summary, and the ticks flown
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics.message_count > 0
