@@ -190,6 +190,7 @@ def test_a_results_simulated_time_and_real_time_factor():
     assert result.simulated_time == pytest.approx(10.0)          # 50 ticks of 0.2 s
     assert result.real_time_factor == pytest.approx(5.0)         # 10 s flown in 2 s
     assert _result(wall_time=0.0).real_time_factor == math.inf
+    assert _result(wall_time=0.5).real_time_factor == pytest.approx(20.0)   # under a second of wall time too
 
 
 def test_metrics_json_keeps_its_block_order_and_says_no_warnings_when_there_were_none():
@@ -424,3 +425,18 @@ def test_a_flight_stopped_by_an_error_raises_that_error_and_leaves_its_log_reada
     with open(log, "rb") as f:                                     # closed: a summary, and the ticks flown
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics.message_count > 0
+
+
+def test_bad_input_found_mid_flight_is_raised_and_leaves_no_log(tmp_path):
+    config = MissionConfig(city="short-sparse", planner="voronoi", agents=1, steps=20, points=200)
+
+    def refuse_at_tick_5(ticks, wall):   # as an outside planner breaking its contract would
+        if ticks == 5:
+            raise ConfigError("planner", "returned targets of the wrong shape")
+
+    with pytest.raises(ConfigError, match="wrong shape"):
+        run_mission(config, progress=refuse_at_tick_5)
+    log = tmp_path / "run.mcap"
+    with pytest.raises(ConfigError, match="wrong shape"):
+        run_mission(config, progress=refuse_at_tick_5, log_path=log)
+    assert not log.exists()                                        # no flight to keep
