@@ -356,3 +356,14 @@ def test_a_drone_down_for_long_fails_mid_run_and_its_rotors_stay_cut():
     assert 1.0 + fall - 0.1 <= failed[1]["time"] < STEPS * config.tick - sim_module.GROUNDED_TIME
     assert mission.world.rotors.failed[1] and mission.world.positions[1, 2] < 1.0
     _others_fine(result, {1})
+
+
+def test_a_drone_put_down_just_before_the_last_tick_fails_in_it():
+    config, mission = _build()
+    # after tick STEPS - 1, drone 0 is set down 0.3 m up, at rest: only the last tick sees it down
+    drop = _At(STEPS - 1, lambda w: _aim(w, 0, np.array([*w.qpos[0, :2], 0.3]), np.zeros(3)))
+    result = _fly_with(config, mission, drop)
+    failed = _failed(result)
+    assert set(failed) == {0} and "end of the mission" in failed[0]["reason"], failed
+    assert failed[0]["time"] == pytest.approx(STEPS * config.tick)
+    _others_fine(result, {0})

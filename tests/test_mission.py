@@ -277,9 +277,9 @@ def test_climb_scale_scales_both_vertical_rate_limits_and_nothing_else(tmp_path)
     assert doubled.climb_rate == pytest.approx(2.0 * base.climb_rate)
     assert doubled.descent_rate == pytest.approx(2.0 * base.descent_rate)
     assert doubled.replace(climb_rate=base.climb_rate, descent_rate=base.descent_rate) == base
-    slower = mission_gains(MissionConfig(climb_scale=2.0 / 3.0))
+    slower = mission_gains(MissionConfig(climb_scale=4.0 / 7.0))
     for rate, limit in ((slower.climb_rate, base.climb_rate), (slower.descent_rate, base.descent_rate)):
-        assert rate == pytest.approx(limit * 2.0 / 3.0, abs=5e-7)
+        assert rate == pytest.approx(limit * 4.0 / 7.0, abs=5e-7)
         assert abs(rate * 1e6 - round(rate * 1e6)) < 1e-6        # whole micrometres a second: a readable config
 
 
