@@ -1129,7 +1129,7 @@ OPTION_RANGES = {
 def _option_configs() -> list[type]:
     from planners import AvoidanceConfig
 
-    return [*{type(planner_config(name)) for name in NAMES}, AvoidanceConfig]
+    return [*dict.fromkeys(type(planner_config(name)) for name in NAMES), AvoidanceConfig]   # in one order: xdist
 
 
 @pytest.mark.parametrize("config_type", _option_configs(), ids=lambda c: c.__name__)
