@@ -1129,7 +1129,8 @@ OPTION_RANGES = {
 def _option_configs() -> list[type]:
     from planners import AvoidanceConfig
 
-    return [*dict.fromkeys(type(planner_config(name)) for name in NAMES), AvoidanceConfig]   # in one order: xdist
+    # in the registry's order: a set's differs between processes, and xdist workers must agree
+    return [*dict.fromkeys(type(planner_config(name)) for name in NAMES), AvoidanceConfig]
 
 
 @pytest.mark.parametrize("config_type", _option_configs(), ids=lambda c: c.__name__)
