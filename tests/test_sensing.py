@@ -6,7 +6,14 @@ rotated convex prisms (MuJoCo mesh geoms); the occlusion tests compute each buil
 shadow analytically with shapely, not with the code under test.
 """
 
+import json
 import math
+import os
+import subprocess
+import sys
+import tempfile
+import warnings
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -17,7 +24,7 @@ from shapely.geometry import LineString, Polygon
 from urbansim.city import Building, City
 from urbansim.citygen import preset_city, preset_names
 from urbansim.errors import ConfigError
-from urbansim.sensing import DownwardCamera, reference_visibility, sample_ground_points
+from urbansim.sensing import EPS, DownwardCamera, reference_visibility, sample_ground_points
 from urbansim.world import WorldConfig, build_world
 from urbansim.spec import MissionSpec, SensingSpec
 
@@ -61,6 +68,8 @@ def prism_halfspaces(b: Building):
     normals, offsets = [], []
     for a, c in zip(v, np.roll(v, -1, axis=0)):
         e = c - a
+        if np.hypot(*e) == 0.0:
+            continue  # a repeated vertex bounds nothing
         n = np.array([e[1], -e[0], 0.0]) / np.hypot(*e)
         normals.append(n)
         offsets.append(n[:2] @ a)
@@ -276,6 +285,16 @@ def test_ground_next_to_a_wall_is_seen():
     assert seen.tolist() == [True, True, True, True]
 
 
+def test_a_point_within_eps_inside_a_wall_base_is_seen_and_one_deeper_is_not():
+    # touching is not entering: 0.9 um inside the wall's base line is on the shrunk face's
+    # outer side; 5 um inside, the sight line crosses the shrunk wall 7.7 um up
+    city = shadow_city()
+    pts = np.array([[12.0 - 0.9e-6, 15.0], [12.0 - 5e-6, 15.0]])
+    camera = DownwardCamera(MissionSpec(city=city), pts)
+    _, seen = camera.observe(np.array([[14.0, 15.0, 4.0]]), np.array([[1.0, 0, 0, 0]]), np.array([True]))
+    assert seen.tolist() == [True, False]
+
+
 # -- when the camera works -------------------------------------------------------------
 
 def open_camera():
@@ -377,3 +396,403 @@ def test_wider_fov_widens_the_footprint():
     _, seen = camera.observe(np.array([[15.0, 15.0, 4.0]]), np.array([[1.0, 0, 0, 0]]), np.ones(1, dtype=bool))
     r = 3.84 * math.tan(math.radians(60.0))
     assert np.array_equal(seen, ((pts - 15.0) ** 2).sum(axis=1) <= r * r)
+
+
+# -- the rule at its edges: exact geometry, EPS scale ----------------------------------
+#
+# `exact_visibility` applies the documented rule with no ray caster and no tolerance wider
+# than rounding: a point is seen iff it lies in the closed disc and its segment enters no
+# prism shrunk by EPS, i.e. its depth into every prism (`segment_depths`) is at most EPS.
+
+EXACT_SLACK = 1e-9  # m: pairs this close to the rim or to depth EPS are left out as rounding
+
+
+def segment_depths(cam, pts, b: Building) -> np.ndarray:
+    """`segment_depth` for the segments from `cam` to each ground point of `pts` (m, 2)."""
+    normals, offsets = prism_halfspaces(b)
+    p0 = np.asarray(cam, dtype=float)
+    d = np.column_stack([pts, np.zeros(len(pts))]) - p0          # (m, 3)
+    a = offsets - normals @ p0                                   # (K,)
+    s = -(d @ normals.T)                                         # (m, K)
+    i, j = np.triu_indices(len(a), 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = (a[j] - a[i])[None, :] / (s[:, i] - s[:, j])     # (m, pairs)
+    ts = np.concatenate([np.zeros((len(pts), 1)), np.ones((len(pts), 1)),
+                         np.where((cross > 0.0) & (cross < 1.0), cross, 0.0)], axis=1)
+    slack = a[None, None, :] + s[:, None, :] * ts[:, :, None]    # (m, T, K)
+    return slack.min(axis=2).max(axis=1)
+
+
+def exact_visibility(city: City, cams, radii, pts) -> tuple[np.ndarray, np.ndarray]:
+    """(seen (n, m), settled (n, m)): the rule's answer, and where it is not within rounding."""
+    cams = np.asarray(cams, dtype=float).reshape(-1, 3)
+    radii = np.broadcast_to(np.asarray(radii, dtype=float), (len(cams),))
+    seen = np.zeros((len(cams), len(pts)), dtype=bool)
+    settled = np.ones_like(seen)
+    for i, (cam, r) in enumerate(zip(cams, radii)):
+        d = np.hypot(pts[:, 0] - cam[0], pts[:, 1] - cam[1])
+        clear = np.ones(len(pts), dtype=bool)
+        for b in city.buildings:
+            depth = segment_depths(cam, pts, b)
+            clear &= depth <= EPS
+            settled[i] &= np.abs(depth - EPS) > EXACT_SLACK
+        seen[i] = (d <= r) & clear & (cam[2] > EPS) & (r > 0)
+        settled[i] &= np.abs(d - r) > EXACT_SLACK
+    return seen, settled
+
+
+def assert_exact(camera: DownwardCamera, city: City, cams, radii, pts, min_settled: int = 1) -> np.ndarray:
+    got = camera.visibility(cams, radii)
+    want, settled = exact_visibility(city, cams, radii, pts)
+    wrong = np.argwhere(settled & (got != want))
+    assert len(wrong) == 0, f"{len(wrong)} pairs differ from the rule, first: camera {cams[wrong[0][0]]} point {pts[wrong[0][1]]}"
+    assert settled.sum() >= min_settled
+    return got
+
+
+def test_segment_depths_agree_with_the_per_segment_reference():
+    city = mesh_city()
+    rng = np.random.default_rng(1)
+    pts = rng.uniform((0, 0), city.extent, size=(60, 2))
+    cam = np.array([20.0, 18.0, 6.0])
+    for b in city.buildings:
+        fast = segment_depths(cam, pts, b)
+        slow = [segment_depth(cam, np.array([p[0], p[1], 0.0]), b) for p in pts]
+        assert np.allclose(fast, slow, atol=1e-12)
+
+
+def test_a_sight_line_grazing_a_roof_edge_is_clear_and_one_passing_under_it_is_blocked():
+    # camera over the 2 m roof, 1 m in from its west wall (x = 26); the ground point whose
+    # sight line crosses the shrunk wall x = 26 + EPS exactly at the shrunk roof 2 - EPS
+    city = shadow_city()
+    cx, cz, height = 27.0, 3.84, 2.0
+    wall, roof = 26.0 + EPS, height - EPS
+    graze = (roof * cx - cz * wall) / (roof - cz)
+    step = 2e-7  # m along the ground: moves the crossing 5e-7 m, well inside 2 EPS
+    pts = np.array([[graze - step, 15.0], [graze + step, 15.0], [graze - 20 * step, 15.0]])
+    camera = DownwardCamera(MissionSpec(city=city), pts)
+    seen = assert_exact(camera, city, [[cx, 15.0, cz]], 3.0, pts, min_settled=3)
+    assert seen.tolist() == [[True, False, True]]
+
+
+def test_a_sight_line_entering_a_corner_in_its_last_micrometres_is_blocked():
+    # ground point just south of the tall slab's south-east corner; the line to a camera
+    # north-east of it cuts the shrunk corner between about 2.6 and 5.1 um above the ground
+    city = shadow_city()
+    p = np.array([[12.0 - 5e-6, 10.0 - 1e-6]])
+    cam = np.array([[p[0, 0] + 3.0, p[0, 1] + 3.0, 3.84]])
+    depth = segment_depths(cam[0], p, city.buildings[0])[0]
+    assert EPS + 1e-7 < depth < 1e-5
+    camera = DownwardCamera(MissionSpec(city=city), p)
+    assert assert_exact(camera, city, cam, 5.0, p).tolist() == [[False]]
+
+
+def test_a_camera_beside_a_tall_building_looks_away_from_it_unhindered():
+    # a diamond 6 m tall; the camera stands in its bounding box but outside it, lower than
+    # its roof: the segments away from the building, extended back past the camera, would
+    # run into it (half a segment back, 5.76 m up), and must not count
+    diamond = Building(((13.0, 10.0), (10.0, 13.0), (7.0, 10.0), (10.0, 7.0)), 6.0)
+    city = City("diamond", (30.0, 30.0), (diamond,))
+    cam = np.array([[12.0, 12.0, 3.84]])
+    pts = disc_grid(cam[0, :2], 3.84, spacing=0.1)
+    pts = pts[~shapely.contains_xy(diamond.polygon, pts[:, 0], pts[:, 1])]
+    camera = DownwardCamera(MissionSpec(city=city), pts)
+    seen = assert_exact(camera, city, cam, 3.84, pts, min_settled=1000)
+    away = (pts[:, 0] >= 12.0) & (pts[:, 1] >= 12.0) & (((pts - cam[0, :2]) ** 2).sum(axis=1) <= 3.84 ** 2)
+    assert away.sum() > 200 and seen[0, away].all()
+    assert not seen[0].all()  # the diamond does shade some of the disc
+
+
+def test_sight_lines_along_a_wall_and_straight_down_are_judged_by_the_wall_planes():
+    # along x, half a metre inside and outside the tall slab's north wall (y = 20): the
+    # walls parallel to the line decide alone whether it runs within the slab
+    city = shadow_city()
+    pts = np.array([[9.5, 19.5], [9.5, 20.5]])
+    cams = np.array([[13.0, 19.5, 3.84], [13.0, 20.5, 3.84]])
+    camera = DownwardCamera(MissionSpec(city=city), pts)
+    assert np.diag(assert_exact(camera, city, cams, 3.84, pts, min_settled=4)).tolist() == [False, True]
+    # straight down from inside a diamond's bounding box, outside the diamond itself
+    diamond = City("diamond", (30.0, 30.0), (Building(((13.0, 10.0), (10.0, 13.0), (7.0, 10.0), (10.0, 7.0)), 6.0),))
+    below = np.array([[12.0, 12.0], [7.5, 7.5]])
+    camera = DownwardCamera(MissionSpec(city=diamond), below)
+    got = assert_exact(camera, diamond, [[12.0, 12.0, 3.84], [7.5, 7.5, 3.84]], 0.5, below, min_settled=4)
+    assert got.tolist() == [[True, False], [False, True]]
+
+
+def test_a_clockwise_footprint_shades_as_its_counter_clockwise_twin():
+    ccw = shadow_city()
+    flipped = Building(tuple(reversed(ccw.buildings[0].footprint)), ccw.buildings[0].height)
+    cw = City("shadows-cw", ccw.extent, (flipped, ccw.buildings[1]))
+    assert not flipped.polygon.exterior.is_ccw
+    cams = np.array([[13.0, 15.0, 3.84], [9.2, 11.0, 3.84]])
+    pts = np.vstack([disc_grid(c[:2], 3.84, spacing=0.1) for c in cams])
+    pts = pts[shapely.contains_xy(ccw.free_space, pts[:, 0], pts[:, 1])]
+    want = assert_exact(DownwardCamera(MissionSpec(city=ccw), pts), ccw, cams, 3.84, pts, min_settled=2000)
+    assert np.array_equal(DownwardCamera(MissionSpec(city=cw), pts).visibility(cams, 3.84), want)
+    assert not want.all()
+
+
+def test_pillars_with_short_edges_and_repeated_vertices_cast_exact_shadows():
+    pillar = Building(((10.0, 10.0), (10.4, 10.0), (10.4, 10.4), (10.0, 10.4)), 20.0)
+    repeated = Building(((13.0, 10.0), (13.3, 10.0), (13.3, 10.0), (13.3, 10.3), (13.0, 10.3)), 20.0)
+    city = City("pillars", (30.0, 30.0), (pillar, repeated))
+    cams = np.array([[11.5, 11.5, 3.84]])
+    pts = disc_grid(cams[0, :2], 3.84, spacing=0.05)
+    pts = pts[shapely.contains_xy(city.free_space, pts[:, 0], pts[:, 1])]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        camera = DownwardCamera(MissionSpec(city=city), pts)
+    seen = assert_exact(camera, city, cams, 3.84, pts, min_settled=10000)
+    in_disc = ((pts - cams[0, :2]) ** 2).sum(axis=1) <= 3.84 ** 2
+    assert (in_disc & ~seen[0]).sum() > 100  # both pillars do cast shadows
+
+
+def test_many_buildings_under_one_footprint_each_cast_their_shadow():
+    # 16 posts around the camera: more candidates than any small fixed buffer would hold
+    posts = tuple(Building(((x, y), (x + 0.3, y), (x + 0.3, y + 0.3), (x, y + 0.3)), 6.0 + k % 3)
+                  for k, (x, y) in enumerate((12.0 + 2.5 * math.cos(a), 12.0 + 2.5 * math.sin(a))
+                                             for a in np.linspace(0, 2 * math.pi, 16, endpoint=False)))
+    city = City("posts", (24.0, 24.0), posts)
+    cams = np.array([[12.2, 11.9, 3.84]])
+    pts = disc_grid(cams[0, :2], 3.84, spacing=0.05)
+    pts = pts[shapely.contains_xy(city.free_space, pts[:, 0], pts[:, 1])]
+    seen = assert_exact(DownwardCamera(MissionSpec(city=city), pts), city, cams, 3.84, pts, min_settled=15000)
+    shaded = np.flatnonzero((((pts - cams[0, :2]) ** 2).sum(axis=1) <= 3.84 ** 2) & ~seen[0])
+    # every post shades something: the nearest post of each shaded point, over all of them
+    nearest = np.argmin([[b.polygon.distance(shapely.Point(p)) for b in posts] for p in pts[shaded]], axis=1)
+    assert set(nearest.tolist()) == set(range(16))
+
+
+def test_a_building_no_taller_than_two_eps_shades_nothing_and_hides_no_other_shadow():
+    base = shadow_city()
+    slab = Building(((14.0, 14.0), (16.0, 14.0), (16.0, 16.0), (14.0, 16.0)), 2 * EPS)
+    city = City("with-slab", base.extent, (slab, *base.buildings))
+    cams = np.array([[13.0, 15.0, 3.84], [15.0, 15.0, 3.84]])
+    pts = np.vstack([disc_grid(c[:2], 3.84, spacing=0.1) for c in cams])
+    pts = pts[shapely.contains_xy(base.free_space, pts[:, 0], pts[:, 1])]
+    with_slab = DownwardCamera(MissionSpec(city=city), pts).visibility(cams, 3.84)
+    without = assert_exact(DownwardCamera(MissionSpec(city=base), pts), base, cams, 3.84, pts, min_settled=2000)
+    assert np.array_equal(with_slab, without) and not without.all()
+
+
+@pytest.mark.parametrize("fov_deg", [20.0, 90.0, 150.0])
+def test_the_point_index_is_exact_for_any_footprint_and_points_off_the_map(fov_deg):
+    # points on a jittered lattice from 7 m beyond the lower-left corner of the map into
+    # it; a narrow field of view makes index cells far below 1 m, a wide one far above
+    city = shadow_city()
+    rng = np.random.default_rng(int(fov_deg))
+    g = np.arange(-7.0, 14.0, 0.21)
+    pts = np.column_stack([a.ravel() for a in np.meshgrid(g, g)]) + rng.uniform(-0.05, 0.05, size=(len(g) ** 2, 2))
+    pts = pts[~shapely.contains_xy(city.buildings[0].polygon, pts[:, 0], pts[:, 1])]
+    spec = MissionSpec(city=city, sensing=SensingSpec(fov_deg=fov_deg))
+    camera = DownwardCamera(spec, pts)
+    cams = np.array([[-3.1, -2.7, 3.84], [0.4, 6.6, 3.84], [9.0, 9.3, 3.84], [13.1, 12.0, 3.84], [-6.0, 12.9, 3.84]])
+    radii = camera.footprint_radius(cams[:, 2])
+    seen = assert_exact(camera, city, cams, radii, pts, min_settled=len(cams) * 20)
+    assert seen.sum() >= 0.5 * sum((((pts - c[:2]) ** 2).sum(axis=1) <= r * r).sum() for c, r in zip(cams, radii))
+
+
+@pytest.mark.parametrize("radius", [2.0, 0.5])
+@pytest.mark.parametrize("beside", [False, True])
+@pytest.mark.parametrize("side", ["west", "south"])
+def test_a_point_on_the_rim_is_seen_and_one_just_past_it_is_not(radius, beside, side):
+    # the rim point is the lower-left corner of the point index, the camera due west (or
+    # south) of it, so the disc meets that cell, and its row (or column), in exactly one
+    # point; `beside`: a post near the segment (in the cell's reach, shading none of the
+    # points) puts the cell on the occlusion path
+    posts = (Building(((9.0, 11.0), (9.5, 11.0), (9.5, 11.5), (9.0, 11.5)), 10.0),) if beside else ()
+    far = (Building(((25.0, 25.0), (26.0, 25.0), (26.0, 26.0), (25.0, 26.0)), 1.0),)
+    city = City("rim", (30.0, 30.0), posts + far)
+    pts = np.array([[10.0, 10.0], [10.0 + 1e-6, 10.0], [10.0, 10.0 + 1e-6], [10.5, 10.5]])
+    cam = np.array([[10.0 - radius, 10.0, 3.84]] if side == "west" else [[10.0, 10.0 - radius, 3.84]])
+    camera = DownwardCamera(MissionSpec(city=city), pts)
+    assert camera.visibility(cam, radius).tolist() == [[True, False, False, False]]
+    assert reference_visibility(build_world(MissionSpec(city=city), WorldConfig(n_agents=1, seed=0)),
+                                cam, pts, radius).tolist() == [[True, False, False, False]]
+
+
+@pytest.mark.parametrize("radius, along, outside", [(1e5, None, 2.5e-8), (100.0, 0, 5e-10), (100.0, 1, 5e-10)])
+def test_a_point_a_hair_outside_the_disc_is_not_seen(radius, along, outside):
+    # the rim passes `outside` metres inside a point at the far corner of its index cell:
+    # the cell lies within rounding of the disc, and the point is still tested on its own.
+    # The camera sits diagonally off (a 100 km disc), or 2 m off the axis `along`
+    city = open_camera()[1].city
+    p = np.array([[20.0, 20.0]])
+    if along is None:
+        offset = np.full(2, (radius + outside) / math.sqrt(2.0))
+    else:
+        offset = np.full(2, 2.0)
+        offset[along] = math.sqrt((radius + outside) ** 2 - 4.0)
+    cam = np.array([[*(p[0] + offset), 50.0]])
+    assert ((cam[0, :2] - p[0]) ** 2).sum() > radius ** 2
+    camera = DownwardCamera(MissionSpec(city=city), p)
+    assert camera.visibility(cam, radius).tolist() == [[False]]
+    assert camera.visibility(cam, radius + 2 * outside).tolist() == [[True]]
+
+
+def test_cameras_that_cannot_see_leave_the_others_seeing():
+    pts, camera = open_camera()
+    good = np.array([15.0, 15.0, 3.84])
+    r = 3.84
+    in_disc = ((pts - good[:2]) ** 2).sum(axis=1) <= r * r
+    blind = {"on the ground": [20.0, 20.0, 0.0], "at EPS": [20.0, 20.0, EPS], "below": [20.0, 20.0, -0.5]}
+    for name, cam in blind.items():
+        got = camera.visibility(np.array([cam, good]), r)
+        assert not got[0].any(), name
+        assert np.array_equal(got[1], in_disc), name
+    # a zero radius sees nothing, not even the point right beneath the camera
+    beneath = DownwardCamera(camera.spec, np.array([[15.0, 15.0], [15.0, 15.5]]))
+    assert beneath.visibility(np.array([[15.0, 15.0, 3.84], [15.0, 15.0, 3.84]]), np.array([0.0, 1.0])).tolist() == [
+        [False, False], [True, True]]
+    # and just above EPS a camera sees the ground under it
+    assert beneath.visibility(np.array([[15.0, 15.0, 2 * EPS]]), 1.0).tolist() == [[True, True]]
+
+
+def test_the_reference_ray_caster_skips_blind_cameras_and_keeps_the_rim():
+    city = open_camera()[1].city
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=1, seed=0))
+    pts = np.array([[10.0, 10.0], [12.0, 10.0], [12.0 + 1e-6, 10.0], [20.0, 20.0]])
+    cams = np.array([[10.0, 10.0, 0.0], [25.0, 25.0, 3.0], [10.0, 10.0, 0.5], [10.0, 10.0, -0.5],
+                     [20.0, 20.0, 3.0]])
+    got = reference_visibility(world, cams, pts, 2.0)
+    assert got.tolist() == [[False] * 4, [False] * 4, [True, True, False, False], [False] * 4,
+                            [False, False, False, True]]
+    # a camera whose disc holds no point comes before one that sees
+    assert reference_visibility(world, cams[[1, 2]], pts, 2.0).tolist() == [[False] * 4, [True, True, False, False]]
+
+
+def test_sampling_takes_a_seed_or_none_as_well_as_a_generator():
+    city = shadow_city()
+    assert np.array_equal(sample_ground_points(city, 50, 5), sample_ground_points(city, 50, np.random.default_rng(5)))
+    assert np.array_equal(sample_ground_points(city, 50, None), sample_ground_points(city, 50, 0))
+    assert not np.array_equal(sample_ground_points(city, 50, 5), sample_ground_points(city, 50, 0))
+    assert sample_ground_points(city, rng=1).shape == (10000, 2)
+    one = sample_ground_points(city, 1, 3)
+    assert one.shape == (1, 2) and shapely.contains_xy(city.free_space, one[:, 0], one[:, 1]).all()
+
+
+def test_sampling_reaches_every_edge_of_the_map():
+    # strips 1 m wide along each side of the map, all free ground: each holds its share
+    city = shadow_city()
+    l1, l2 = city.extent
+    a = sample_ground_points(city, 40000, np.random.default_rng(8))
+    free = city.free_space.area
+    for mask, area in ((a[:, 0] < 1.0, l2), (a[:, 0] > l1 - 1.0, l2), (a[:, 1] < 1.0, l1), (a[:, 1] > l2 - 1.0, l1)):
+        share = area / free
+        assert abs(mask.mean() - share) < 4 * math.sqrt(share * (1 - share) / len(a))
+
+
+def test_sampling_takes_up_to_a_million_points_and_a_sliver_of_free_ground():
+    with pytest.raises(ConfigError, match=r"\[1, 1000000\], got 1000001") as err:
+        sample_ground_points(shadow_city(), 1_000_001, 0)
+    assert err.value.field == "points"
+    # 0.5 m² of free ground, a 1 x 0.5 m gap beside a block filling the rest of the map
+    block = Building(((0.0, 0.0), (10.0, 0.0), (10.0, 9.5), (0.0, 9.5)), 5.0)
+    rest = Building(((1.0, 9.5), (10.0, 9.5), (10.0, 10.0), (1.0, 10.0)), 5.0)
+    city = City("sliver", (10.0, 10.0), (block, rest))
+    assert city.free_space.area == pytest.approx(0.5)
+    pts = sample_ground_points(city, 200, 0)
+    assert (pts[:, 0] <= 1.0).all() and (pts[:, 1] >= 9.5).all()
+
+
+def test_a_city_with_no_free_ground_is_refused():
+    cover = Building(((0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)), 5.0)
+    with pytest.raises(ConfigError) as err:
+        sample_ground_points(City("roof", (10.0, 10.0), (cover,)), 10, 0)
+    assert err.value.field == "city"
+
+
+def test_camera_state_of_a_broken_pose_is_blind_and_keeps_the_position():
+    _, camera = open_camera()
+    nan = float("nan")
+    positions = np.array([[15.0, 15.0, 4.0], [nan, 15.0, 4.0], [15.0, nan, 4.0], [15.0, 15.0, nan],
+                          [15.0, 15.0, 4.0], [15.0, 15.0, 4.0], [float("inf"), 15.0, 4.0]])
+    quats = np.tile([1.0, 0.0, 0.0, 0.0], (len(positions), 1))
+    quats[4] = 0.0
+    quats[5] = [nan, 0.0, 0.0, 0.0]
+    cams, radii, observing = camera.camera_state(positions, quats, np.ones(len(positions), dtype=bool))
+    assert observing.tolist() == [True] + [False] * 6
+    assert radii[1:].tolist() == [0.0] * 6 and radii[0] == pytest.approx(3.84)
+    assert np.array_equal(cams[1:], positions[1:], equal_nan=True)
+    assert cams[0].tolist() == pytest.approx([15.0, 15.0, 3.84])
+
+
+def test_camera_state_reads_quaternions_of_any_length():
+    _, camera = open_camera()
+    q = quat_about((1.0, 2.0, 0.5), 17.0)
+    positions = np.array([[15.0, 15.0, 4.0]] * 3)
+    quats = np.array([q, 2.5 * q, 0.2 * q])
+    cams, radii, observing = camera.camera_state(positions, quats)
+    assert np.allclose(cams, cams[0], atol=1e-12) and np.allclose(radii, radii[0], atol=1e-12)
+    assert observing.tolist() == [True] * 3
+
+
+def test_footprint_radius_follows_the_field_of_view_and_is_zero_below_the_ground():
+    pts, camera = open_camera()
+    wide = DownwardCamera(MissionSpec(city=camera.city, sensing=SensingSpec(fov_deg=120.0)), pts)
+    assert wide.footprint_radius(2.0) == pytest.approx(2.0 * math.tan(math.radians(60.0)), rel=1e-12)
+    assert wide.footprint_radius(np.array([-0.5, 0.0])).tolist() == [0.0, 0.0]
+    cams, radii, _ = wide.camera_state(np.array([[15.0, 15.0, 0.1], [15.0, 15.0, 4.0], [15.0, 15.0, 1.0]]),
+                                       np.array([[1.0, 0, 0, 0]] * 3))
+    assert radii[0] == 0.0 and cams[0, 2] == pytest.approx(0.1 + CAMERA_OFFSET)
+    assert radii[1:].tolist() == pytest.approx(wide.footprint_radius(np.array([4.0, 1.0]) + CAMERA_OFFSET), rel=1e-12)
+    # visibility's radii default to the footprint at each camera's height
+    cams = np.array([[15.0, 15.0, 1.0], [15.0, 15.0, 3.0]])
+    assert np.array_equal(wide.visibility(cams), wide.visibility(cams, wide.footprint_radius(cams[:, 2])))
+    assert not np.array_equal(wide.visibility(cams), wide.visibility(cams, 1.0))
+
+
+def test_a_zero_tilt_limit_still_lets_a_level_drone_observe():
+    pts, camera = open_camera()
+    strict = DownwardCamera(MissionSpec(city=camera.city, sensing=SensingSpec(max_tilt_deg=0.0)), pts)
+    observing, seen = strict.observe(np.array([[15.0, 15.0, 4.0]] * 2),
+                                     np.array([[1.0, 0, 0, 0], quat_about((1, 0, 0), 0.5)]), np.ones(2, dtype=bool))
+    assert observing.tolist() == [True, False] and seen.any()
+
+
+@pytest.mark.parametrize("points", [np.zeros(4), np.zeros((3, 3)), np.array([[1.0, float("nan")]]),
+                                    np.array([[1.0, float("inf")]])])
+def test_bad_ground_points_are_refused(points):
+    with pytest.raises(ConfigError) as err:
+        DownwardCamera(MissionSpec(city=shadow_city()), points)
+    assert err.value.field == "points"
+
+
+def test_a_camera_over_no_points_sees_nothing_in_any_call():
+    camera = DownwardCamera(MissionSpec(city=shadow_city()), np.zeros((0, 2)))
+    observing, seen = camera.observe(np.array([[5.0, 5.0, 4.0]]), np.array([[1.0, 0, 0, 0]]), np.ones(1, dtype=bool))
+    assert observing.tolist() == [True] and seen.shape == (0,)
+    assert camera.visibility(np.array([[5.0, 5.0, 3.84], [0.0, 0.0, 3.84]]), 4.0).shape == (2, 0)
+
+
+
+def bounds_scenarios() -> dict:
+    """Visibility on the index's edge cases: no points, 16 posts, points off the map, cells
+    from 0.3 to 7 m, a camera on the ground; returns what was seen, for comparison."""
+    out: dict = {}
+    empty = DownwardCamera(MissionSpec(city=shadow_city()), np.zeros((0, 2)))
+    out["empty"] = list(empty.visibility(np.array([[5.0, 5.0, 3.84], [0.0, 0.0, 3.84]]), 4.0).shape)
+    posts = tuple(Building(((x, y), (x + 0.3, y), (x + 0.3, y + 0.3), (x, y + 0.3)), 6.0)
+                  for x, y in ((12 + 2.5 * math.cos(a), 12 + 2.5 * math.sin(a)) for a in np.linspace(0, 6.2, 16)))
+    pts = np.random.default_rng(0).uniform(-3.0, 27.0, size=(4000, 2))
+    cams = np.array([[12.2, 11.9, 3.84], [-2.0, -2.5, 3.84], [26.0, 1.0, 3.84], [12.0, 12.0, 0.0]])
+    for fov in (20.0, 90.0, 150.0):
+        spec = MissionSpec(city=City("posts", (24.0, 24.0), posts), sensing=SensingSpec(fov_deg=fov))
+        out[str(fov)] = np.flatnonzero(DownwardCamera(spec, pts).visibility(cams)).tolist()
+    return out
+
+
+def test_the_kernels_stay_inside_their_arrays():
+    # numba checks no index: one out of bounds reads garbage, or crashes, or seems fine. With
+    # NUMBA_BOUNDSCHECK (and a cache of its own) every index is checked and a stray one raises
+    here = Path(__file__).resolve().parent
+    script = ("import json, sys; sys.path[:0] = sys.argv[1:]; from test_sensing import bounds_scenarios; "
+              "print(json.dumps(bounds_scenarios()))")
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_BOUNDSCHECK": "1", "NUMBA_CACHE_DIR": cache}
+        run = subprocess.run([sys.executable, "-c", script, str(here), str(here.parent)], env=env,
+                             capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    checked = json.loads(run.stdout.strip().splitlines()[-1])
+    assert checked == bounds_scenarios()
+    assert checked["empty"] == [2, 0] and all(len(checked[k]) > 0 for k in ("20.0", "90.0", "150.0"))
