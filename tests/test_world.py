@@ -154,3 +154,205 @@ def test_a_city_of_thousands_of_buildings_builds_and_steps():
     assert default.model.nbody == 1 + 4 + 2 and len(default.building_geom_ids) == 3600
     mujoco.mj_step(default.model, default.data)
     assert default.data.ncon == 0
+
+
+# -- what the world's parts promise, one by one --------------------------------------------
+
+def test_each_numeric_world_option_takes_its_documented_range_and_default():
+    from helpers import assert_documented_ranges
+
+    assert_documented_ranges(WorldConfig, {
+        "n_agents": ("[", 1, 1000, "]", 10),
+        "seed": ("[", 0, None, None, 0),
+        "start_clearance": ("[", 0.0, 50.0, "]", 1.0),
+        "start_separation": ("[", 1.5, 100.0, "]", 3.0),
+        "ceiling_margin": ("[", 1.0, 1000.0, "]", 50.0),
+        "building_tile": ("[", 1.0, 1000.0, "]", 1000.0),
+    })
+
+
+def test_the_controller_reads_the_estimate_only_when_estimation_is_on():
+    from urbansim.disturbance import DisturbanceSpec
+
+    still = build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=2))
+    assert still.control_qpos is still.qpos and still.control_qvel is still.qvel
+    assert np.array_equal(still.wind, np.zeros((2, 3)))
+    windy = build_world(MissionSpec(city=box_city(), disturbance=DisturbanceSpec(wind_speed=3.0)), WorldConfig(n_agents=2))
+    assert windy.rotors.air is not None and not windy.rotors.air.estimating
+    assert windy.control_qpos is windy.qpos and windy.control_qvel is windy.qvel
+    noisy = build_world(MissionSpec(city=box_city(), disturbance=DisturbanceSpec(estimation_noise=True)),
+                        WorldConfig(n_agents=2))
+    air = noisy.rotors.air
+    assert noisy.control_qpos is air.estimate_qpos and noisy.control_qvel is air.estimate_qvel
+    assert noisy.wind is air.wind
+
+
+def test_a_world_without_contacts_keeps_every_geom_out_of_collisions_across_resets():
+    world = build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=3, contacts=False))
+    m = world.model
+    for ids in (world.building_geom_ids, np.flatnonzero(np.isin(m.geom_bodyid, world.drone_body_ids))):
+        assert (m.geom_contype[ids] == 0).all() and (m.geom_conaffinity[ids] == 0).all()
+    # parking a diverged drone changes its hull and gravity compensation; reset undoes it
+    m.geom_contype[world.drone_geom_ids[1]] = 1
+    m.body_gravcomp[world.drone_body_ids[1]] = 1.0
+    world.reset()
+    assert (m.geom_contype[world.drone_geom_ids] == 0).all() and (m.geom_conaffinity[world.drone_geom_ids] == 0).all()
+    assert (m.body_gravcomp[world.drone_body_ids] == 0.0).all()
+    touching = build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=3))
+    m = touching.model
+    m.geom_contype[touching.drone_geom_ids[0]] = 0
+    touching.reset()
+    for ids in (touching.building_geom_ids, touching.drone_geom_ids):
+        assert (m.geom_contype[ids] == 1).all() and (m.geom_conaffinity[ids] == 1).all()
+
+
+@pytest.mark.parametrize("extent", [(120.0, 30.0), (30.0, 120.0)])
+def test_start_poses_spread_over_the_whole_of_a_long_map(extent):
+    city = City("long", extent, ())
+    spec = MissionSpec(city=city)
+    config = WorldConfig(n_agents=40, seed=3)
+    world = build_world(spec, config)
+    keep_out = spec.half_diagonal + config.start_clearance
+    p = world.start_positions
+    assert (p[:, :2] >= keep_out - 1e-9).all() and (p[:, :2] <= np.array(extent) - keep_out + 1e-9).all()
+    long_axis = int(np.argmax(extent))
+    assert p[:, long_axis].max() > 0.8 * extent[long_axis] and p[:, long_axis].min() < 0.2 * extent[long_axis]
+    assert np.allclose(p[:, 2], spec.altitude)
+
+
+def test_start_poses_keep_their_separation_when_packed_tight():
+    from scipy.spatial.distance import pdist
+
+    from urbansim.world import sample_start_positions
+
+    city = City("open", (40.0, 40.0), ())
+    config = WorldConfig(n_agents=80, seed=1, start_separation=3.0)
+    p = build_world(MissionSpec(city=city), config).start_positions
+    gaps = pdist(p[:, :2])
+    assert gaps.min() >= 3.0 and (gaps < 3.3).sum() > 10  # tight: many pairs close to the limit
+    # 100 drones, near where random placement jams (about 103 here), still find their places
+    dense = sample_start_positions(MissionSpec(city=city), WorldConfig(n_agents=100, seed=1), np.random.default_rng(1))
+    assert pdist(dense[:, :2]).min() >= 3.0
+
+
+def test_the_start_capacity_is_the_hexagonal_packing_of_the_keep_out_square():
+    from urbansim.world import sample_start_positions
+
+    city = City("open", (20.0, 20.0), ())
+    spec = MissionSpec(city=city)
+    config = WorldConfig(start_separation=3.0)
+    side = 20.0 - 2 * (spec.half_diagonal + config.start_clearance)
+    capacity = int(side * side / (math.sqrt(3) / 2 * 9.0))
+    with pytest.raises(ConfigError, match=f"do not fit: .* at most about {capacity} at 3.0 m apart"):
+        sample_start_positions(spec, WorldConfig(n_agents=capacity + 1, start_separation=3.0), np.random.default_rng(0))
+    # at capacity the count passes; random placement then jams before the hexagonal packing
+    with pytest.raises(ConfigError, match=f"could place only \\d+ of {capacity} drones"):
+        sample_start_positions(spec, WorldConfig(n_agents=capacity, start_separation=3.0), np.random.default_rng(0))
+
+
+def test_start_placement_gives_up_after_2000_batches_of_4n_draws():
+    from urbansim.world import sample_start_positions
+
+    class Outside:
+        """A generator whose every draw lands outside the map."""
+        calls = 0
+
+        def uniform(self, low, high, size):
+            Outside.calls += 1
+            assert size == (4 * 5, 2)
+            return np.full(size, -100.0)
+
+    with pytest.raises(ConfigError, match="could place only 0 of 5"):
+        sample_start_positions(MissionSpec(city=box_city()), WorldConfig(n_agents=5), Outside())
+    assert Outside.calls == 2000
+
+
+def test_parked_drones_wait_in_a_row_far_above_and_off_the_map():
+    from urbansim.world import park_positions, world_box
+
+    spec = MissionSpec(city=box_city())
+    parked = park_positions(spec, 4)
+    assert parked[:, 0].tolist() == [0.0, 3.0, 6.0, 9.0]
+    assert (parked[:, 1] == -10.0).all()
+    assert (parked[:, 2] == 12.0 + spec.clearance + 200.0).all()
+    ceiling = world_box(spec, WorldConfig())[5]
+    assert ceiling == max(12.0 + spec.clearance, spec.altitude) + 50.0 and (parked[:, 2] > ceiling).all()
+
+
+@pytest.mark.parametrize("extent", [(60.0, 20.0), (20.0, 60.0), (40.0, 40.0)])
+def test_the_top_camera_fits_the_map_to_a_16_by_9_frame_with_a_small_border(extent):
+    city = City("frame", extent, (Building(((5.0, 5.0), (8.0, 5.0), (8.0, 8.0), (5.0, 8.0)), 6.0),))
+    m = build_world(MissionSpec(city=city), WorldConfig(n_agents=1)).model
+    cam = m.camera("top")
+    assert cam.fovy[0] == 45.0 and np.allclose(cam.pos[:2], np.array(extent) / 2)
+    assert np.allclose(cam.quat, (1.0, 0.0, 0.0, 0.0))   # straight down, the map's x across the frame
+    half_v = math.tan(math.radians(45.0) / 2) * (cam.pos[2] - city.tallest)   # at roof height
+    half_h = half_v * 16 / 9
+    # the map fits, and its limiting side fills the frame but for an 8 % border
+    fill = max(extent[0] / 2 / half_h, extent[1] / 2 / half_v)
+    assert fill == pytest.approx(1 / 1.08, rel=1e-9)
+
+
+def test_the_scene_is_lit_from_above_in_neutral_light_over_a_grey_ground():
+    world = build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=1))
+    m = world.model
+    assert m.nlight == 2
+    for i in range(m.nlight):
+        assert m.light_dir[i][2] < 0 and np.allclose(m.light_pos[i][:2], (20.0, 15.0))
+        d = m.light_diffuse[i]
+        assert np.allclose(d, d[0]) and 0.0 < d[0] <= 1.0
+    assert m.light_castshadow.tolist() == [1, 0] and m.light_diffuse[0][0] > m.light_diffuse[1][0]
+    # the fill light is the sun mirrored through the vertical: from the opposite side at the
+    # same elevation, so no wall facing away is black
+    sun, fill = m.light_dir[0], m.light_dir[1]
+    assert np.allclose(fill / np.linalg.norm(fill), sun * (-1, -1, 1) / np.linalg.norm(sun))
+    assert np.allclose(m.light_pos[:, 2], 100.0)   # above any roof of a bundled preset
+    g = world.ground_geom_id
+    assert np.allclose(m.geom_pos[g], (20.0, 15.0, 0.0)) and np.allclose(m.geom_size[g], (20.0, 15.0, 1.0))
+    # one checker square every 4 m: a scale cue in every frame
+    assert np.allclose(m.mat_texrepeat[m.material("ground").id], (40.0 / 4, 30.0 / 4))
+    rgba = m.mat_rgba[m.material("building").id]
+    assert rgba[3] == 1.0 and (0.0 <= rgba[:3]).all() and (rgba[:3] <= 1.0).all()
+    # offscreen frames are 1080p, whatever the map
+    assert (m.vis.global_.offwidth, m.vis.global_.offheight) == (1920, 1080)
+    tex = m.texture("ground")
+    assert tex.width[0] == tex.height[0] == 512
+    assert np.allclose(m.stat.center, (20.0, 15.0, 0.0)) and m.stat.extent == 40.0
+    # the checker's two colours are greys close to each other
+    adr, n = int(m.tex_adr[tex.id]), 512 * 512 * int(m.tex_nchannel[tex.id])
+    rgb = m.tex_data[adr:adr + n].reshape(-1, int(m.tex_nchannel[tex.id]))[:, :3].astype(int)
+    assert (rgb.max(axis=1) - rgb.min(axis=1)).max() <= 0.1 * 255 and 0.3 * 255 < rgb.mean() < 0.5 * 255
+
+
+@pytest.mark.parametrize("extent", [(40.0, 30.0), (40.0, 40.0)])
+def test_the_overview_camera_looks_north_over_the_map_from_south_of_it(extent):
+    # (it cuts the far edge of a square map by 6 %: the camera serves the viewer only)
+    m = build_world(MissionSpec(city=City("o", extent, ())), WorldConfig(n_agents=1)).model
+    cam = m.camera("overview")
+    assert cam.pos[0] == extent[0] / 2 and cam.pos[1] < 0 < cam.pos[2]
+    rot = np.empty(9)
+    mujoco.mju_quat2Mat(rot, cam.quat)
+    axes = rot.reshape(3, 3).T   # rows: the camera's x, y, z in the world
+    assert axes[2][1] < 0 and axes[2][2] > 0   # it looks north and down
+    assert np.allclose(axes[0], (1.0, 0.0, 0.0))   # with the map's x across the frame
+    tan_v = math.tan(math.radians(cam.fovy[0]) / 2)
+    near = np.array([[0.0, 0.0, 0.0], [extent[0], 0.0, 0.0], [extent[0] / 2, extent[1] / 2, 0.0]])
+    v = near - cam.pos
+    depth = -(v @ axes[2])
+    u, w = (v @ axes[0]) / depth, (v @ axes[1]) / depth
+    assert (depth > 0).all() and (np.abs(w) <= tan_v).all() and (np.abs(u) <= tan_v * 16 / 9).all()
+    # the near edge spans more than half the frame's width
+    assert (u[1] - u[0]) > 0.5 * 2 * tan_v * 16 / 9
+
+
+def test_world_options_are_frozen_and_rays_see_buildings_only():
+    import dataclasses
+
+    from urbansim.world import BUILDING_GEOMGROUP, GROUP_GROUND
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        WorldConfig().n_agents = 3
+    assert np.flatnonzero(BUILDING_GEOMGROUP).tolist() == [GROUP_BUILDING] and GROUP_GROUND != GROUP_BUILDING
+    world = build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=2))
+    world.qvel[:] = np.arange(12.0).reshape(2, 6)
+    assert np.array_equal(world.body_rates, world.qvel[:, 3:6]) and np.array_equal(world.velocities, world.qvel[:, :3])
+    assert world.ceiling == max(12.0 + world.spec.clearance, world.spec.altitude) + 50.0
