@@ -120,9 +120,12 @@ def connect(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     n = workers if workers is not None else (os.cpu_count() or 1)
     # no dashboard; the scheduler's own HTTP endpoints (health, metrics) take a free loopback
     # port, where dashboard_address=None would still bind 8787 and warn when another sweep has it
+    # logs below CRITICAL stay quiet: a signal stops the scheduler and the workers at once, and
+    # a worker whose heartbeat finds the scheduler gone logs an ERROR under the sweep's one
+    # line; a task's own failure still reaches the sweep as its exception
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                            dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
-                           silence_logs=logging.ERROR)
+                           silence_logs=logging.CRITICAL)
     client = Client(cluster, set_as_default=False)
     client.register_plugin(_ignore_interrupts(), name="urbansim-ignore-sigint")
     return client, cluster
