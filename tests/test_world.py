@@ -356,3 +356,82 @@ def test_world_options_are_frozen_and_rays_see_buildings_only():
     world.qvel[:] = np.arange(12.0).reshape(2, 6)
     assert np.array_equal(world.body_rates, world.qvel[:, 3:6]) and np.array_equal(world.velocities, world.qvel[:, :3])
     assert world.ceiling == max(12.0 + world.spec.clearance, world.spec.altitude) + 50.0
+
+
+def test_a_world_prints_as_its_setup_without_its_state_arrays():
+    world = build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=2))
+    text = repr(world)
+    assert "WorldConfig(" in text and "MissionSpec(" in text
+    # the live views, the rotor bank and the spec would print pages for a large team
+    for hidden in ("qpos=", "qvel=", "xfrc=", "rotors=", "mjspec="):
+        assert hidden not in text
+
+
+def test_the_orientation_view_is_each_drones_unit_quaternion_in_mujoco_order():
+    world = build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=3))
+    assert world.quaternions.shape == (3, 4)
+    assert np.array_equal(world.quaternions, np.tile((1.0, 0.0, 0.0, 0.0), (3, 1)))   # level at the start
+    yaw = np.array([math.cos(0.4), 0.0, 0.0, math.sin(0.4)])
+    world.quaternions[1] = yaw
+    mujoco.mj_forward(world.model, world.data)
+    assert np.allclose(world.data.xquat[world.drone_body_ids[1]], yaw)
+    assert np.allclose(world.data.xquat[world.drone_body_ids[[0, 2]]], (1.0, 0.0, 0.0, 0.0))
+    assert np.allclose(world.positions, world.start_positions)   # the positions are not touched
+
+
+def test_the_world_box_reaches_5_m_past_the_map_on_every_side():
+    from urbansim.world import world_box
+
+    spec = MissionSpec(city=box_city())
+    x0, x1, y0, y1, z0, z1 = world_box(spec, WorldConfig())
+    assert (x0, x1, y0, y1, z0) == (-5.0, 45.0, -5.0, 35.0, -1.0)
+
+
+def test_a_slanted_building_is_a_prism_standing_on_the_ground():
+    # a building whose footprint is no axis-aligned box becomes a mesh of its footprint
+    # extruded from the ground to its roof
+    diamond = Building(((20.0, 8.0), (28.0, 15.0), (20.0, 22.0), (12.0, 15.0)), 9.0)
+    world = build_world(MissionSpec(city=City("diamond", (40.0, 30.0), (diamond,))), WorldConfig(n_agents=2))
+    m, d = world.model, world.data
+    gid = int(world.building_geom_ids[0])
+    assert m.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH
+    mesh = int(m.geom_dataid[gid])
+    local = m.mesh_vert[m.mesh_vertadr[mesh]:m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
+    rot = d.geom_xmat[gid].reshape(3, 3)
+    verts = local @ rot.T + d.geom_xpos[gid]
+    assert verts[:, 2].min() == pytest.approx(0.0, abs=1e-9) and verts[:, 2].max() == pytest.approx(9.0)
+    hull = shapely.MultiPoint(verts[:, :2]).convex_hull
+    assert hull.symmetric_difference(shapely.Polygon(diamond.footprint)).area < 1e-9
+    # a ray straight down just inside the footprint's corner meets the roof, one just outside the ground
+    geomid = np.array([-1], dtype=np.int32)
+    hit = mujoco.mj_ray(m, d, np.array([20.0, 8.5, 30.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
+    assert geomid[0] == gid and hit == pytest.approx(30.0 - 9.0)
+    # a static building weighs nothing in the model: all the mass is the drones'
+    assert math.isclose(float(np.sum(m.body_mass)), 2 * world.vehicle.mass)
+
+
+@pytest.mark.parametrize("contacts", [True, False])
+def test_the_saved_xml_keeps_the_worlds_collisions(tmp_path, contacts):
+    world = build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=2, contacts=contacts))
+    world.save_xml(tmp_path / "world.xml")
+    loaded = mujoco.MjModel.from_xml_path(str(tmp_path / "world.xml"))
+    assert np.array_equal(loaded.geom_contype, world.model.geom_contype)
+    assert np.array_equal(loaded.geom_conaffinity, world.model.geom_conaffinity)
+    assert (world.model.geom_contype[world.drone_geom_ids] == int(contacts)).all()
+    # the rotor constants are read once into VehicleParams, not copied into the model per drone
+    assert world.model.nnumeric == 0 and loaded.nnumeric == 0
+
+
+def test_a_world_of_many_bodies_asks_for_an_arena_that_holds_every_body_pair():
+    # MuJoCo's broadphase keeps 4 bytes per body pair in the arena; past 4 MiB of pairs the
+    # world asks for them plus 32 MiB for everything else, below that MuJoCo's default stands
+    buildings = tuple(Building(((x, y), (x + 2.0, y), (x + 2.0, y + 2.0), (x, y + 2.0)), 5.0)
+                      for x in np.arange(10.0, 400.0, 10.0) for y in np.arange(10.0, 400.0, 10.0))
+    city = City("grid", (400.0, 400.0), buildings)
+    n = 20
+    world = build_world(MissionSpec(city=city), WorldConfig(n_agents=n, building_tile=5.0))
+    bodies = world.model.nbody
+    assert bodies == 1 + len(buildings) + n   # one tile body per building here
+    assert world.model.narena == 4 * bodies * (bodies - 1) // 2 + 32 * 2 ** 20
+    small = build_world(MissionSpec(city=box_city()), WorldConfig(n_agents=n))
+    assert small.mjspec.memory == mujoco.MjSpec().memory   # unset: MuJoCo sizes the arena
