@@ -6,14 +6,15 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
 from urbansim.actuation import AIR_DENSITY
 from urbansim.city import City
-from urbansim.disturbance import (DRYDEN_MIN_SPEED, FOOT, FRAME, KNOT, DisturbanceSpec, EstimationNoise, climb_thrust_ratio,
-                                  downwash_inflow, dryden_autocorrelation, dryden_parameters, ground_effect_ratio,
-                                  gust_profile, induced_velocity)
+from urbansim.disturbance import (BLOCK, DRYDEN_MIN_SPEED, FOOT, FRAME, KNOT, P_FACTOR, DisturbanceSpec, EstimationNoise,
+                                  climb_thrust_ratio, downwash_inflow, dryden_autocorrelation, dryden_filter,
+                                  dryden_parameters, ground_effect_ratio, gust_profile, induced_velocity)
 from urbansim.errors import ConfigError
 from urbansim.spec import MissionSpec, SensingSpec
 from urbansim.world import WorldConfig, build_world
@@ -246,3 +247,156 @@ def test_the_wind_is_the_same_with_the_estimate_noisy_or_exact():
     noisy = _record_wind(noisy_world, 900)
     np.testing.assert_array_equal(exact, noisy)
     assert np.abs(noisy_world.control_qpos[:, :3] - noisy_world.qpos[:, :3]).max() > 0.0   # the estimate is noisy
+
+
+class _PlainAir:
+    """The air kernel's frame and estimate, one drone at a time, from the formulas of
+    urbansim.disturbance and MuJoCo's quaternion product: what `test_the_air_kernel_...`
+    holds the kernel to. It reads the noise the model drew (turbulence, estimate, bias
+    increments, gusts) and keeps its own filter states and biases."""
+
+    def __init__(self, world):
+        air = world.rotors.air
+        spec = air.spec
+        self.air, self.spec, self.n = air, spec, world.n_agents
+        heading = math.radians(spec.wind_direction_deg)
+        self.mean = spec.wind_speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+        self.u_axis = np.array([math.cos(heading), math.sin(heading), 0.0])
+        self.v_axis = np.array([-math.sin(heading), math.cos(heading), 0.0])
+        su, sv, sw, lu, lv, lw = dryden_parameters(spec.turbulence, world.spec.altitude)
+        speed = max(spec.wind_speed, DRYDEN_MIN_SPEED)
+        self.filters = [dryden_filter(axis, s, length, speed, FRAME * world.timestep)
+                        for axis, s, length in (("u", su, lu), ("v", sv, lv), ("w", sw, lw))]
+        self.x1 = air.persistent[:, 0:3].copy()   # the filters' warm start, drawn at reset
+        self.x2 = air.persistent[:, 3:6].copy()
+        self.bias = np.zeros((self.n, 12))
+        noise = spec.noise
+        self.sigma = np.repeat([noise.position, noise.velocity, math.radians(noise.attitude_deg),
+                                math.radians(noise.rate_deg)], 3)
+        v = world.vehicle
+        self.vehicle = v
+        self.rotor_xyz = [np.array([x, y, v.rotor_height]) for x, y in v.rotor_positions]
+        self.wind = np.zeros((self.n, 3))
+        self.error = np.zeros((self.n, 12))
+        self.turn = np.tile([1.0, 0.0, 0.0, 0.0], (self.n, 1))
+        self.factor = np.ones((self.n, 4))
+
+    def frame(self, frame, qpos, thrust, failed):
+        air = self.air
+        for i in np.flatnonzero(~failed):
+            turbulence = np.zeros(3)
+            for k, (a, b, c1, c2) in enumerate(self.filters):
+                x1 = a * self.x1[i, k] + b * air.turbulence_noise[frame, i, k]
+                x2 = a * self.x2[i, k] + (1.0 - a) * self.x1[i, k]
+                self.x1[i, k], self.x2[i, k] = x1, x2
+                turbulence[k] = c1 * x1 + c2 * x2
+            self.wind[i] = (self.mean + turbulence[0] * self.u_axis + turbulence[1] * self.v_axis
+                            + (0.0, 0.0, turbulence[2]) + air.gust[frame])
+            self.bias[i] += air.walk[i] / (BLOCK // FRAME)
+            drawn = self.bias[i] + self.sigma * air.estimate_noise[frame, i]
+            self.error[i] = drawn
+            turn = np.concatenate([[1.0], 0.5 * drawn[6:9]])
+            self.turn[i] = turn / np.linalg.norm(turn)
+            inflow = 0.0
+            for j in np.flatnonzero(~failed):
+                dz = qpos[j, 2] - qpos[i, 2]
+                r = math.hypot(qpos[j, 0] - qpos[i, 0], qpos[j, 1] - qpos[i, 1])
+                if j != i:
+                    inflow = max(inflow, downwash_inflow(dz, r, thrust[j].sum(), self.vehicle.rotor_area,
+                                                         AIR_DENSITY, self.vehicle.rotor_span))
+            wash = 1.0
+            if inflow > 0.0:
+                own = induced_velocity(thrust[i].sum(), self.vehicle.rotor_area, AIR_DENSITY)
+                wash = float(climb_thrust_ratio(inflow / own))
+            rot = np.empty(9)
+            mujoco.mju_quat2Mat(rot, qpos[i, 3:7] / np.linalg.norm(qpos[i, 3:7]))
+            hubs = [qpos[i, 2] + (rot.reshape(3, 3) @ p)[2] for p in self.rotor_xyz]
+            self.factor[i] = wash * ground_effect_ratio(np.array(hubs), self.vehicle.rotor_radius)
+
+    def estimate(self, qpos, qvel, failed):
+        est_qpos, est_qvel = qpos.copy(), qvel.copy()
+        for i in np.flatnonzero(~failed):
+            est_qpos[i, :3] += self.error[i, 0:3]
+            est_qvel[i, :3] += self.error[i, 3:6]
+            est_qvel[i, 3:] += self.error[i, 9:12]
+            mujoco.mju_mulQuat(est_qpos[i, 3:7], qpos[i, 3:7], self.turn[i])
+        return est_qpos, est_qvel
+
+
+def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
+    # every part of the air on at once: mean wind off the axes, Dryden turbulence, a gust of
+    # its own heading, the noisy estimate, downwash in a stack of three and ground effect
+    # under two tilted drones near the ground; one drone fails half way and its air is held
+    w = _world(n=8, seed=5, wind_speed=6.0, wind_direction_deg=30.0, turbulence="moderate",
+               gust_duration=0.2, estimation_noise=True, downwash=True, ground_effect=True)
+    air = w.rotors.air
+    air.schedule_gust(0.0, heading=2.0)
+    w.reset()
+    rng = np.random.default_rng(2)
+    # 0 high and far off, before the stack in drone order; 1, 2, 3 a stack under 7; 4 and 5
+    # tilted near the ground; 6 alone
+    w.qpos[:, :3] = [(90.0, 50.0, 20.0), (50.0, 50.0, 10.0), (50.3, 50.0, 8.5), (50.2, 50.1, 6.0),
+                     (70.0, 50.0, 0.6), (80.0, 50.0, 0.9), (30.0, 50.0, 12.0), (50.1, 50.0, 14.0)]
+    q = rng.normal(size=(8, 4))
+    w.qpos[:, 3:7] = 1.2 * q / np.linalg.norm(q, axis=1, keepdims=True)
+    w.qpos[[1, 2, 3, 7], 3:7] = (1.0, 0.0, 0.0, 0.0)
+    w.qpos[4:6, 3:7] = (0.98, 0.15, -0.1, 0.05)   # a small tilt: one rotor nearer the ground
+    plain = _PlainAir(w)
+    w.rotors.thrust[:] = rng.uniform(2.0, w.vehicle.max_rotor_thrust, size=(8, 4))
+    failed = np.zeros(8, dtype=bool)
+    steps = 4 * FRAME + 2
+    winds = []
+    for step in range(steps):
+        w.qvel[:] = rng.uniform(-5.0, 5.0, size=(8, 6))
+        before = w.rotors.thrust.copy()
+        command = rng.uniform(0.0, w.vehicle.max_rotor_thrust, size=(8, 4))
+        if step == 2 * FRAME + 1:
+            command[5, 0] = np.nan
+            failed[5] = True
+        if step % FRAME == 0:
+            plain.frame(step // FRAME, w.qpos, before, failed)
+        w.rotors.apply(command)
+        assert w.rotors.failed.tolist() == failed.tolist()
+        np.testing.assert_allclose(w.wind, plain.wind, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(air.persistent[:, P_FACTOR:P_FACTOR + 4], plain.factor, rtol=1e-12)
+        est_qpos, est_qvel = plain.estimate(w.qpos, w.qvel, failed)
+        np.testing.assert_allclose(w.control_qpos, est_qpos, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(w.control_qvel, est_qvel, rtol=1e-12, atol=1e-14)
+        winds.append(w.wind.copy())
+    # the case exercises what it means to
+    winds = np.asarray(winds)
+    assert (np.abs(winds[:, :, 2]) > 0).all() and np.ptp(winds[::FRAME, 0], axis=0).min() > 0.01
+    assert (plain.factor[1:4] < 0.99).all() and (plain.factor[4:6] > 1.001).all()
+    assert plain.factor[4].max() - plain.factor[4].min() > 1e-3   # the tilt shows per rotor
+    assert np.abs(plain.error).min() > 0 and np.abs(plain.turn[:, 1:]).min() > 0
+
+
+def test_the_wind_ahead_is_read_from_the_drawn_noise_and_met_as_read():
+    # what the contact gate is told of the coming wind: now, the largest, the summed jumps
+    w = _world(n=3, seed=6, wind_speed=4.0, wind_direction_deg=-50.0, turbulence="severe",
+               gusts=True, gust_interval=0.3, gust_duration=0.3)
+    command = _hold(w, w.vehicle.hover_rotor_thrust)
+    w.rotors.apply(command)
+    w.rotors.apply(np.where(np.arange(3)[:, None] == 2, np.nan, command))   # drone 2 fails
+    steps = 3 * FRAME + 3
+    ahead = w.rotors.wind_ahead(steps).copy()
+    now = w.wind.copy()
+    met = []
+    for _ in range(steps):
+        w.rotors.apply(command)
+        met.append(w.wind.copy())
+    met = np.asarray(met)
+    np.testing.assert_array_equal(ahead[:, :3], now)
+    # the cursor stood at step 2 of the block: the frames renewed at steps 5, 10, 15 and 20
+    frames = met[[FRAME - 2 - 1 + FRAME * k for k in range(4)]]
+    seq = np.concatenate([now[None], frames])
+    jumps = np.linalg.norm(np.diff(seq, axis=0), axis=2).sum(axis=0)
+    largest = np.linalg.norm(seq, axis=2).max(axis=0)
+    flying = [0, 1]
+    np.testing.assert_allclose(ahead[flying, 4], jumps[flying], rtol=1e-12)
+    np.testing.assert_allclose(ahead[flying, 5], largest[flying], rtol=1e-12)
+    np.testing.assert_allclose(ahead[flying, 3], (np.linalg.norm(now, axis=1) + largest + jumps)[flying], rtol=1e-12)
+    assert (jumps[flying] > 0.01).all()
+    # a failed drone's wind is held: no jumps, its one wind twice
+    assert (met[:, 2] == now[2]).all() and ahead[2, 4] == 0.0
+    assert ahead[2, 5] == pytest.approx(np.linalg.norm(now[2])) and ahead[2, 3] == pytest.approx(2 * ahead[2, 5])

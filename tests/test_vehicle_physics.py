@@ -3,6 +3,7 @@ motor lag and yaw torque against the parameters in assets/quadrotor.xml."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 from urbansim.city import City
+from urbansim.disturbance import DisturbanceSpec
 from urbansim.vehicle import GRAVITY
 from urbansim.world import WorldConfig, build_world, park_positions
 from urbansim.spec import MissionSpec, SensingSpec
@@ -17,8 +19,11 @@ from urbansim.spec import MissionSpec, SensingSpec
 OPEN = City("open", (100.0, 100.0), ())
 
 
-def _world(**kw):
-    return build_world(MissionSpec(city=OPEN, sensing=SensingSpec(altitude=10.0)), WorldConfig(n_agents=1, **kw))
+def _world(air=False, **kw):
+    """One drone over an open map; `air`: the air kernel runs (a noisy estimate, still air)."""
+    disturbance = DisturbanceSpec(estimation_noise=air)
+    spec = MissionSpec(city=OPEN, sensing=SensingSpec(altitude=10.0), disturbance=disturbance)
+    return build_world(spec, WorldConfig(n_agents=1, **kw))
 
 
 def _fly(world, command, steps):
@@ -152,10 +157,11 @@ def test_thrust_never_exceeds_the_rotor_limit_whatever_is_commanded():
     assert w.data.qacc[2] == pytest.approx(4 * limit / v.mass - GRAVITY, rel=1e-6)
 
 
-def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why():
+@pytest.mark.parametrize("air", [False, True])
+def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why(air):
     from urbansim import actuation as a
 
-    spec = MissionSpec(city=OPEN, sensing=SensingSpec(altitude=10.0))
+    spec = MissionSpec(city=OPEN, sensing=SensingSpec(altitude=10.0), disturbance=DisturbanceSpec(estimation_noise=air))
     w = build_world(spec, WorldConfig(n_agents=5))
     hover = w.vehicle.hover_rotor_thrust
     command = np.full((5, 4), hover)
@@ -164,9 +170,13 @@ def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why():
     w.qpos[1, 3:7] = (0.6, 0.8, 0.0, 0.0)
     w.qpos[2, 0] = 1e4                          # 2: outside the world box
     w.qvel[3, 1] = a.MAX_SPEED + 1.0            # 3: faster than any flight
+    w.qvel[[0, 2]] = np.arange(1.0, 13.0).reshape(2, 6) / 10.0   # the cut drones in motion
     park = park_positions(spec, 5)[1]
     w.xfrc[:] = 7.0                             # whatever was there: a cut drone feels nothing
+    qpos, qvel = w.qpos.copy(), w.qvel.copy()
     w.rotors.apply(command)
+    others = [0, 2, 3, 4]   # parking drone 1 leaves every other drone's state as it was
+    assert np.array_equal(w.qpos[others], qpos[others]) and np.array_equal(w.qvel[others], qvel[others])
     assert w.rotors.fault.tolist() == [a.FAULT_COMMAND, a.FAULT_STATE, a.FAULT_OUTSIDE, a.FAULT_SPEED, a.FAULT_NONE]
     assert w.rotors.failed.tolist() == [True, True, True, True, False]
     assert (w.rotors.thrust[:4] == 0).all() and (w.xfrc[:4] == 0).all()
@@ -203,13 +213,25 @@ def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why():
     (("qpos", 0), 103.0, "FAULT_NONE"),
     (("qpos", 1), 103.0, "FAULT_NONE"),
 ])
-def test_each_fault_is_caught_on_each_axis(where, value, fault):
+@pytest.mark.parametrize("air", [False, True])
+def test_each_fault_is_caught_on_each_axis(where, value, fault, air):
     from urbansim import actuation as a
 
-    w = _world()
+    w = _world(air=air)
     getattr(w, where[0])[0, where[1]] = value
     w.rotors.apply(np.full((1, 4), w.vehicle.hover_rotor_thrust))
     assert w.rotors.fault[0] == getattr(a, fault)
+
+
+@pytest.mark.parametrize("air", [False, True])
+@pytest.mark.parametrize("face", range(6))
+def test_a_drone_exactly_on_a_face_of_the_world_box_is_still_inside(face, air):
+    from urbansim.world import world_box
+
+    w = _world(air=air)
+    w.qpos[0, face // 2] = world_box(w.spec, w.config)[face]
+    w.rotors.apply(np.full((1, 4), w.vehicle.hover_rotor_thrust))
+    assert not w.rotors.failed.any()
 
 
 def test_drag_acts_in_the_body_frame_of_a_turned_tilted_drone():
@@ -240,3 +262,81 @@ def test_rotor_bank_without_a_world_box_never_calls_a_drone_outside():
     bank = RotorBank(w.vehicle, 1, w.timestep, w.qpos, w.qvel, w.xfrc, np.zeros((1, 3)))
     bank.apply(np.full((1, 4), w.vehicle.hover_rotor_thrust))
     assert not bank.failed.any()
+
+
+def _reference_rotor_step(vehicle, timestep, qpos, qvel, thrust, command, wind, factor):
+    """One drone's rotor step written out plainly: the lagged, clipped thrusts, and the world
+    wrench of the (factored) thrusts, the hull's face drag on the air-relative body velocity
+    and the rate damping, through MuJoCo's own rotation matrix of the normalised quaternion."""
+    alpha = 1.0 - math.exp(-timestep / vehicle.motor_time_constant)
+    clipped = np.clip(command, 0.0, vehicle.max_rotor_thrust)
+    new_thrust = thrust + alpha * (clipped - thrust)
+    total, tau_x, tau_y, tau_z = vehicle.allocation_matrix() @ (new_thrust * factor)
+    q = qpos[3:7] / np.linalg.norm(qpos[3:7])
+    rot = np.empty(9)
+    mujoco.mju_quat2Mat(rot, q)
+    rot = rot.reshape(3, 3)
+    face_drag = 0.5 * 1.225 * vehicle.drag_coefficient * np.asarray(vehicle.face_areas)
+    v_body = rot.T @ (qvel[:3] - wind)
+    force = rot @ (-face_drag * np.abs(v_body) * v_body + (0.0, 0.0, total))
+    torque = rot @ (np.array([tau_x, tau_y, tau_z]) - vehicle.rotational_damping * qvel[3:6])
+    return new_thrust, np.concatenate([force, torque])
+
+
+@pytest.mark.parametrize("air", [False, True])
+def test_the_rotor_kernel_equals_a_plain_per_drone_reference(air):
+    # every drone in its own pose, motion, rotor state and command (some past either limit),
+    # the quaternions a little off unit length; in moving air each takes the wind and the
+    # thrust factors the air holds for it this step
+    from urbansim.actuation import RotorBank
+    from urbansim.disturbance import P_FACTOR
+
+    disturbance = DisturbanceSpec(wind_speed=6.0, wind_direction_deg=30.0, turbulence="moderate",
+                                  downwash=True, ground_effect=True, estimation_noise=True) if air else DisturbanceSpec()
+    spec = MissionSpec(city=OPEN, sensing=SensingSpec(altitude=10.0), disturbance=disturbance)
+    n = 6
+    w = build_world(spec, WorldConfig(n_agents=n, seed=4))
+    # a hull longer than it is wide, so each face has its own drag, and drag constants of its own
+    v = dataclasses.replace(w.vehicle, half_size=(0.6, 0.4, 0.15), drag_coefficient=0.8, rotational_damping=0.03)
+    xfrc = np.zeros((n, 6))
+    bank = RotorBank(v, n, w.timestep, w.qpos, w.qvel, xfrc, np.zeros((n, 3)), air=w.rotors.air)
+    rng = np.random.default_rng(11)
+    w.qpos[:, :2] = (50.0, 50.0)
+    w.qpos[:, 2] = (10.0, 8.5, 0.6, 0.9, 20.0, 12.0)   # a stack (downwash) and two near the ground
+    w.qpos[:, 0] += (0.0, 0.3, 10.0, 20.0, 30.0, 40.0)
+    q = rng.normal(size=(n, 4))
+    w.qpos[:, 3:7] = 1.2 * q / np.linalg.norm(q, axis=1, keepdims=True)
+    w.qpos[:2, 3:7] = (1.0, 0.0, 0.0, 0.0)   # the stack level, so its downwash is known to bite
+    w.qvel[:] = rng.uniform(-8.0, 8.0, size=(n, 6))
+    mujoco.mj_forward(w.model, w.data)
+    bank.thrust[:] = rng.uniform(0.0, v.max_rotor_thrust, size=(n, 4))
+    for step in range(3):
+        before = bank.thrust.copy()
+        impulse = bank.impulse.copy()
+        command = rng.uniform(-3.0, v.max_rotor_thrust + 3.0, size=(n, 4))
+        bank.apply(command)
+        assert not bank.failed.any()
+        wind = w.wind.copy()
+        factor = w.rotors.air.persistent[:, P_FACTOR:P_FACTOR + 4] if air else np.ones((n, 4))
+        for i in range(n):
+            thrust, wrench = _reference_rotor_step(v, w.timestep, w.qpos[i], w.qvel[i], before[i], command[i],
+                                                   wind[i], factor[i])
+            np.testing.assert_allclose(bank.thrust[i], thrust, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(xfrc[i], wrench, rtol=1e-9, atol=1e-9)
+            # the impulse counts the rotors' effort, before the air's factors
+            assert bank.impulse[i] - impulse[i] == pytest.approx(thrust.sum() * w.timestep, rel=1e-12)
+    if air:   # the case exercises what it means to: wind on every axis, factors off one both ways
+        assert (np.abs(wind) > 1e-3).all()
+        assert (factor[1] < 0.999).all() and (factor[2] > 1.001).all() and (factor[3] > 1.0).all()
+    bank.reset()   # stopped rotors, no wrench, unless told a thrust to start from
+    assert (bank.thrust == 0).all() and (xfrc == 0).all() and (bank.impulse == 0).all()
+
+
+def test_each_fault_has_a_code_of_its_own_and_a_reason():
+    from urbansim import actuation as a
+    from urbansim.sim import DOWN_REASONS, FAULT_REASONS
+
+    codes = {name: getattr(a, name) for name in dir(a) if name.startswith("FAULT_")}
+    assert len(set(codes.values())) == len(codes) == 9   # none, and eight ways to fail
+    assert a.FAULT_NONE == 0 and all(0 < c <= np.iinfo(np.int8).max for n, c in codes.items() if n != "FAULT_NONE")
+    assert set(FAULT_REASONS) | set(DOWN_REASONS) == set(codes.values()) - {a.FAULT_NONE}
