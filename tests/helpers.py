@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import pytest
 
@@ -85,3 +90,18 @@ def assert_documented_ranges(config_type: type, ranges: dict) -> None:
                 with pytest.raises(ConfigError) as err:
                     config_type(**{info.name: value}).validate()
                 assert err.value.field.split(".")[-1] == info.name, (info.name, value)
+
+
+def run_under_boundscheck(module: str, function: str):
+    """`module.function()` (a test module's, returning JSON) run in a fresh interpreter with
+    NUMBA_BOUNDSCHECK and a numba cache of its own: numba checks no index, so one out of
+    bounds reads garbage, or crashes, or seems fine; under the check a stray one raises."""
+    here = Path(__file__).resolve().parent
+    script = (f"import json, sys; sys.path[:0] = sys.argv[1:]; from {module} import {function}; "
+              f"print(json.dumps({function}()))")
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_BOUNDSCHECK": "1", "NUMBA_CACHE_DIR": cache}
+        run = subprocess.run([sys.executable, "-c", script, str(here), str(here.parent)], env=env,
+                             capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads(run.stdout.strip().splitlines()[-1])

@@ -333,16 +333,18 @@ def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
     air.schedule_gust(0.0, heading=2.0)
     w.reset()
     rng = np.random.default_rng(2)
-    # 0 high and far off, before the stack in drone order; 1, 2, 3 a stack under 7; 4 and 5
-    # tilted near the ground; 6 alone
+    # 0 high and far off, before the stack in drone order, its rotors barely turning over 6
+    # (a wake of 1e-3 of 6's own induced speed); 1, 2, 3 a stack under 7; 4 and 5 tilted near
+    # the ground
     w.qpos[:, :3] = [(90.0, 50.0, 20.0), (50.0, 50.0, 10.0), (50.3, 50.0, 8.5), (50.2, 50.1, 6.0),
-                     (70.0, 50.0, 0.6), (80.0, 50.0, 0.9), (30.0, 50.0, 12.0), (50.1, 50.0, 14.0)]
+                     (70.0, 50.0, 0.6), (80.0, 50.0, 0.9), (90.0, 50.0, 18.0), (50.1, 50.0, 14.0)]
     q = rng.normal(size=(8, 4))
     w.qpos[:, 3:7] = 1.2 * q / np.linalg.norm(q, axis=1, keepdims=True)
     w.qpos[[1, 2, 3, 7], 3:7] = (1.0, 0.0, 0.0, 0.0)
     w.qpos[4:6, 3:7] = (0.98, 0.15, -0.1, 0.05)   # a small tilt: one rotor nearer the ground
     plain = _PlainAir(w)
     w.rotors.thrust[:] = rng.uniform(2.0, w.vehicle.max_rotor_thrust, size=(8, 4))
+    w.rotors.thrust[0] = 1e-6
     failed = np.zeros(8, dtype=bool)
     steps = 4 * FRAME + 2
     winds = []
@@ -350,6 +352,7 @@ def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
         w.qvel[:] = rng.uniform(-5.0, 5.0, size=(8, 6))
         before = w.rotors.thrust.copy()
         command = rng.uniform(0.0, w.vehicle.max_rotor_thrust, size=(8, 4))
+        command[0] = 1e-6
         if step == 2 * FRAME + 1:
             command[5, 0] = np.nan
             failed[5] = True
@@ -367,6 +370,7 @@ def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
     winds = np.asarray(winds)
     assert (np.abs(winds[:, :, 2]) > 0).all() and np.ptp(winds[::FRAME, 0], axis=0).min() > 0.01
     assert (plain.factor[1:4] < 0.99).all() and (plain.factor[4:6] > 1.001).all()
+    assert 0.999 < plain.factor[6, 0] < 1.0   # the weak wake
     assert plain.factor[4].max() - plain.factor[4].min() > 1e-3   # the tilt shows per rotor
     assert np.abs(plain.error).min() > 0 and np.abs(plain.turn[:, 1:]).min() > 0
 
@@ -378,7 +382,7 @@ def test_the_wind_ahead_is_read_from_the_drawn_noise_and_met_as_read():
     command = _hold(w, w.vehicle.hover_rotor_thrust)
     w.rotors.apply(command)
     w.rotors.apply(np.where(np.arange(3)[:, None] == 2, np.nan, command))   # drone 2 fails
-    steps = 3 * FRAME + 3
+    steps = 3 * FRAME + 4
     ahead = w.rotors.wind_ahead(steps).copy()
     now = w.wind.copy()
     met = []
@@ -387,8 +391,9 @@ def test_the_wind_ahead_is_read_from_the_drawn_noise_and_met_as_read():
         met.append(w.wind.copy())
     met = np.asarray(met)
     np.testing.assert_array_equal(ahead[:, :3], now)
-    # the cursor stood at step 2 of the block: the frames renewed at steps 5, 10, 15 and 20
-    frames = met[[FRAME - 2 - 1 + FRAME * k for k in range(4)]]
+    # the cursor stood at step 2 of the block: the steps read are 2 to 20, the frames
+    # renewed at steps 5, 10, 15 and 20 (met[k] is the wind after step 2 + k)
+    frames = met[[FRAME - 2 + FRAME * k for k in range(4)]]
     seq = np.concatenate([now[None], frames])
     jumps = np.linalg.norm(np.diff(seq, axis=0), axis=2).sum(axis=0)
     largest = np.linalg.norm(seq, axis=2).max(axis=0)

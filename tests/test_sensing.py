@@ -6,14 +6,8 @@ rotated convex prisms (MuJoCo mesh geoms); the occlusion tests compute each buil
 shadow analytically with shapely, not with the code under test.
 """
 
-import json
 import math
-import os
-import subprocess
-import sys
-import tempfile
 import warnings
-from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -21,6 +15,7 @@ import pytest
 import shapely
 from shapely.geometry import LineString, Polygon
 
+from helpers import run_under_boundscheck
 from urbansim.city import Building, City
 from urbansim.citygen import preset_city, preset_names
 from urbansim.errors import ConfigError
@@ -783,16 +778,6 @@ def bounds_scenarios() -> dict:
 
 
 def test_the_kernels_stay_inside_their_arrays():
-    # numba checks no index: one out of bounds reads garbage, or crashes, or seems fine. With
-    # NUMBA_BOUNDSCHECK (and a cache of its own) every index is checked and a stray one raises
-    here = Path(__file__).resolve().parent
-    script = ("import json, sys; sys.path[:0] = sys.argv[1:]; from test_sensing import bounds_scenarios; "
-              "print(json.dumps(bounds_scenarios()))")
-    with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_BOUNDSCHECK": "1", "NUMBA_CACHE_DIR": cache}
-        run = subprocess.run([sys.executable, "-c", script, str(here), str(here.parent)], env=env,
-                             capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr[-3000:]
-    checked = json.loads(run.stdout.strip().splitlines()[-1])
+    checked = run_under_boundscheck("test_sensing", "bounds_scenarios")
     assert checked == bounds_scenarios()
     assert checked["empty"] == [2, 0] and all(len(checked[k]) > 0 for k in ("20.0", "90.0", "150.0"))

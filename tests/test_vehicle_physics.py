@@ -10,6 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from helpers import run_under_boundscheck
 from urbansim.city import City
 from urbansim.disturbance import DisturbanceSpec
 from urbansim.vehicle import GRAVITY
@@ -197,6 +198,8 @@ def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why(air):
 
 @pytest.mark.parametrize("where, value, fault", [
     (("qpos", 6), 1e9, "FAULT_STATE"),          # the quaternion's last component too
+    (("qpos", 0), 1e8, "FAULT_STATE"),          # 1e8 is diverged already (else: outside)
+    (("qvel", 2), -1e8, "FAULT_STATE"),
     (("qvel", 5), -1e9, "FAULT_STATE"),
     (("qpos", 1), -20.0, "FAULT_OUTSIDE"),      # past each face of the world box
     (("qpos", 1), 120.0, "FAULT_OUTSIDE"),
@@ -340,3 +343,46 @@ def test_each_fault_has_a_code_of_its_own_and_a_reason():
     assert len(set(codes.values())) == len(codes) == 9   # none, and eight ways to fail
     assert a.FAULT_NONE == 0 and all(0 < c <= np.iinfo(np.int8).max for n, c in codes.items() if n != "FAULT_NONE")
     assert set(FAULT_REASONS) | set(DOWN_REASONS) == set(codes.values()) - {a.FAULT_NONE}
+
+
+def test_the_stepping_loop_is_handed_the_air_only_when_it_is_on():
+    still, windy = _world(), _world(air=True)
+    args, air_args = still.rotors.kernel_arguments, windy.rotors.kernel_arguments
+    assert args[-1] is False and air_args[-1] is True
+    assert air_args[6] is windy.rotors.air.buffer
+    for world, given in ((still, args), (windy, air_args)):   # the live views, not copies
+        assert np.shares_memory(given[0], world.data.qpos) and np.shares_memory(given[1], world.data.qvel)
+        assert np.shares_memory(given[2], world.data.xfrc_applied) and given[5] is world.rotors.fault
+
+
+def rotor_bounds_scenarios() -> dict:
+    """Both rotor kernels where an index could stray: a diverged drone parked, the last drone
+    failed (its wrench cleared), every part of the air on, the wind read ahead; returns the
+    wrenches, thrusts, winds and winds ahead of every step, for comparison."""
+    out = {}
+    for air in (False, True):
+        disturbance = (DisturbanceSpec(wind_speed=5.0, turbulence="light", gusts=True, gust_interval=0.2,
+                                       estimation_noise=True, downwash=True, ground_effect=True)
+                       if air else DisturbanceSpec())
+        spec = MissionSpec(city=OPEN, sensing=SensingSpec(altitude=10.0), disturbance=disturbance)
+        w = build_world(spec, WorldConfig(n_agents=4, seed=1))
+        w.qpos[:, :3] = [(50.0, 50.0, 10.0), (50.2, 50.0, 8.0), (60.0, 50.0, 0.5), (70.0, 50.0, 10.0)]
+        command = np.full((4, 4), w.vehicle.hover_rotor_thrust)
+        trace = []
+        for step in range(12):
+            if step == 3:
+                w.qvel[1, 0] = np.inf
+            if step == 5:
+                command[3, 0] = np.nan
+            w.rotors.apply(command)
+            ahead = w.rotors.wind_ahead(7)
+            trace.append([w.xfrc.tolist(), w.rotors.thrust.tolist(), w.wind.tolist(), ahead.tolist(),
+                          w.rotors.fault.tolist()])
+        out[str(air)] = trace
+    return out
+
+
+def test_the_rotor_kernels_stay_inside_their_arrays():
+    checked = run_under_boundscheck("test_vehicle_physics", "rotor_bounds_scenarios")
+    assert checked == rotor_bounds_scenarios()
+    assert checked["True"][-1][4] == [0, 2, 0, 1] == checked["False"][-1][4]   # parked and cut
