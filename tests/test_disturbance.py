@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from urbansim.actuation import AIR_DENSITY
+from urbansim.actuation import AIR_DENSITY, FAULT_STUCK
 from urbansim.city import City
 from urbansim.disturbance import (BLOCK, DRYDEN_MIN_SPEED, FOOT, FRAME, KNOT, P_FACTOR, DisturbanceSpec, EstimationNoise,
                                   climb_thrust_ratio, downwash_inflow, dryden_autocorrelation, dryden_filter,
@@ -326,7 +326,7 @@ class _PlainAir:
 def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
     # every part of the air on at once: mean wind off the axes, Dryden turbulence, a gust of
     # its own heading, the noisy estimate, downwash in a stack of three and ground effect
-    # under two tilted drones near the ground; one drone fails half way and its air is held
+    # under two tilted drones near the ground; two drones fail on the way and their air is held
     w = _world(n=8, seed=5, wind_speed=6.0, wind_direction_deg=30.0, turbulence="moderate",
                gust_duration=0.2, estimation_noise=True, downwash=True, ground_effect=True)
     air = w.rotors.air
@@ -347,7 +347,7 @@ def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
     w.rotors.thrust[0] = 1e-6
     failed = np.zeros(8, dtype=bool)
     steps = 4 * FRAME + 2
-    winds = []
+    winds, wakes = [], []
     for step in range(steps):
         w.qvel[:] = rng.uniform(-5.0, 5.0, size=(8, 6))
         before = w.rotors.thrust.copy()
@@ -356,6 +356,9 @@ def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
         if step == 2 * FRAME + 1:
             command[5, 0] = np.nan
             failed[5] = True
+        if step == 3 * FRAME:   # failed by the loop between steps (down, stuck): its wake goes at once
+            w.rotors.fault[7] = FAULT_STUCK
+            failed[7] = True
         if step % FRAME == 0:
             plain.frame(step // FRAME, w.qpos, before, failed)
         w.rotors.apply(command)
@@ -366,10 +369,12 @@ def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
         np.testing.assert_allclose(w.control_qpos, est_qpos, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(w.control_qvel, est_qvel, rtol=1e-12, atol=1e-14)
         winds.append(w.wind.copy())
+        wakes.append(plain.factor[1, 0])
     # the case exercises what it means to
     winds = np.asarray(winds)
     assert (np.abs(winds[:, :, 2]) > 0).all() and np.ptp(winds[::FRAME, 0], axis=0).min() > 0.01
-    assert (plain.factor[1:4] < 0.99).all() and (plain.factor[4:6] > 1.001).all()
+    assert (plain.factor[2:4] < 0.99).all() and (plain.factor[4:6] > 1.001).all()
+    assert wakes[3 * FRAME - 1] < 0.99 and 1.0 < wakes[-1] < 1.0001   # 7 failed above it: its wake went
     assert 0.999 < plain.factor[6, 0] < 1.0   # the weak wake
     assert plain.factor[4].max() - plain.factor[4].min() > 1e-3   # the tilt shows per rotor
     assert np.abs(plain.error).min() > 0 and np.abs(plain.turn[:, 1:]).min() > 0
