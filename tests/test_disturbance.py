@@ -410,3 +410,23 @@ def test_the_wind_ahead_is_read_from_the_drawn_noise_and_met_as_read():
     # a failed drone's wind is held: no jumps, its one wind twice
     assert (met[:, 2] == now[2]).all() and ahead[2, 4] == 0.0
     assert ahead[2, 5] == pytest.approx(np.linalg.norm(now[2])) and ahead[2, 3] == pytest.approx(2 * ahead[2, 5])
+
+
+def test_ground_effect_alone_leaves_the_wake_out():
+    w = _world(n=2, ground_effect=True)
+    w.qpos[:, :3] = [(50.0, 50.0, 0.3), (50.0, 50.0, 3.0)]   # one right over the other
+    w.rotors.apply(_hold(w, w.vehicle.hover_rotor_thrust))
+    hubs = w.qpos[:, 2] + w.vehicle.rotor_height
+    expected = ground_effect_ratio(hubs, w.vehicle.rotor_radius)
+    np.testing.assert_allclose(w.rotors.air.persistent[:, P_FACTOR:P_FACTOR + 4], expected[:, None] * np.ones(4),
+                               rtol=1e-12)
+    assert expected[0] > 1.01
+
+
+def test_the_wind_is_read_ahead_up_to_the_end_of_the_drawn_block_and_no_further():
+    w = _world(n=2, wind_speed=3.0, turbulence="light")
+    command = _hold(w, w.vehicle.hover_rotor_thrust)
+    for _ in range(7):
+        w.rotors.apply(command)
+    assert w.rotors.wind_ahead(BLOCK - 7) is not None
+    assert w.rotors.wind_ahead(BLOCK - 7 + 1) is None
