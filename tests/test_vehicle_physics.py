@@ -131,6 +131,10 @@ def test_no_drag_when_switched_off():
     world.qvel[0, 0] = 5.0
     _fly(world, np.full((1, 4), world.vehicle.hover_rotor_thrust), 500)
     assert world.qvel[0, 0] == pytest.approx(5.0, abs=1e-9)
+    # nor the rate damping: a spinning drone feels only its rotors' torque (none at equal thrusts)
+    world.qvel[0, 3:] = (0.5, -0.4, 0.3)
+    world.rotors.apply(np.full((1, 4), world.vehicle.hover_rotor_thrust))
+    assert np.abs(world.xfrc[0, 3:]).max() < 1e-12
 
 
 def test_thrust_never_exceeds_the_rotor_limit_whatever_is_commanded():
