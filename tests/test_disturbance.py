@@ -396,6 +396,7 @@ def test_the_wind_ahead_is_read_from_the_drawn_noise_and_met_as_read():
         met.append(w.wind.copy())
     met = np.asarray(met)
     np.testing.assert_array_equal(ahead[:, :3], now)
+    assert ahead.shape == (3, 6)
     # the cursor stood at step 2 of the block: the steps read are 2 to 20, the frames
     # renewed at steps 5, 10, 15 and 20 (met[k] is the wind after step 2 + k)
     frames = met[[FRAME - 2 + FRAME * k for k in range(4)]]
@@ -430,3 +431,19 @@ def test_the_wind_is_read_ahead_up_to_the_end_of_the_drawn_block_and_no_further(
         w.rotors.apply(command)
     assert w.rotors.wind_ahead(BLOCK - 7) is not None
     assert w.rotors.wind_ahead(BLOCK - 7 + 1) is None
+
+
+def test_a_stopped_drone_under_a_wake_and_drones_side_by_side_keep_finite_factors():
+    # with contacts off, drones can pass through each other: level ones 0.5 m apart feel no
+    # wake (and the step does not divide by their zero height difference); a drone whose
+    # rotors are stopped under a wake loses nearly all its thrust, not the step
+    spec = MissionSpec(city=OPEN, sensing=SensingSpec(altitude=10.0), disturbance=DisturbanceSpec(downwash=True))
+    w = build_world(spec, WorldConfig(n_agents=4, contacts=False))
+    w.qpos[:, :3] = [(50.0, 50.0, 10.0), (50.5, 50.0, 10.0), (80.0, 50.0, 12.0), (80.0, 50.0, 10.0)]
+    command = _hold(w, w.vehicle.hover_rotor_thrust)
+    w.rotors.thrust[3] = 0.0
+    command[3] = 0.0
+    w.rotors.apply(command)
+    factor = w.rotors.air.persistent[:, P_FACTOR:P_FACTOR + 4]
+    assert (factor[:3] == 1.0).all()
+    assert np.isfinite(factor[3]).all() and (0.0 < factor[3]).all() and (factor[3] < 0.05).all()

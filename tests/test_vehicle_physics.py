@@ -213,6 +213,7 @@ def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why(air):
     (("qvel", 1), -61.0, "FAULT_SPEED"),        # too fast along any axis, either way
     (("qvel", 2), -61.0, "FAULT_SPEED"),
     (("qvel", 0), 61.0, "FAULT_SPEED"),
+    (("qvel", 0), -61.0, "FAULT_SPEED"),
     (("qvel", 1), 59.0, "FAULT_NONE"),
     (("qpos", 2), -1.0, "FAULT_NONE"),          # on the box's floor is still inside
     (("qpos", 0), -3.0, "FAULT_NONE"),          # past the map edge but within the box's 5 m margin
@@ -390,3 +391,19 @@ def test_the_rotor_kernels_stay_inside_their_arrays():
     checked = run_under_boundscheck("test_vehicle_physics", "rotor_bounds_scenarios")
     assert checked == rotor_bounds_scenarios()
     assert checked["True"][-1][4] == [0, 2, 0, 1] == checked["False"][-1][4]   # parked and cut
+
+
+def test_thin_air_drags_and_damps_in_proportion_to_its_density():
+    from urbansim.actuation import AIR_DENSITY, RotorBank
+
+    w = _world()
+    v = w.vehicle
+    w.qvel[0] = (4.0, -3.0, 2.0, 0.5, -0.4, 0.3)
+    for density in (0.6, AIR_DENSITY):
+        xfrc = np.zeros((1, 6))
+        bank = RotorBank(v, 1, w.timestep, w.qpos, w.qvel, xfrc, np.zeros((1, 3)), air_density=density)
+        bank.apply(np.zeros((1, 4)))
+        k = 0.5 * density * v.drag_coefficient * np.asarray(v.face_areas)
+        np.testing.assert_allclose(xfrc[0, :3], -k * np.abs(w.qvel[0, :3]) * w.qvel[0, :3], rtol=1e-12)
+        # the rate damping is on in any air, off only with none
+        np.testing.assert_allclose(xfrc[0, 3:], -v.rotational_damping * w.qvel[0, 3:], rtol=1e-12)
