@@ -327,7 +327,7 @@ def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
     # every part of the air on at once: mean wind off the axes, Dryden turbulence, a gust of
     # its own heading, the noisy estimate, downwash in a stack of three and ground effect
     # under two tilted drones near the ground; two drones fail on the way and their air is held
-    w = _world(n=8, seed=5, wind_speed=6.0, wind_direction_deg=30.0, turbulence="moderate",
+    w = _world(n=9, seed=5, wind_speed=6.0, wind_direction_deg=30.0, turbulence="moderate",
                gust_duration=0.2, estimation_noise=True, downwash=True, ground_effect=True)
     air = w.rotors.air
     air.schedule_gust(0.0, heading=2.0)
@@ -335,23 +335,24 @@ def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
     rng = np.random.default_rng(2)
     # 0 high and far off, before the stack in drone order, its rotors barely turning over 6
     # (a wake of 1e-3 of 6's own induced speed); 1, 2, 3 a stack under 7; 4 and 5 tilted near
-    # the ground
+    # the ground; 6 is 1.5 m off 0's axis, inside its cone, 8 as far off it along y, outside
     w.qpos[:, :3] = [(90.0, 50.0, 20.0), (50.0, 50.0, 10.0), (50.3, 50.0, 8.5), (50.2, 50.1, 6.0),
-                     (70.0, 50.0, 0.6), (80.0, 50.0, 0.9), (90.0, 50.0, 18.0), (50.1, 50.0, 14.0)]
-    q = rng.normal(size=(8, 4))
+                     (70.0, 50.0, 0.6), (80.0, 50.0, 0.9), (91.5, 50.0, 12.0), (50.1, 50.0, 14.0),
+                     (90.0, 56.0, 12.0)]
+    q = rng.normal(size=(9, 4))
     w.qpos[:, 3:7] = 1.2 * q / np.linalg.norm(q, axis=1, keepdims=True)
     w.qpos[[1, 2, 3, 7], 3:7] = (1.0, 0.0, 0.0, 0.0)
     w.qpos[4:6, 3:7] = (0.98, 0.15, -0.1, 0.05)   # a small tilt: one rotor nearer the ground
     plain = _PlainAir(w)
-    w.rotors.thrust[:] = rng.uniform(2.0, w.vehicle.max_rotor_thrust, size=(8, 4))
+    w.rotors.thrust[:] = rng.uniform(2.0, w.vehicle.max_rotor_thrust, size=(9, 4))
     w.rotors.thrust[0] = 1e-6
-    failed = np.zeros(8, dtype=bool)
+    failed = np.zeros(9, dtype=bool)
     steps = 4 * FRAME + 2
     winds, wakes = [], []
     for step in range(steps):
-        w.qvel[:] = rng.uniform(-5.0, 5.0, size=(8, 6))
+        w.qvel[:] = rng.uniform(-5.0, 5.0, size=(9, 6))
         before = w.rotors.thrust.copy()
-        command = rng.uniform(0.0, w.vehicle.max_rotor_thrust, size=(8, 4))
+        command = rng.uniform(0.0, w.vehicle.max_rotor_thrust, size=(9, 4))
         command[0] = 1e-6
         if step == 2 * FRAME + 1:
             command[5, 0] = np.nan
@@ -376,6 +377,7 @@ def test_the_air_kernel_equals_a_plain_per_drone_reference_frame_by_frame():
     assert (plain.factor[2:4] < 0.99).all() and (plain.factor[4:6] > 1.001).all()
     assert wakes[3 * FRAME - 1] < 0.99 and 1.0 < wakes[-1] < 1.0001   # 7 failed above it: its wake went
     assert 0.999 < plain.factor[6, 0] < 1.0   # the weak wake
+    assert (plain.factor[8] > 1.0).all()   # ground effect alone: 0's wake misses it
     assert plain.factor[4].max() - plain.factor[4].min() > 1e-3   # the tilt shows per rotor
     assert np.abs(plain.error).min() > 0 and np.abs(plain.turn[:, 1:]).min() > 0
 
@@ -384,6 +386,8 @@ def test_the_wind_ahead_is_read_from_the_drawn_noise_and_met_as_read():
     # what the contact gate is told of the coming wind: now, the largest, the summed jumps
     w = _world(n=3, seed=6, wind_speed=4.0, wind_direction_deg=-50.0, turbulence="severe",
                gusts=True, gust_interval=0.3, gust_duration=0.3)
+    w.rotors.air.schedule_gust(0.0, heading=1.0)   # blowing over the whole window, across the mean
+    w.reset()
     command = _hold(w, w.vehicle.hover_rotor_thrust)
     w.rotors.apply(command)
     w.rotors.apply(np.where(np.arange(3)[:, None] == 2, np.nan, command))   # drone 2 fails
@@ -431,6 +435,16 @@ def test_the_wind_is_read_ahead_up_to_the_end_of_the_drawn_block_and_no_further(
         w.rotors.apply(command)
     assert w.rotors.wind_ahead(BLOCK - 7) is not None
     assert w.rotors.wind_ahead(BLOCK - 7 + 1) is None
+    for _ in range(BLOCK - 7):
+        w.rotors.apply(command)
+    assert w.rotors.wind_ahead(5) is not None   # the block is spent: the next one is drawn to read on
+    # in steady wind the wind ahead is the wind now, with no jumps
+    steady = _world(n=2, wind_speed=3.0, wind_direction_deg=40.0)
+    steady.rotors.apply(_hold(steady, steady.vehicle.hover_rotor_thrust))
+    ahead = steady.rotors.wind_ahead(12)
+    np.testing.assert_allclose(ahead[:, :3], [[3.0 * math.cos(math.radians(40.0)), 3.0 * math.sin(math.radians(40.0)), 0.0]] * 2,
+                               rtol=1e-12)
+    np.testing.assert_allclose(ahead[:, 3:], [[6.0, 0.0, 3.0]] * 2, rtol=1e-12)
 
 
 def test_a_stopped_drone_under_a_wake_and_drones_side_by_side_keep_finite_factors():

@@ -170,9 +170,10 @@ def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why(air):
     w = build_world(spec, WorldConfig(n_agents=5))
     hover = w.vehicle.hover_rotor_thrust
     command = np.full((5, 4), hover)
-    command[0, 2] = np.nan                      # 0: a non-finite command
+    command[0, 3] = np.nan                      # 0: a non-finite command (the last rotor's)
     w.qvel[1, 0] = 1e9                          # 1: a diverged state: parked at rest, level
-    w.qpos[1, 3:7] = (0.6, 0.8, 0.0, 0.0)
+    w.qvel[1, 5] = 3.0
+    w.qpos[1, 3:7] = (0.5, 0.5, 0.5, 0.5)
     w.qpos[2, 0] = 1e4                          # 2: outside the world box
     w.qvel[3, 1] = a.MAX_SPEED + 1.0            # 3: faster than any flight
     w.qvel[[0, 2]] = np.arange(1.0, 13.0).reshape(2, 6) / 10.0   # the cut drones in motion
@@ -215,6 +216,8 @@ def test_rotor_bank_faults_cut_only_the_faulty_drone_and_say_why(air):
     (("qvel", 0), 61.0, "FAULT_SPEED"),
     (("qvel", 0), -61.0, "FAULT_SPEED"),
     (("qvel", 1), 59.0, "FAULT_NONE"),
+    (("qvel", 0), 60.0, "FAULT_NONE"),          # at the limit is not past it
+    (("qvel", 2), -99999999.5, "FAULT_SPEED"),  # just below 1e8 is not yet diverged
     (("qpos", 2), -1.0, "FAULT_NONE"),          # on the box's floor is still inside
     (("qpos", 0), -3.0, "FAULT_NONE"),          # past the map edge but within the box's 5 m margin
     (("qpos", 1), -3.0, "FAULT_NONE"),
@@ -407,3 +410,19 @@ def test_thin_air_drags_and_damps_in_proportion_to_its_density():
         np.testing.assert_allclose(xfrc[0, :3], -k * np.abs(w.qvel[0, :3]) * w.qvel[0, :3], rtol=1e-12)
         # the rate damping is on in any air, off only with none
         np.testing.assert_allclose(xfrc[0, 3:], -v.rotational_damping * w.qvel[0, 3:], rtol=1e-12)
+
+
+def test_the_drag_bound_per_mass_holds_and_is_reached_along_the_largest_face():
+    # `drag_per_mass` bounds the drag's acceleration by k |v|^2 (urbansim.clearance's reach)
+    w = _world()
+    v = w.vehicle
+    w.rotors.reset(0.0)
+    reached = []
+    for axis in range(3):
+        w.qvel[0] = 0.0
+        w.qvel[0, axis] = 7.0
+        w.rotors.apply(np.zeros((1, 4)))
+        accel = np.linalg.norm(w.xfrc[0, :3]) / v.mass
+        assert accel <= w.rotors.drag_per_mass * 49.0 * (1 + 1e-12)
+        reached.append(accel / (w.rotors.drag_per_mass * 49.0))
+    assert max(reached) == pytest.approx(1.0, rel=1e-12)
