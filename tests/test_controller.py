@@ -1,9 +1,11 @@
-"""The cascade controller: batched kernel against the reference, the required performance
+"""The cascade controller: batched kernel against the reference (random states, and the
+edges of its branches), its compiled pieces against MuJoCo's math, the required performance
 on the real model with the shipped gains, gains validation, the target guard, faults and
 multi-drone independence."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -13,12 +15,15 @@ import pytest
 
 from controllers import CascadeController, ControllerGains, TargetGuard, load_gains, save_gains
 from controllers import cascade as c
-from controllers.reference import ReferenceController
+from controllers.reference import ReferenceController, quat_mul
 from controllers.tuning import MANOEUVRES, evaluate
+from tests.helpers import run_under_boundscheck
 from urbansim.city import Building, City
 from urbansim.errors import ConfigError
 from urbansim.protocols import FlightController, Targets
 from urbansim.sim import Simulation
+from urbansim.stepping import PhysicsStepper
+from urbansim.vehicle import VehicleParams
 from urbansim.world import WorldConfig, build_world
 from urbansim.spec import MissionSpec, SensingSpec
 
@@ -133,6 +138,296 @@ def test_batched_matches_reference_on_both_sides_of_the_integrator_gate():
     moved = ~np.isclose(runs["open"], runs["shut"], rtol=0, atol=1e-12).all(axis=1)
     assert (strong & moved).sum() >= 5 and (weak & moved).sum() >= 5
     assert (strong | weak).all()                              # nothing else in between
+
+
+# -- the kernel's pieces, against MuJoCo's math or their defining equations; the whole kernel
+# against the reference at the edges of its branches (exact zeros, values exactly at a limit,
+# half turns, saturated thrust), on gains and a vehicle whose roll and pitch differ -----------
+
+TIMESTEP = 0.004
+def _vehicle() -> VehicleParams:
+    return _world(1).vehicle
+
+
+def _unequal_axes():
+    """Gains and a vehicle whose roll and pitch differ in every constant (gains, rate limits,
+    inertia, arm lengths), so that one axis's constant used for the other shows."""
+    gains = load_gains().replace(roll_p=8.0, pitch_p=11.5, rollrate_p=21.0, pitchrate_p=31.0,
+                                 rollrate_i=7.0, pitchrate_i=13.0, rollrate_d=0.08, pitchrate_d=0.14,
+                                 max_roll_rate_deg=190.0, max_pitch_rate_deg=260.0)
+    vehicle = dataclasses.replace(_vehicle(), inertia=(0.06, 0.095, 0.14),
+                                  rotor_positions=((0.33, 0.22), (0.33, -0.22), (-0.33, -0.22), (-0.33, 0.22)))
+    return gains, vehicle
+
+
+def _axis_angle(axis, angle):
+    q = np.zeros(4)
+    axis = np.asarray(axis, float)
+    mujoco.mju_axisAngle2Quat(q, axis / np.linalg.norm(axis), angle)
+    return q
+
+
+def _matrix(q):
+    m = np.zeros(9)
+    mujoco.mju_quat2Mat(m, np.asarray(q, float))
+    return m.reshape(3, 3)
+
+
+def _bound(n, gains, vehicle, positions):
+    qpos = np.zeros((n, 7))
+    qpos[:, :3] = positions
+    qpos[:, 3] = 1.0
+    qvel = np.zeros((n, 6))
+    ctrl = CascadeController(gains)
+    ctrl.reset(vehicle, TIMESTEP, qpos, qvel)
+    return ctrl, qpos, qvel
+
+
+def _assert_same(ctrl, ref, commands, expected):
+    np.testing.assert_allclose(commands, expected, rtol=0, atol=1e-9, equal_nan=True)
+    table = ref.state_table()
+    for name in c.STATE.names:
+        np.testing.assert_allclose(ctrl.state[name], table[name], rtol=0, atol=1e-9, err_msg=name)
+
+
+def test_a_rotation_matrix_becomes_mujocos_quaternion_in_every_branch():
+    rng = np.random.default_rng(5)
+    # a turn of nearly half a circle about x, y or z makes that diagonal entry the largest
+    # with a negative trace: the three branches that a small tilt never reaches
+    quats = [_axis_angle(axis, math.pi - 0.2) for axis in np.eye(3)]
+    quats += [_axis_angle(axis, -(math.pi - 0.05)) for axis in ([1.0, 0.3, -0.2], [0.2, -1.0, 0.4], [0.1, 0.3, -1.0])]
+    quats += list(rng.normal(size=(40, 4)))
+    branches = set()
+    for q in quats:
+        q = q / np.linalg.norm(q)
+        r = _matrix(q)
+        got = np.array(c._matrix_to_quat(*r.ravel()))
+        want = q if q[0] >= 0 else -q
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+        branches.add(0 if np.trace(r) > 0 else 1 + int(np.argmax(np.diag(r))))
+    assert branches == {0, 1, 2, 3}
+
+
+def test_the_braking_speed_stops_exactly_within_the_distance():
+    # from v, braking at acc reached at jerk covers v^2 / (2 acc) + v acc / (2 jerk)
+    for dist, acc, jerk in ((0.01, 4.0, 40.0), (2.0, 3.0, 10.0), (50.0, 4.5, 50.0), (7.0, 1.0, 0.5)):
+        v = c._braking_speed(dist, acc, jerk)
+        assert v > 0
+        assert v * v / (2 * acc) + v * acc / (2 * jerk) == pytest.approx(dist, rel=1e-12)
+    assert c._braking_speed(0.0, 4.0, 40.0) == 0.0
+
+
+@pytest.mark.parametrize("thrust", [(3.0, -2.0, 9.0), (0.3, 0.1, 0.5), (1e-6, 0.0, 2e-6)])
+def test_the_attitude_setpoint_points_body_z_along_any_nonzero_thrust(thrust):
+    f = np.array(thrust)
+    for yaw in (0.0, 1.2, -2.9, math.pi):
+        *q, norm = c._attitude_setpoint(*f, yaw)
+        r = _matrix(q)
+        assert norm == pytest.approx(np.linalg.norm(f), rel=1e-12)
+        np.testing.assert_allclose(r[:, 2], f / np.linalg.norm(f), rtol=0, atol=1e-12)
+        bx = r[:, 0]  # body x heads for the yaw setpoint, seen from above
+        heading = math.atan2(bx[1], bx[0]) - yaw
+        assert math.cos(heading) == pytest.approx(1.0, abs=1e-12) and abs(math.sin(heading)) < 1e-9
+
+
+def test_without_thrust_the_attitude_setpoint_is_level_at_the_yaw_setpoint():
+    for yaw in (0.0, 0.7, -2.0):
+        *q, norm = c._attitude_setpoint(0.0, 0.0, 0.0, yaw)
+        assert norm == 0.0
+        np.testing.assert_allclose(q, [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)], rtol=0, atol=1e-12)
+
+
+def _body_z(q):
+    return _matrix(q)[:, 2]
+
+
+def test_the_reduced_attitude_turns_the_thrust_axis_the_shortest_way():
+    rng = np.random.default_rng(9)
+    for _ in range(30):
+        q, qd = rng.normal(size=4), rng.normal(size=4)
+        q, qd = q / np.linalg.norm(q), qd / np.linalg.norm(qd)
+        red = np.array(c._reduced_attitude(*q, *qd))
+        np.testing.assert_allclose(_body_z(red), _body_z(qd), rtol=0, atol=1e-9)
+        # red = a q with a the turn about the axis normal to both body z axes
+        turn = quat_mul(red, q * [1, -1, -1, -1])
+        axis = turn[1:] / np.linalg.norm(turn[1:])
+        assert abs(axis @ _body_z(q)) < 1e-9 and abs(axis @ _body_z(qd)) < 1e-9
+
+
+@pytest.mark.parametrize("axis,angle", [((1, 0, 0), math.pi), ((0, 1, 0), math.pi), ((1, 1, 0), math.pi),
+                                        ((1, -2, 0), math.pi - 1e-6), ((1, 0, 0), math.pi - 0.003),
+                                        ((0, 1, 0), -(math.pi - 0.003))])
+def test_at_a_half_turn_of_the_thrust_axis_the_reduced_attitude_is_the_setpoint(axis, angle):
+    # body z opposite (or within a few mrad of a half turn about x or y): the shortest way is
+    # undefined or unstable, so the full setpoint, yaw included, is the target
+    for yaw in (0.0, 0.8):
+        qd = quat_mul(_axis_angle(axis, angle), _axis_angle((0, 0, 1), yaw))
+        for sign in (1.0, -1.0):
+            red = c._reduced_attitude(1.0, 0.0, 0.0, 0.0, *(sign * qd))
+            np.testing.assert_array_equal(red, sign * qd)
+
+
+def test_sign_is_zero_at_zero():
+    assert (c._sign(2.0), c._sign(-1e-300), c._sign(0.0), c._sign(-0.0)) == (1.0, -1.0, 0.0, 0.0)
+
+
+def test_the_heading_of_one_quaternion_or_of_any_stack_of_them():
+    q = _axis_angle((0, 0, 1), 1.1)
+    assert c.yaw_of(q) == pytest.approx(1.1, abs=1e-12)
+    stack = np.stack([[_axis_angle((0, 0, 1), a + 0.1 * b) for b in range(3)] for a in (-2.0, 0.5)])
+    np.testing.assert_allclose(c.yaw_of(stack), [[-2.0, -1.9, -1.8], [0.5, 0.6, 0.7]], rtol=0, atol=1e-12)
+
+
+def _outer_edges(ctrl, gains, positions):
+    """Drone by drone, a state at the edge of one branch of the outer loops."""
+    s = ctrl.state
+    dt = gains.divisors(TIMESTEP)[0] * TIMESTEP
+    up = np.array([0.0, 0.0, 1.0])
+    # 0: exactly on its target, nothing moving (no horizontal direction to correct in)
+    # 1: a target exactly `target_horizon` old, its velocity and acceleration still fed forward
+    s["target_age"][1] = gains.target_horizon
+    s["target_pos"][1] += (2.0, 1.0, 0.5)
+    s["target_vel"][1], s["target_acc"][1] = (1.0, 0.5, 0.2), (0.3, -0.2, 0.1)
+    # 2, 3: climbing (descending) exactly at the limit, the reference accelerating further
+    s["target_pos"][2] += 100.0 * up
+    s["corr"][2, 2], s["target_acc"][2, 2] = gains.climb_rate, 1.0
+    s["target_pos"][3] -= 15.0 * up
+    s["corr"][3, 2], s["target_acc"][3, 2] = -gains.descent_rate, -1.0
+    # 4: just short of the correction velocity, its acceleration still pointing away
+    s["corr"][4] = (0.01, 0.0, 0.0)
+    s["corr_acc"][4] = (gains.xy_jerk * dt + 1.0, 0.0, 0.0)
+    # 5, 6: collective thrust past its ceiling (floor), the velocity error small and upward
+    s["target_pos"][5:7] += 0.05 * up
+    s["target_acc"][5, 2], s["target_acc"][6, 2] = 100.0, -100.0
+    # 7: fed forward exactly at the speed limit, accelerating along it; 8: past it, obliquely
+    s["target_vel"][7], s["target_acc"][7] = (gains.xy_vel_max, 0.0, 0.0), (1.0, 0.0, 0.0)
+    s["target_vel"][8], s["target_acc"][8] = (6.0, 2.0, 0.0), (1.0, 1.0, 0.0)
+    # 9: hovering exactly on its hold point; 10, 11: landing exactly at, and just below, the cut
+    s["mode"][9:12] = c.MODE_HOVER, c.MODE_LAND, c.MODE_LAND
+    positions[10, 2] = gains.land_cut_height
+    positions[11, 2] = gains.land_cut_height - 1e-9
+    # 12: the integrators at their clamps with the error pushing further; 13: facing back
+    s["vel_int"][12] = (gains.xy_vel_int_lim, -gains.xy_vel_int_lim, gains.z_vel_int_lim)
+    s["target_pos"][12] += (3.0, -3.0, 1.0)
+    s["target_yaw"][13] = math.pi
+    s["target_pos"][13] += (-4.0, 1.0, 0.0)
+    return 14
+
+
+def test_the_kernel_equals_the_reference_at_the_edges_of_the_outer_loops():
+    gains, vehicle = _unequal_axes()
+    n = 14 + 26
+    rng = np.random.default_rng(21)
+    positions = np.column_stack([np.linspace(5, 95, n), np.full(n, 50.0), np.full(n, 20.0)])
+    ctrl, qpos, qvel = _bound(n, gains, vehicle, positions)
+    edges = _outer_edges(ctrl, gains, positions)
+    s = ctrl.state
+    # the rest: far from anything, tumbling, fast, to clip every rate on either axis
+    rest = slice(edges, n)
+    m = n - edges
+    s["target_pos"][rest] += rng.normal(0, 10.0, (m, 3))
+    s["target_vel"][rest], s["target_acc"][rest] = rng.normal(0, 3.0, (m, 3)), rng.normal(0, 3.0, (m, 3))
+    s["target_yaw"][rest] = rng.uniform(-math.pi, math.pi, m)
+    s["vel_int"][rest], s["rate_int"][rest] = rng.normal(0, 0.3, (m, 3)), rng.normal(0, 1.0, (m, 3))
+    s["sat"][rest] = rng.choice([-1.0, 0.0, 1.0], (m, 3))
+    qpos[:, :3] = positions
+    quat = rng.normal(size=(m, 4))
+    qpos[rest, 3:] = quat / np.linalg.norm(quat, axis=1)[:, None]
+    qvel[rest] = rng.normal(0, 3.0, (m, 6))
+    ref = ReferenceController.from_controller(ctrl, vehicle, TIMESTEP)
+    for k in range(7):  # outer updates at 0 and 5
+        commands = ctrl.step(k, qpos, qvel).copy()
+        _assert_same(ctrl, ref, commands, ref.step(k, qpos, qvel))
+        qvel[rest] += rng.normal(0, 0.3, (m, 6))
+    assert ctrl.modes[10:12] == ["land", "off"]
+    assert (commands[11] == 0).all() and (commands[:edges] >= 0).all()
+
+
+def _inner_edges(ctrl, vehicle):
+    """Drone by drone, an attitude and thrust command at the edge of one branch of the inner loops."""
+    s = ctrl.state
+    x, y, z = (1, 0, 0), (0, 1, 0), (0, 0, 1)
+    half = math.pi - 0.003
+    setpoints = [
+        _axis_angle(y, 1.2),                                           # 0: pitch past the mixer, roll exactly 0
+        -quat_mul(_axis_angle(x, half), _axis_angle(z, 0.8)),          # 1: near a half turn about x, sign flipped
+        quat_mul(_axis_angle(y, half), _axis_angle(z, -0.6)),          # 2: near a half turn about y
+        -quat_mul(_axis_angle(y, -half), _axis_angle(z, 2.0)),         # 3: the same the other way, flipped
+        _axis_angle(x, math.pi),                                       # 4: upside down
+        quat_mul(_axis_angle(x, math.pi), _axis_angle(z, 0.5)),        # 5: upside down and turned
+        quat_mul(_axis_angle(x, 0.8), _axis_angle(y, -0.5)),           # 6-8: a big tilt at odd collectives
+        quat_mul(_axis_angle(x, 0.8), _axis_angle(y, -0.5)),
+        quat_mul(_axis_angle(x, -0.3), _axis_angle(y, 0.9)),
+        _axis_angle(z, 2.5),                                           # 9: a yaw the mixer cannot fit
+        _axis_angle(z, -0.2),                                          # 10: a small yaw
+    ]
+    for i, q in enumerate(setpoints):
+        s["q_sp"][i] = q
+    s["thrust_sp"][:len(setpoints)] = vehicle.weight
+    s["thrust_sp"][6:9] = -30.0, 0.0, 500.0
+    # 10: the rate integrators at their clamps, pushed toward the side the mixer just cut
+    s["rate_int"][10] = (1.0, -1.0, 0.5)
+    s["sat"][10] = (1.0, -1.0, 1.0)
+    s["rate_prev"][10] = (-0.3, 0.3, -0.2)
+    return len(setpoints)
+
+
+def test_the_kernel_equals_the_reference_at_the_edges_of_the_inner_loops():
+    gains, vehicle = _unequal_axes()
+    n = 11 + 20
+    rng = np.random.default_rng(4)
+    ctrl, qpos, qvel = _bound(n, gains, vehicle, np.zeros((n, 3)))
+    edges = _inner_edges(ctrl, vehicle)
+    rest = slice(edges, n)
+    m = n - edges
+    q = rng.normal(size=(m, 4))
+    ctrl.state["q_sp"][rest] = q / np.linalg.norm(q, axis=1)[:, None]
+    ctrl.state["thrust_sp"][rest] = rng.uniform(-10.0, 60.0, m)
+    q = rng.normal(size=(m, 4))
+    qpos[rest, 3:] = q / np.linalg.norm(q, axis=1)[:, None]
+    ref = ReferenceController.from_controller(ctrl, vehicle, TIMESTEP)
+    for k in range(4):
+        qvel[rest, 3:] = rng.normal(0, 4.0, (m, 3))
+        if k == 2:
+            qvel[n - 1, 5] = np.nan
+        commands = ctrl.step_attitude(k, qpos, qvel).copy()
+        for i, d in enumerate(ref.drones):
+            if np.isfinite(qvel[i]).all():
+                ref.inner(d, qpos[i].copy(), qvel[i].copy())
+            else:
+                d.command = np.full(4, np.nan)
+        _assert_same(ctrl, ref, commands, ref.commands())
+        finite = np.isfinite(commands).all(axis=1)
+        assert finite.sum() == n - (k == 2) and (k != 2 or np.isnan(commands[n - 1]).all())
+        assert (commands[finite] >= 0).all() and (commands[finite] <= vehicle.max_rotor_thrust).all()
+        if k == 0:  # the cases are what they claim: roll not cut, pitch cut; the big yaw cut too
+            assert ctrl.state["sat"][0, 0] == 0 and ctrl.state["sat"][0, 1] != 0
+            assert ctrl.state["sat"][9, 2] != 0
+
+
+def test_an_unbound_controller_has_no_drones_and_asks_for_reset():
+    ctrl = CascadeController()
+    assert ctrl.state.shape == (0,) and ctrl.modes == [] and ctrl.params.shape == (1,)
+    with pytest.raises(RuntimeError, match="reset"):
+        ctrl.set_targets(Targets(position=np.zeros((0, 3))))
+    with pytest.raises(RuntimeError, match="reset"):
+        ctrl.hover()
+
+
+def test_reset_levels_each_drone_at_its_heading_and_schedules_for_its_timestep():
+    vehicle = _vehicle()
+    yaw = np.array([0.0, 1.0, -2.5])
+    qpos = np.zeros((3, 7))
+    qpos[:, 3:] = [quat_mul(_axis_angle((0, 0, 1), a), _axis_angle((1, 0, 0), 0.2)) for a in yaw]
+    ctrl = CascadeController()
+    ctrl.reset(vehicle, 0.002, qpos, np.zeros((3, 6)))
+    assert ctrl.params.shape == (1,)
+    np.testing.assert_allclose(ctrl.state["q_sp"], np.column_stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw,
+                                                                    np.sin(yaw / 2)]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ctrl.state["target_yaw"], yaw, rtol=0, atol=1e-12)
+    every = {rate.stage: rate.every_steps for rate in ctrl.schedule()}
+    assert every == {"outer": 10, "inner": 2}  # 50 and 250 Hz on 500 Hz physics
+    assert {rate.stage: rate.every_steps for rate in CascadeController().schedule()} == {"outer": 5, "inner": 1}
 
 
 def test_protocol_and_schedule():
@@ -355,12 +650,14 @@ def test_controller_applies_guard_and_holds_non_finite_targets():
     targets[0] = (25.0, 25.0, 4.0)
     targets[1, 0] = np.nan
     with pytest.warns(RuntimeWarning) as record:
-        ctrl.set_targets(Targets(position=targets, velocity=np.ones((3, 3))))
+        ctrl.set_targets(Targets(position=targets, velocity=np.ones((3, 3)), acceleration=np.ones((3, 3))))
     assert any("not finite" in str(w.message) for w in record)
     assert any("drone 0" in str(w.message) for w in record)
     s = ctrl.state
-    assert s["target_pos"][0, 2] == pytest.approx(14.0) and (s["target_vel"][0] == 0).all()
-    assert np.array_equal(s["target_pos"][1], pos[1]) and (s["target_vel"][1] == 0).all()
+    for i in (0, 1):  # moved, or held: at rest there, no feed-forward
+        assert (s["target_vel"][i] == 0).all() and (s["target_acc"][i] == 0).all()
+    assert s["target_pos"][0, 2] == pytest.approx(14.0) and np.array_equal(s["target_pos"][1], pos[1])
+    assert (s["target_vel"][2] == 1).all() and (s["target_acc"][2] == 1).all()
     assert ctrl.nonfinite_targets.tolist() == [0, 1, 0]
     assert ctrl.guard.clipped.tolist() == [1, 0, 0]
     with pytest.raises(ValueError):
@@ -647,9 +944,56 @@ def test_a_non_finite_velocity_acceleration_or_yaw_holds_that_drone_alone():
     assert ctrl.nonfinite_targets.tolist() == [0, 1, 1, 1, 0]
     for i in (1, 2, 3):   # held where it is, at rest, its yaw target unchanged
         assert np.array_equal(s["target_pos"][i], pos[i]) and (s["target_vel"][i] == 0).all()
-        assert s["target_yaw"][i] == held_yaw[i]
+        assert (s["target_acc"][i] == 0).all() and s["target_yaw"][i] == held_yaw[i]
     for i in (0, 4):
         assert np.array_equal(s["target_pos"][i], goals[i]) and (s["target_vel"][i] == 1).all()
         assert s["target_yaw"][i] == 0.7
     ctrl.set_targets(Targets(position=goals, yaw=np.full(5, -0.3)))    # all finite: every yaw taken
     assert (s["target_yaw"] == -0.3).all() and ctrl.nonfinite_targets.tolist() == [0, 1, 1, 1, 0]
+
+
+# -- the compiled flight and the kernels' indexing ----------------------------------------------
+
+def _drift_world(n):
+    return build_world(MissionSpec(city=City("open", (60.0, 60.0), ()), sensing=SensingSpec(altitude=6.0)),
+                       WorldConfig(n_agents=n, seed=2))
+
+
+def test_flying_compiled_steps_flies_the_python_loop_and_stops_at_a_contact():
+    python, compiled = _drift_world(3), _drift_world(3)
+    controllers = []
+    for world in (python, compiled):
+        ctrl = CascadeController()
+        ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+        ctrl.set_targets(Targets(position=world.positions + [[3.0, 0.0, 1.0], [0.0, -2.0, 0.0], [1.0, 1.0, -1.0]]))
+        controllers.append(ctrl)
+    first = 3  # not a multiple of the outer divisor: the step index must run on from it
+    for k in range(first, first + 40):
+        python.rotors.apply(controllers[0].step(k, python.qpos, python.qvel))
+        mujoco.mj_step(python.model, python.data)
+    stepper = PhysicsStepper(compiled)
+    assert stepper.available
+    assert controllers[1].fly(first, 40, compiled.qpos, compiled.qvel, stepper) == 40
+    np.testing.assert_array_equal(compiled.data.qpos, python.data.qpos)
+    np.testing.assert_array_equal(compiled.data.qvel, python.data.qvel)
+    compiled.qpos[1, 2] = 0.1  # on the ground: the first step leaves a contact
+    mujoco.mj_forward(compiled.model, compiled.data)
+    assert controllers[1].fly(first + 40, 40, compiled.qpos, compiled.qvel, stepper) == 1
+
+
+def kernel_commands_under_boundscheck():
+    """Both kernels on three drones, the last with a NaN rate: the commands, as lists."""
+    gains, vehicle = _unequal_axes()
+    ctrl, qpos, qvel = _bound(3, gains, vehicle, [[0.0, 0.0, 5.0], [3.0, 0.0, 5.0], [6.0, 0.0, 5.0]])
+    ctrl.state["target_pos"] += (1.0, -1.0, 0.5)
+    qvel[2, 5] = np.nan
+    out = [ctrl.step(k, qpos, qvel).tolist() for k in range(2)]
+    out.append(ctrl.step_attitude(2, qpos, qvel).tolist())
+    return out
+
+
+def test_the_kernels_stay_inside_their_arrays():
+    checked = np.array(run_under_boundscheck("test_controller", "kernel_commands_under_boundscheck"),
+                       dtype=float)
+    np.testing.assert_array_equal(checked, np.array(kernel_commands_under_boundscheck(), dtype=float))
+    assert np.isnan(checked[:, 2]).all() and np.isfinite(checked[:, :2]).all()
