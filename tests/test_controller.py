@@ -151,12 +151,13 @@ def _vehicle() -> VehicleParams:
 
 def _unequal_axes():
     """Gains and a vehicle whose roll and pitch differ in every constant (gains, rate limits,
-    inertia, arm lengths), so that one axis's constant used for the other shows."""
+    inertia, arms), so that one axis's constant used for the other shows; its rotors sit on
+    no mirror line either, so neither does a sign slip in the mixer hide behind a symmetry."""
     gains = load_gains().replace(roll_p=8.0, pitch_p=11.5, rollrate_p=21.0, pitchrate_p=31.0,
                                  rollrate_i=7.0, pitchrate_i=13.0, rollrate_d=0.08, pitchrate_d=0.14,
                                  max_roll_rate_deg=190.0, max_pitch_rate_deg=260.0)
     vehicle = dataclasses.replace(_vehicle(), inertia=(0.06, 0.095, 0.14),
-                                  rotor_positions=((0.33, 0.22), (0.33, -0.22), (-0.33, -0.22), (-0.33, 0.22)))
+                                  rotor_positions=((0.36, 0.24), (0.30, -0.27), (-0.33, -0.21), (-0.27, 0.29)))
     return gains, vehicle
 
 
@@ -196,6 +197,9 @@ def test_a_rotation_matrix_becomes_mujocos_quaternion_in_every_branch():
     # with a negative trace: the three branches that a small tilt never reaches
     quats = [_axis_angle(axis, math.pi - 0.2) for axis in np.eye(3)]
     quats += [_axis_angle(axis, -(math.pi - 0.05)) for axis in ([1.0, 0.3, -0.2], [0.2, -1.0, 0.4], [0.1, 0.3, -1.0])]
+    # nearly a half turn about z, r00 a hair above r11: the z branch, where the x branch
+    # would divide by almost nothing
+    quats.append(_axis_angle([1e-6, 0.0, 1.0], math.pi - 0.2))
     quats += list(rng.normal(size=(40, 4)))
     branches = set()
     for q in quats:
@@ -311,12 +315,17 @@ def _outer_edges(ctrl, gains, positions):
     s["target_pos"][12] += (3.0, -3.0, 1.0)
     s["target_yaw"][13] = math.pi
     s["target_pos"][13] += (-4.0, 1.0, 0.0)
-    return 14
+    # 14: exactly at its vertical correction velocity, still accelerating; 15: thrust past
+    # its ceiling while the velocity error is small and downward (the integrator unwinds)
+    s["corr_acc"][14, 2] = 2.0
+    s["target_pos"][15] -= 0.05 * up
+    s["target_acc"][15, 2] = 100.0
+    return 16
 
 
 def test_the_kernel_equals_the_reference_at_the_edges_of_the_outer_loops():
     gains, vehicle = _unequal_axes()
-    n = 14 + 26
+    n = 16 + 26
     rng = np.random.default_rng(21)
     positions = np.column_stack([np.linspace(5, 95, n), np.full(n, 50.0), np.full(n, 20.0)])
     ctrl, qpos, qvel = _bound(n, gains, vehicle, positions)
@@ -383,8 +392,8 @@ def test_the_kernel_equals_the_reference_at_the_edges_of_the_inner_loops():
     q = rng.normal(size=(m, 4))
     ctrl.state["q_sp"][rest] = q / np.linalg.norm(q, axis=1)[:, None]
     ctrl.state["thrust_sp"][rest] = rng.uniform(-10.0, 60.0, m)
-    q = rng.normal(size=(m, 4))
-    qpos[rest, 3:] = q / np.linalg.norm(q, axis=1)[:, None]
+    q = rng.normal(size=(m, 4))  # not of unit length: read as the rotation it stands for
+    qpos[rest, 3:] = q / np.linalg.norm(q, axis=1)[:, None] * rng.uniform(0.5, 1.5, (m, 1))
     ref = ReferenceController.from_controller(ctrl, vehicle, TIMESTEP)
     for k in range(4):
         qvel[rest, 3:] = rng.normal(0, 4.0, (m, 3))
@@ -425,6 +434,9 @@ def test_reset_levels_each_drone_at_its_heading_and_schedules_for_its_timestep()
     np.testing.assert_allclose(ctrl.state["q_sp"], np.column_stack([np.cos(yaw / 2), 0 * yaw, 0 * yaw,
                                                                     np.sin(yaw / 2)]), rtol=0, atol=1e-12)
     np.testing.assert_allclose(ctrl.state["target_yaw"], yaw, rtol=0, atol=1e-12)
+    assert len(set(ctrl.schedule())) == 6  # values: frozen, hashable
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        ctrl.schedule()[0].hz = 1.0
     every = {rate.stage: rate.every_steps for rate in ctrl.schedule()}
     assert every == {"outer": 10, "inner": 2}  # 50 and 250 Hz on 500 Hz physics
     assert {rate.stage: rate.every_steps for rate in CascadeController().schedule()} == {"outer": 5, "inner": 1}
