@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import warnings
 
 import mujoco
@@ -155,7 +156,8 @@ def _unequal_axes():
     no mirror line either, so neither does a sign slip in the mixer hide behind a symmetry."""
     gains = load_gains().replace(roll_p=8.0, pitch_p=11.5, rollrate_p=21.0, pitchrate_p=31.0,
                                  rollrate_i=7.0, pitchrate_i=13.0, rollrate_d=0.08, pitchrate_d=0.14,
-                                 max_roll_rate_deg=190.0, max_pitch_rate_deg=260.0)
+                                 max_roll_rate_deg=190.0, max_pitch_rate_deg=260.0,
+                                 z_vel_d=0.05, yawrate_d=0.02)  # the shipped gains leave these two at 0
     vehicle = dataclasses.replace(_vehicle(), inertia=(0.06, 0.095, 0.14),
                                   rotor_positions=((0.36, 0.24), (0.30, -0.27), (-0.33, -0.21), (-0.27, 0.29)))
     return gains, vehicle
@@ -282,7 +284,7 @@ def test_the_heading_of_one_quaternion_or_of_any_stack_of_them():
     np.testing.assert_allclose(c.yaw_of(stack), [[-2.0, -1.9, -1.8], [0.5, 0.6, 0.7]], rtol=0, atol=1e-12)
 
 
-def _outer_edges(ctrl, gains, positions):
+def _outer_edges(ctrl, gains, positions, velocities):
     """Drone by drone, a state at the edge of one branch of the outer loops."""
     s = ctrl.state
     dt = gains.divisors(TIMESTEP)[0] * TIMESTEP
@@ -303,8 +305,10 @@ def _outer_edges(ctrl, gains, positions):
     # 5, 6: collective thrust past its ceiling (floor), the velocity error small and upward
     s["target_pos"][5:7] += 0.05 * up
     s["target_acc"][5, 2], s["target_acc"][6, 2] = 100.0, -100.0
-    # 7: fed forward exactly at the speed limit, accelerating along it; 8: past it, obliquely
+    # 7: fed forward exactly at the speed limit and flying it, accelerating along it (below
+    # the tilt limit, which would hide the difference); 8: past it, obliquely
     s["target_vel"][7], s["target_acc"][7] = (gains.xy_vel_max, 0.0, 0.0), (1.0, 0.0, 0.0)
+    velocities[7, 0] = s["vel_prev"][7, 0] = gains.xy_vel_max
     s["target_vel"][8], s["target_acc"][8] = (6.0, 2.0, 0.0), (1.0, 1.0, 0.0)
     # 9: hovering exactly on its hold point; 10, 11: landing exactly at, and just below, the cut
     s["mode"][9:12] = c.MODE_HOVER, c.MODE_LAND, c.MODE_LAND
@@ -315,9 +319,9 @@ def _outer_edges(ctrl, gains, positions):
     s["target_pos"][12] += (3.0, -3.0, 1.0)
     s["target_yaw"][13] = math.pi
     s["target_pos"][13] += (-4.0, 1.0, 0.0)
-    # 14: exactly at its vertical correction velocity, still accelerating; 15: thrust past
+    # 14: exactly at its correction velocity, still accelerating; 15: thrust past
     # its ceiling while the velocity error is small and downward (the integrator unwinds)
-    s["corr_acc"][14, 2] = 2.0
+    s["corr_acc"][14] = (2.0, -1.0, 2.0)
     s["target_pos"][15] -= 0.05 * up
     s["target_acc"][15, 2] = 100.0
     return 16
@@ -329,7 +333,7 @@ def test_the_kernel_equals_the_reference_at_the_edges_of_the_outer_loops():
     rng = np.random.default_rng(21)
     positions = np.column_stack([np.linspace(5, 95, n), np.full(n, 50.0), np.full(n, 20.0)])
     ctrl, qpos, qvel = _bound(n, gains, vehicle, positions)
-    edges = _outer_edges(ctrl, gains, positions)
+    edges = _outer_edges(ctrl, gains, positions, qvel)
     s = ctrl.state
     # the rest: far from anything, tumbling, fast, to clip every rate on either axis
     rest = slice(edges, n)
@@ -417,6 +421,7 @@ def test_the_kernel_equals_the_reference_at_the_edges_of_the_inner_loops():
 def test_an_unbound_controller_has_no_drones_and_asks_for_reset():
     ctrl = CascadeController()
     assert ctrl.state.shape == (0,) and ctrl.modes == [] and ctrl.params.shape == (1,)
+    assert ctrl.nonfinite_targets.shape == (0,)
     with pytest.raises(RuntimeError, match="reset"):
         ctrl.set_targets(Targets(position=np.zeros((0, 3))))
     with pytest.raises(RuntimeError, match="reset"):
@@ -663,7 +668,11 @@ def test_controller_applies_guard_and_holds_non_finite_targets():
     targets[1, 0] = np.nan
     with pytest.warns(RuntimeWarning) as record:
         ctrl.set_targets(Targets(position=targets, velocity=np.ones((3, 3)), acceleration=np.ones((3, 3))))
-    assert any("not finite" in str(w.message) for w in record)
+    held = [w for w in record if "not finite" in str(w.message)]
+    assert len(held) == 1 and held[0].filename == __file__  # it points at the code that set the targets
+    where = re.search(r"holding at \[(.*)\] m", str(held[0].message)).group(1).split(", ")
+    assert max(len(v.split(".")[1]) for v in where) == 3  # where it is held, to the millimetre
+    np.testing.assert_allclose([float(v) for v in where], pos[1], rtol=0, atol=5e-4)
     assert any("drone 0" in str(w.message) for w in record)
     s = ctrl.state
     for i in (0, 1):  # moved, or held: at rest there, no feed-forward
@@ -761,12 +770,18 @@ def test_hover_and_land_commands():
     assert np.linalg.norm(world.positions[0] - ctrl.state["hold_pos"][0]) < 0.05
     assert np.linalg.norm(world.positions[1] - (start[1] + (3.0, 0.0, 0.0))) < 0.05
     ctrl.land()
+    below = world.positions[:, :2].copy()  # each comes down where land() found it, hovering or not
+    np.testing.assert_array_equal(ctrl.state["hold_pos"][:, :2], below)
     z = []
-    for _ in range(int(9.0 / world.timestep)):
+    for j in range(int(9.0 / world.timestep)):
         world.rotors.apply(ctrl.step(k, world.qpos, world.qvel))
         mujoco.mj_step(world.model, world.data)
         k += 1
         z.append(world.positions[:, 2].copy())
+        if j == 250:
+            ctrl.land()  # again, on the way down: the point below is kept, not taken anew
+            np.testing.assert_array_equal(ctrl.state["hold_pos"][:, :2], below)
+    assert np.abs(world.positions[:, :2] - below).max() < 0.2
     z = np.array(z)
     descent = -np.diff(z, axis=0) / world.timestep
     assert descent[z[1:, 0] > 0.5].max() <= ctrl.gains.land_speed * 1.1
@@ -962,6 +977,10 @@ def test_a_non_finite_velocity_acceleration_or_yaw_holds_that_drone_alone():
         assert s["target_yaw"][i] == 0.7
     ctrl.set_targets(Targets(position=goals, yaw=np.full(5, -0.3)))    # all finite: every yaw taken
     assert (s["target_yaw"] == -0.3).all() and ctrl.nonfinite_targets.tolist() == [0, 1, 1, 1, 0]
+    with pytest.warns(RuntimeWarning):                                  # none finite: every drone held
+        ctrl.set_targets(Targets(position=np.full((5, 3), np.nan), yaw=np.full(5, np.nan)))
+    assert np.array_equal(s["target_pos"], pos) and (s["target_yaw"] == -0.3).all()
+    assert ctrl.nonfinite_targets.tolist() == [1, 2, 2, 2, 1]
 
 
 # -- the compiled flight and the kernels' indexing ----------------------------------------------
