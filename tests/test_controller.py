@@ -273,6 +273,14 @@ def test_at_a_half_turn_of_the_thrust_axis_the_reduced_attitude_is_the_setpoint(
             np.testing.assert_array_equal(red, sign * qd)
 
 
+def test_with_both_thrust_axes_level_and_opposite_the_reduced_attitude_is_the_setpoint():
+    # the cross product of the axes is vertical and tiny: its length, not a part of it, says
+    # the shortest way is undefined
+    q = _axis_angle((1, 0, 0), math.pi / 2)
+    qd = quat_mul(_axis_angle((0, 0, 1), 1e-7), _axis_angle((1, 0, 0), -math.pi / 2))
+    np.testing.assert_array_equal(c._reduced_attitude(*q, *qd), qd)
+
+
 def test_sign_is_zero_at_zero():
     assert (c._sign(2.0), c._sign(-1e-300), c._sign(0.0), c._sign(-0.0)) == (1.0, -1.0, 0.0, 0.0)
 
@@ -327,8 +335,11 @@ def _outer_edges(ctrl, gains, positions, velocities):
     return 16
 
 
-def test_the_kernel_equals_the_reference_at_the_edges_of_the_outer_loops():
+@pytest.mark.parametrize("limits", ["shipped", "slow"])
+def test_the_kernel_equals_the_reference_at_the_edges_of_the_outer_loops(limits):
     gains, vehicle = _unequal_axes()
+    if limits == "slow":  # speed limits below 1 m/s, where a unit speed is no longer the limit
+        gains = gains.replace(u_max=0.5, xy_vel_max=0.8, climb_rate=0.6, descent_rate=0.4, land_speed=0.3)
     n = 16 + 26
     rng = np.random.default_rng(21)
     positions = np.column_stack([np.linspace(5, 95, n), np.full(n, 50.0), np.full(n, 20.0)])
@@ -1013,10 +1024,11 @@ def test_flying_compiled_steps_flies_the_python_loop_and_stops_at_a_contact():
 
 
 def kernel_commands_under_boundscheck():
-    """Both kernels on three drones, the last with a NaN rate: the commands, as lists."""
+    """Both kernels on three drones, the last with a NaN rate, their targets set without a
+    yaw: the commands, as lists."""
     gains, vehicle = _unequal_axes()
     ctrl, qpos, qvel = _bound(3, gains, vehicle, [[0.0, 0.0, 5.0], [3.0, 0.0, 5.0], [6.0, 0.0, 5.0]])
-    ctrl.state["target_pos"] += (1.0, -1.0, 0.5)
+    ctrl.set_targets(Targets(position=qpos[:, :3] + (1.0, -1.0, 0.5)))
     qvel[2, 5] = np.nan
     out = [ctrl.step(k, qpos, qvel).tolist() for k in range(2)]
     out.append(ctrl.step_attitude(2, qpos, qvel).tolist())
