@@ -273,11 +273,17 @@ def test_at_a_half_turn_of_the_thrust_axis_the_reduced_attitude_is_the_setpoint(
             np.testing.assert_array_equal(red, sign * qd)
 
 
-def test_with_both_thrust_axes_level_and_opposite_the_reduced_attitude_is_the_setpoint():
-    # the cross product of the axes is vertical and tiny: its length, not a part of it, says
-    # the shortest way is undefined
-    q = _axis_angle((1, 0, 0), math.pi / 2)
-    qd = quat_mul(_axis_angle((0, 0, 1), 1e-7), _axis_angle((1, 0, 0), -math.pi / 2))
+@pytest.mark.parametrize("axis", [(0.0, 0.0, 1.0), (0.5, 0.8, 0.33), (0.8, 0.33, 0.5), (0.33, 0.5, 0.8)])
+def test_with_the_thrust_axes_opposite_but_for_a_hair_the_reduced_attitude_is_the_setpoint(axis):
+    # the axes' tiny cross product lies along `axis`, mostly along one world axis or another:
+    # its length, not a part of it, says the shortest way is undefined
+    u = np.array(axis) / np.linalg.norm(axis)
+    ez = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
+    ez /= np.linalg.norm(ez)
+    q = np.zeros(4)
+    mujoco.mju_quatZ2Vec(q, ez)                        # body z along ez
+    qd = quat_mul(_axis_angle(u, math.pi - 1e-7), q)   # body z turned about u to within 1e-7 of -ez
+    np.testing.assert_allclose(_body_z(qd), -ez, rtol=0, atol=1e-6)
     np.testing.assert_array_equal(c._reduced_attitude(*q, *qd), qd)
 
 
@@ -339,7 +345,9 @@ def _outer_edges(ctrl, gains, positions, velocities):
 def test_the_kernel_equals_the_reference_at_the_edges_of_the_outer_loops(limits):
     gains, vehicle = _unequal_axes()
     if limits == "slow":  # speed limits below 1 m/s, where a unit speed is no longer the limit
-        gains = gains.replace(u_max=0.5, xy_vel_max=0.8, climb_rate=0.6, descent_rate=0.4, land_speed=0.3)
+        # and a cut so low that the landing slows down before it
+        gains = gains.replace(u_max=0.5, xy_vel_max=0.8, climb_rate=0.6, descent_rate=0.4, land_speed=0.3,
+                              land_cut_height=0.02)
     n = 16 + 26
     rng = np.random.default_rng(21)
     positions = np.column_stack([np.linspace(5, 95, n), np.full(n, 50.0), np.full(n, 20.0)])
@@ -409,6 +417,9 @@ def test_the_kernel_equals_the_reference_at_the_edges_of_the_inner_loops():
     ctrl.state["thrust_sp"][rest] = rng.uniform(-10.0, 60.0, m)
     q = rng.normal(size=(m, 4))  # not of unit length: read as the rotation it stands for
     qpos[rest, 3:] = q / np.linalg.norm(q, axis=1)[:, None] * rng.uniform(0.5, 1.5, (m, 1))
+    # six asked for a half turn in yaw alone: their mixing quaternion's z part rounds past 1
+    for i in range(edges, edges + 6):
+        ctrl.state["q_sp"][i] = quat_mul(qpos[i, 3:] / np.linalg.norm(qpos[i, 3:]), _axis_angle((0, 0, 1), math.pi))
     ref = ReferenceController.from_controller(ctrl, vehicle, TIMESTEP)
     for k in range(4):
         qvel[rest, 3:] = rng.normal(0, 4.0, (m, 3))
@@ -719,6 +730,23 @@ def test_nan_state_of_one_drone_leaves_the_others_untouched():
     assert np.array_equal(ctrl.state[ok], clean.state[ok])
 
 
+def test_a_nan_in_any_one_entry_of_a_drones_state_stops_that_drone_alone():
+    # drone k has a NaN in the k-th of its 13 state entries (7 of qpos, 6 of qvel), drone 13 none
+    n = 14
+    world = _world(n)
+    ctrl = CascadeController()
+    ctrl.reset(world.vehicle, world.timestep, world.qpos, world.qvel)
+    ctrl.set_targets(Targets(position=world.positions + (1.0, -1.0, 0.5)))
+    before = ctrl.state.copy()
+    qpos, qvel = world.qpos.copy(), world.qvel.copy()
+    for k in range(13):
+        (qpos if k < 7 else qvel)[k, k if k < 7 else k - 7] = np.nan
+    out = ctrl.step(0, qpos, qvel)
+    assert np.isnan(out[:13]).all() and np.isfinite(out[13]).all()
+    assert np.array_equal(ctrl.state[:13], before[:13])          # loop state left as it was
+    assert not np.array_equal(ctrl.state[13], before[13])
+
+
 def test_failed_drone_falls_others_fly_on():
     world = _world(3)
     ctrl = CascadeController()
@@ -1018,8 +1046,13 @@ def test_flying_compiled_steps_flies_the_python_loop_and_stops_at_a_contact():
     assert controllers[1].fly(first, 40, compiled.qpos, compiled.qvel, stepper) == 40
     np.testing.assert_array_equal(compiled.data.qpos, python.data.qpos)
     np.testing.assert_array_equal(compiled.data.qvel, python.data.qvel)
-    compiled.qpos[1, 2] = 0.1  # on the ground: the first step leaves a contact
+    # one corner of drone 1 a hair into the ground: the first step leaves a single contact
+    tilt = _axis_angle((1, -1, 0), 0.3)
+    corners = np.array([(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * compiled.vehicle.half_size
+    compiled.qpos[1, 3:] = tilt
+    compiled.qpos[1, 2] = -(corners @ _matrix(tilt).T)[:, 2].min() - 0.002
     mujoco.mj_forward(compiled.model, compiled.data)
+    assert compiled.data.ncon == 1
     assert controllers[1].fly(first + 40, 40, compiled.qpos, compiled.qvel, stepper) == 1
 
 
