@@ -16,7 +16,7 @@ import pytest
 
 from controllers import CascadeController, ControllerGains, TargetGuard, load_gains, save_gains
 from controllers import cascade as c
-from controllers.reference import ReferenceController, quat_mul
+from controllers.reference import ReferenceController, braking_speed, quat_mul
 from controllers.tuning import MANOEUVRES, evaluate
 from tests.helpers import run_under_boundscheck
 from urbansim.city import Building, City
@@ -326,7 +326,10 @@ def _outer_edges(ctrl, gains, positions, velocities):
     s["target_vel"][8], s["target_acc"][8] = (6.0, 2.0, 0.0), (1.0, 1.0, 0.0)
     # 9: hovering exactly on its hold point; 10, 11: landing exactly at, and just below, the cut
     s["mode"][9:12] = c.MODE_HOVER, c.MODE_LAND, c.MODE_LAND
-    positions[10, 2] = gains.land_cut_height
+    positions[10, 2] = h = gains.land_cut_height
+    # already at the correction velocity that descent asks for there (slower than land_speed
+    # just above a low cut)
+    s["corr"][10, 2] = -min(gains.z_p * h, braking_speed(h, gains.z_acc, gains.z_jerk), gains.land_speed)
     positions[11, 2] = gains.land_cut_height - 1e-9
     # 12: the integrators at their clamps with the error pushing further; 13: facing back
     s["vel_int"][12] = (gains.xy_vel_int_lim, -gains.xy_vel_int_lim, gains.z_vel_int_lim)
