@@ -395,6 +395,7 @@ def _inner_edges(ctrl, vehicle):
         quat_mul(_axis_angle(x, -0.3), _axis_angle(y, 0.9)),
         _axis_angle(z, 2.5),                                           # 9: a yaw the mixer cannot fit
         _axis_angle(z, -0.2),                                          # 10: a small yaw
+        quat_mul(_axis_angle(z, 0.5), _axis_angle(x, 1e-6)),            # 11: a yaw, the tilt already right but for 1 urad
     ]
     for i, q in enumerate(setpoints):
         s["q_sp"][i] = q
@@ -409,7 +410,7 @@ def _inner_edges(ctrl, vehicle):
 
 def test_the_kernel_equals_the_reference_at_the_edges_of_the_inner_loops():
     gains, vehicle = _unequal_axes()
-    n = 11 + 20
+    n = 12 + 20
     rng = np.random.default_rng(4)
     ctrl, qpos, qvel = _bound(n, gains, vehicle, np.zeros((n, 3)))
     edges = _inner_edges(ctrl, vehicle)
@@ -420,14 +421,15 @@ def test_the_kernel_equals_the_reference_at_the_edges_of_the_inner_loops():
     ctrl.state["thrust_sp"][rest] = rng.uniform(-10.0, 60.0, m)
     q = rng.normal(size=(m, 4))  # not of unit length: read as the rotation it stands for
     qpos[rest, 3:] = q / np.linalg.norm(q, axis=1)[:, None] * rng.uniform(0.5, 1.5, (m, 1))
-    # six asked for a half turn in yaw alone: their mixing quaternion's z part rounds past 1
-    for i in range(edges, edges + 6):
-        ctrl.state["q_sp"][i] = quat_mul(qpos[i, 3:] / np.linalg.norm(qpos[i, 3:]), _axis_angle((0, 0, 1), math.pi))
+    # ten asked for a half turn in yaw alone: their mixing quaternion's z part rounds past +-1
+    for i in range(edges, edges + 10):
+        half = _axis_angle((0, 0, 1), math.pi if i % 2 else -math.pi)
+        ctrl.state["q_sp"][i] = quat_mul(qpos[i, 3:] / np.linalg.norm(qpos[i, 3:]), half)
     ref = ReferenceController.from_controller(ctrl, vehicle, TIMESTEP)
     for k in range(4):
         qvel[rest, 3:] = rng.normal(0, 4.0, (m, 3))
         if k == 2:
-            qvel[n - 1, 5] = np.nan
+            qvel[n - 3, 5] = np.nan  # not the last: the drones after it are still flown
         commands = ctrl.step_attitude(k, qpos, qvel).copy()
         for i, d in enumerate(ref.drones):
             if np.isfinite(qvel[i]).all():
@@ -436,7 +438,7 @@ def test_the_kernel_equals_the_reference_at_the_edges_of_the_inner_loops():
                 d.command = np.full(4, np.nan)
         _assert_same(ctrl, ref, commands, ref.commands())
         finite = np.isfinite(commands).all(axis=1)
-        assert finite.sum() == n - (k == 2) and (k != 2 or np.isnan(commands[n - 1]).all())
+        assert finite.sum() == n - (k == 2) and (k != 2 or np.isnan(commands[n - 3]).all())
         assert (commands[finite] >= 0).all() and (commands[finite] <= vehicle.max_rotor_thrust).all()
         if k == 0:  # the cases are what they claim: roll not cut, pitch cut; the big yaw cut too
             assert ctrl.state["sat"][0, 0] == 0 and ctrl.state["sat"][0, 1] != 0
@@ -1060,11 +1062,12 @@ def test_flying_compiled_steps_flies_the_python_loop_and_stops_at_a_contact():
 
 
 def kernel_commands_under_boundscheck():
-    """Both kernels on three drones, the last with a NaN rate, their targets set without a
-    yaw: the commands, as lists."""
+    """Both kernels on four drones, their targets set without a yaw: one with its rotors cut,
+    one with a NaN rate: the commands, as lists."""
     gains, vehicle = _unequal_axes()
-    ctrl, qpos, qvel = _bound(3, gains, vehicle, [[0.0, 0.0, 5.0], [3.0, 0.0, 5.0], [6.0, 0.0, 5.0]])
+    ctrl, qpos, qvel = _bound(4, gains, vehicle, [[0.0, 0.0, 5.0], [3.0, 0.0, 5.0], [6.0, 0.0, 5.0], [9.0, 0.0, 5.0]])
     ctrl.set_targets(Targets(position=qpos[:, :3] + (1.0, -1.0, 0.5)))
+    ctrl.state["mode"][3] = c.MODE_OFF
     qvel[2, 5] = np.nan
     out = [ctrl.step(k, qpos, qvel).tolist() for k in range(2)]
     out.append(ctrl.step_attitude(2, qpos, qvel).tolist())
@@ -1075,4 +1078,4 @@ def test_the_kernels_stay_inside_their_arrays():
     checked = np.array(run_under_boundscheck("test_controller", "kernel_commands_under_boundscheck"),
                        dtype=float)
     np.testing.assert_array_equal(checked, np.array(kernel_commands_under_boundscheck(), dtype=float))
-    assert np.isnan(checked[:, 2]).all() and np.isfinite(checked[:, :2]).all()
+    assert np.isnan(checked[:, 2]).all() and np.isfinite(checked[:, :2]).all() and (checked[:, 3] == 0).all()
