@@ -287,6 +287,20 @@ def test_with_the_thrust_axes_opposite_but_for_a_hair_the_reduced_attitude_is_th
     np.testing.assert_array_equal(c._reduced_attitude(*q, *qd), qd)
 
 
+def test_a_yaw_half_turn_alone_asks_for_its_weighted_share_about_body_z():
+    # the mixing quaternion is then a half turn about z, its z part within rounding of +-1
+    # (past it, for about one attitude in five): the error stays finite
+    rng = np.random.default_rng(17)
+    weight = 0.4
+    for _ in range(300):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        qd = quat_mul(q, _axis_angle((0, 0, 1), math.pi * rng.choice([-1.0, 1.0])))
+        ex, ey, ez = c._attitude_error(*q, *qd, weight)
+        assert abs(ex) < 1e-7 and abs(ey) < 1e-7
+        assert abs(ez) == pytest.approx(math.sin(weight * math.pi / 2), abs=1e-7)
+
+
 def test_sign_is_zero_at_zero():
     assert (c._sign(2.0), c._sign(-1e-300), c._sign(0.0), c._sign(-0.0)) == (1.0, -1.0, 0.0, 0.0)
 

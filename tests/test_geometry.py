@@ -3,6 +3,7 @@ distance and its nearest boundary point, the required-altitude raster and its lo
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,6 +13,7 @@ from shapely.geometry.polygon import orient
 from shapely.ops import nearest_points
 
 from planners.geometry import AltitudeRaster, convex_sdist, pack_buildings, raster_lookup, signed_distance
+from tests.helpers import run_under_boundscheck
 from urbansim.city import Building, City
 
 
@@ -49,6 +51,8 @@ def test_packing_keeps_the_taller_buildings_in_order_padded_with_their_last_vert
         assert tuple(every.bounds[k]) == b.bounds
     tall = pack_buildings(city, min_height=7.5)  # strictly taller
     assert tall.size == 1 and tall.index.tolist() == [0] and tall.heights.tolist() == [10.0]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        every.counts = every.counts[:1]
     none = pack_buildings(city, min_height=50.0)
     assert none.size == 0 and none.vertices.shape == (0, 3, 2)
     d, k = signed_distance(np.array([[1.0, 1.0], [30.0, 30.0]]), none)
@@ -156,11 +160,36 @@ def test_lookups_read_the_cell_under_the_point_and_the_nearest_edge_cell_outside
     raster = AltitudeRaster(city, 3.0, 1.0, 0.0, res=0.5)
     raster.z[:] = np.arange(raster.z.size, dtype=float).reshape(raster.z.shape)  # every cell its own value
     nx, ny = raster.z.shape
-    points = np.array([[0.0, 0.0], [0.49, 0.51], [4.99, 3.2], [9.99, 7.99], [10.0, 8.0], [25.0, 3.3],
-                       [-4.0, 3.3], [3.3, -0.1], [-1.0, -1.0], [0.25, 100.0]])
+    points = np.array([[0.0, 0.0], [0.49, 0.51], [0.7, 0.7], [4.99, 3.2], [9.99, 7.99], [10.0, 8.0], [25.0, 3.3],
+                       [-4.0, 3.3], [3.3, -0.1], [-0.7, 2.0], [2.0, -0.7], [-1.0, -1.0], [0.25, 100.0]])
     i = np.clip(np.floor(points[:, 0] / 0.5), 0, nx - 1).astype(int)
     j = np.clip(np.floor(points[:, 1] / 0.5), 0, ny - 1).astype(int)
     want = raster.z[i, j]
     np.testing.assert_array_equal(raster.lookup(points), want)
     compiled = [raster_lookup(raster.z, raster.res, x, y) for x, y in points]
     np.testing.assert_array_equal(compiled, want)
+
+
+def test_the_raster_is_a_fifth_of_a_metre_unless_told_and_one_cell_where_the_cell_is_coarser_than_the_map():
+    city = City("one", (10.0, 6.0), (Building(((4.0, 3.0), (6.0, 3.0), (6.0, 5.0), (4.0, 5.0)), 9.0),))
+    fine = AltitudeRaster(city, 3.0, 1.0, 0.5)
+    assert fine.res == 0.2 and fine.z.shape == (50, 30)
+    coarse = AltitudeRaster(city, 3.0, 1.0, 0.5, res=20.0)
+    assert coarse.z.shape == (1, 1) and coarse.z[0, 0] == 10.0
+
+
+def geometry_kernels_under_boundscheck():
+    """Every kernel of the module on a small city: distances, indices, raster and lookups, as lists."""
+    rng = np.random.default_rng(12)
+    city = _city(rng, n=4, extent=(20.0, 16.0))
+    polys = pack_buildings(city)
+    points = rng.uniform(-3, 23, (40, 2))
+    d, k = signed_distance(points, polys)
+    raster = AltitudeRaster(city, 8.0, 2.0, 1.0, res=0.5)
+    looked = [raster_lookup(raster.z, raster.res, x, y) for x, y in points]
+    return [d.tolist(), k.tolist(), raster.z.ravel().tolist(), looked]
+
+
+def test_the_geometry_kernels_stay_inside_their_arrays():
+    checked = run_under_boundscheck("test_geometry", "geometry_kernels_under_boundscheck")
+    assert checked == geometry_kernels_under_boundscheck()
