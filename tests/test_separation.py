@@ -30,6 +30,14 @@ def _keep_out():
                            roofs=AltitudeRaster(CITY, 4.0, 2.0, 0.0, res=0.5))
 
 
+# the rules' numbers as the module documents them (its docstring and constants' comments),
+# written out here so that a changed constant shows
+CONTACT, DZ_BAND, HORIZON, GAIN, SIDE = 1.6, 1.5, 1.0, 1.0, 0.8
+BOX_NEAR, BOX_FULL = 2.0, 1.25
+V_LEVEL, V_RADIUS, V_GAP, V_REACH, V_STEP, IN_PLACE = 0.35, 2.0, 1.5, 5.0, 2.5, 1.0
+KEEP_OUT_TOLERANCE = 0.5
+
+
 def _direction(k, m, dx, dy, d):
     """Unit vector from drone m to drone k; coincident drones split by their indices."""
     if d > 1e-9:
@@ -38,7 +46,7 @@ def _direction(k, m, dx, dy, d):
     return np.array([math.cos(ang), math.sin(ang)])
 
 
-def plain_separation(layer, pos, vel, tpos, tvel):
+def plain_separation(layer, pos, vel, tpos, tvel, spec=SPEC):
     """The layer's rules, one pair and one drone at a time, on copies of the targets;
     returns (target positions, target velocities, floor, ceiling)."""
     tpos, tvel = tpos.copy(), tvel.copy()
@@ -54,11 +62,12 @@ def plain_separation(layer, pos, vel, tpos, tvel):
 
         def roof(xy):
             return float(keep.roofs.lookup(np.asarray(xy))[0])
-    box = map_box(SPEC)
+    box = map_box(spec)
     dm, dv, step = np.zeros((n, 2)), np.zeros((n, 2)), np.zeros((n, 2))
     floor, ceiling = np.full(n, -math.inf), np.full(n, math.inf)
     c, s = math.cos(layer.yaw), math.sin(layer.yaw)
-    radius, contact = layer.radius, layer.contact
+    radius = layer.radius
+    contact = min(CONTACT, 0.9 * radius)
     for i in range(n):
         for j in range(i + 1, n):
             off = pos[i, :2] - pos[j, :2]
@@ -66,14 +75,14 @@ def plain_separation(layer, pos, vel, tpos, tvel):
             d = float(np.hypot(*off))
             rv = vel[i, :2] - vel[j, :2]
             closing = rv @ rv > 1e-12
-            ahead = off + (min(max(-(off @ rv) / (rv @ rv), 0.0), layer.horizon) * rv if closing else 0.0)
+            ahead = off + (min(max(-(off @ rv) / (rv @ rv), 0.0), HORIZON) * rv if closing else 0.0)
             # stacked: vertical limits, and the lower one's step out of the upper one's column
-            if sep.V_LEVEL < abs(dz) < sep.V_REACH and np.hypot(*ahead) < sep.V_RADIUS:
+            if V_LEVEL < abs(dz) < V_REACH and np.hypot(*ahead) < V_RADIUS:
                 up, lo = (i, j) if dz > 0 else (j, i)
-                floor[up] = max(floor[up], pos[lo, 2] + sep.V_GAP)
+                floor[up] = max(floor[up], pos[lo, 2] + V_GAP)
                 ceiling[lo] = min(ceiling[lo], pos[lo, 2] - 0.3 * max(vel[lo, 2], 0.0))
-                step[lo] += max(sep.V_STEP - d, 0.0) * _direction(lo, up, *(pos[lo, :2] - pos[up, :2]), d)
-            if abs(dz) >= layer.dz_band:
+                step[lo] += max(V_STEP - d, 0.0) * _direction(lo, up, *(pos[lo, :2] - pos[up, :2]), d)
+            if abs(dz) >= DZ_BAND:
                 continue
             nearest = float(np.hypot(*ahead)) if closing else d
             if nearest >= radius:
@@ -84,14 +93,14 @@ def plain_separation(layer, pos, vel, tpos, tvel):
             ai = -((tpos[i, :2] - pos[i, :2]) @ e)
             aj = (tpos[j, :2] - pos[j, :2]) @ e
             if ai > 0 and aj > 0:                      # head on: both keep right
-                nudge = layer.side * w * min(ai, aj)
+                nudge = SIDE * w * min(ai, aj)
                 dm[i] += nudge * right
                 dm[j] -= nudge * right
             body = np.array([c * off[0] + s * off[1], -s * off[0] + c * off[1]])
             cheb = np.abs(body).max()
             wc, sx, sy = 0.0, 1.0, 1.0
-            if cheb < sep.BOX_NEAR:
-                wc = min(max((sep.BOX_NEAR - cheb) / (sep.BOX_NEAR - sep.BOX_FULL), 0.0), 1.0)
+            if cheb < BOX_NEAR:
+                wc = min(max((BOX_NEAR - cheb) / (BOX_NEAR - BOX_FULL), 0.0), 1.0)
                 sx, sy = (1.0 if body[0] >= 0 else -1.0), (1.0 if body[1] >= 0 else -1.0)
             axes = ((e, w), (sx * np.array([c, s]), wc), (sy * np.array([-s, c]), wc))
             for k, toward in ((i, -1.0), (j, 1.0)):
@@ -104,13 +113,13 @@ def plain_separation(layer, pos, vel, tpos, tvel):
                             change = change - toward * weight * closing_part * f
                     acc[k] += change
             if d < radius:                             # repulsion, shared equally
-                push = 0.5 * layer.gain * (radius - d)
+                push = 0.5 * GAIN * (radius - d)
                 dm[i] += push * e
                 dm[j] -= push * e
     for i in range(n):
         moved_to = tpos[i, :2] + dm[i]
         z_new = need(moved_to)
-        if z_new - sep.KEEP_OUT_TOLERANCE > pos[i, 2] and z_new > need(tpos[i, :2]):
+        if z_new - KEEP_OUT_TOLERANCE > pos[i, 2] and z_new > need(tpos[i, :2]):
             moved_to = pos[i, :2].copy()               # a push into a keep-out: wait instead
             z_new = need(moved_to)
         tpos[i, :2] = moved_to
@@ -121,7 +130,7 @@ def plain_separation(layer, pos, vel, tpos, tvel):
             tvel[i, 2] = max(tvel[i, 2], 0.0)
         if tpos[i, 2] > ceiling[i]:
             blocked = ceiling[i] < need(tpos[i, :2])
-            in_place = np.hypot(*(tpos[i, :2] - pos[i, :2])) < sep.IN_PLACE
+            in_place = np.hypot(*(tpos[i, :2] - pos[i, :2])) < IN_PLACE
             moved = False
             if (blocked or in_place) and step[i] @ step[i] > 1e-6:
                 sx, sy = step[i]
@@ -175,7 +184,9 @@ def test_the_layer_is_the_plain_rules_on_a_crowded_team(seed):
     n = 14
     pos, vel, tpos, tvel = _crowd(rng, n, (8.0 + 3 * seed, 8.0 + 2 * seed), 2.0)
     keep_out = _keep_out() if seed % 2 else None
-    layer = _layer(n, keep_out=keep_out, yaw=rng.uniform(-math.pi, math.pi), radius=3.0 + 0.5 * seed)
+    # radii from the smallest allowed (3 half-widths, where the contact distance shrinks to
+    # 0.9 of it) up
+    layer = _layer(n, keep_out=keep_out, yaw=rng.uniform(-math.pi, math.pi), radius=1.5 if seed == 0 else 2.5 + 0.5 * seed)
     tpos_out, tvel_out, floor, ceiling = _check(layer, pos, vel, tpos, tvel)
     assert np.isfinite(floor).any() and np.isfinite(ceiling).any()   # stacked pairs among them
     assert not np.allclose(tpos_out[:, :2], tpos[:, :2])              # and close ones
@@ -204,6 +215,30 @@ def test_the_layer_is_the_plain_rules_next_to_buildings_and_the_map_edge():
         _check(_layer(2, keep_out=keep_out), pos, vel, tpos, tvel)
 
 
+@pytest.mark.parametrize("across", ["x", "y"])
+def test_a_blocked_drone_does_not_step_across_a_narrow_keep_out(across):
+    # a wall 0.5 m thick: with a 0.25 m margin its keep-out is 1 m wide, narrower than the
+    # step; the step's end lies beyond it, its middle in it
+    footprint = ((10.0, 5.0), (10.5, 5.0), (10.5, 25.0), (10.0, 25.0))
+    if across == "y":
+        footprint = ((5.0, 14.5), (25.0, 14.5), (25.0, 15.0), (5.0, 15.0))
+    wall = City("wall", EXTENT, (Building(footprint, 12.0),))
+    keep_out = SimpleNamespace(raster=AltitudeRaster(wall, 4.0, 2.0, 0.25, res=0.25),
+                               roofs=AltitudeRaster(wall, 4.0, 2.0, 0.0, res=0.25))
+    layer = sep.Separation(keep_out=keep_out)
+    layer.reset(MissionSpec(city=wall), 2)
+    for skew in (0.0, 0.3):  # the step straight across, or at a slant
+        lower = np.array([9.15, 15.0, 4.0]) if across == "x" else np.array([15.0, 13.65, 4.0])
+        upper = lower + ((-0.5, -skew, 2.0) if across == "x" else (-skew, -0.5, 2.0))
+        pos = np.array([lower, upper])
+        tpos = np.array([lower + (0.0, 0.0, 3.0), upper])
+        want = plain_separation(layer, pos, np.zeros((2, 3)), tpos, np.zeros((2, 3)), spec=MissionSpec(city=wall))
+        out = layer.apply(0.0, pos, np.zeros((2, 3)), Targets(position=tpos.copy(), velocity=np.zeros((2, 3))))
+        np.testing.assert_allclose(out.position, want[0], rtol=0, atol=1e-9)
+        k = 0 if across == "x" else 1
+        assert out.position[0, k] < footprint[0][k] - 0.25  # not across the wall
+
+
 def test_the_layer_is_the_plain_rules_at_the_edges_of_its_rules():
     layer = _layer(2, radius=3.0)
     at = np.array([10.0, 10.0, 4.0])
@@ -213,11 +248,11 @@ def test_the_layer_is_the_plain_rules_at_the_edges_of_its_rules():
     for off, v_i, v_j in (((0.0, 0.0, 0.0), (0, 0, 0), (0, 0, 0)),
                           ((3.0, 0.0, 0.0), (0, 0, 0), (0, 0, 0)),
                           ((2.999, 0.0, 0.0), (0, 0, 0), (0, 0, 0)),
-                          ((1.0, 0.5, sep.DZ_BAND), (0, 0, 0), (0, 0, 0)),
+                          ((1.0, 0.5, DZ_BAND), (0, 0, 0), (0, 0, 0)),
                           ((2.5, 0.2, 0.0), (-1.0, 0, 0), (1.0, 0, 0)),
                           ((5.0, 0.0, 0.1), (-4.0, 0.5, 0), (3.0, 0, 0)),
-                          ((0.0, 0.0, sep.V_LEVEL), (0, 0, 0), (0, 0, 0)),
-                          ((0.0, 0.0, sep.V_REACH), (0, 0, 0), (0, 0, 0)),
+                          ((0.0, 0.0, V_LEVEL), (0, 0, 0), (0, 0, 0)),
+                          ((0.0, 0.0, V_REACH), (0, 0, 0), (0, 0, 0)),
                           ((1.99, 0.0, 2.0), (0, 0, 0), (0, 0, 0)),
                           ((0.0, 0.0, 2.0), (0, 0, 0.8), (0, 0, 0))):
         pos = np.array([at + off, at])
@@ -248,12 +283,12 @@ def test_the_upper_drone_of_a_stack_keeps_its_gap_and_the_lower_may_not_climb():
     vel = np.zeros((2, 3))
     targets = Targets(position=np.array([[10.0, 10.0, 7.0], [10.5, 10.0, 4.5]]), velocity=np.zeros((2, 3)))
     out = layer.apply(0.0, pos, vel, targets)
-    assert layer.floor.tolist() == [-math.inf, 4.0 + sep.V_GAP]
+    assert layer.floor.tolist() == [-math.inf, 4.0 + V_GAP]
     assert layer.ceiling.tolist() == [4.0, math.inf]
-    assert out.position[1, 2] == 4.0 + sep.V_GAP
+    assert out.position[1, 2] == 4.0 + V_GAP
     # the lower one, asked to climb in place, steps out of the column, away from the other
     assert out.position[0, 2] == 4.0 and out.position[0, 0] < 10.0
-    assert np.hypot(*(out.position[0, :2] - pos[1, :2])) == pytest.approx(sep.V_STEP)
+    assert np.hypot(*(out.position[0, :2] - pos[1, :2])) == pytest.approx(V_STEP)
 
 
 def separation_under_boundscheck():
