@@ -277,17 +277,20 @@ def test_two_drones_meeting_head_on_both_keep_right_and_stop_closing():
     assert out.velocity[0, 0] >= 0.0 and out.velocity[1, 0] <= 0.0
 
 
-def test_the_upper_drone_of_a_stack_keeps_its_gap_and_the_lower_may_not_climb():
+@pytest.mark.parametrize("offset", [(0.5, 0.0), (0.0, 0.5), (-0.3, 0.4)])
+def test_the_upper_drone_of_a_stack_keeps_its_gap_and_the_lower_may_not_climb(offset):
     layer = _layer(2)
-    pos = np.array([[10.0, 10.0, 4.0], [10.5, 10.0, 6.0]])
+    upper = np.array([10.0 + offset[0], 10.0 + offset[1], 6.0])
+    pos = np.array([[10.0, 10.0, 4.0], upper])
     vel = np.zeros((2, 3))
-    targets = Targets(position=np.array([[10.0, 10.0, 7.0], [10.5, 10.0, 4.5]]), velocity=np.zeros((2, 3)))
+    targets = Targets(position=np.array([[10.0, 10.0, 7.0], upper - (0.0, 0.0, 1.5)]), velocity=np.zeros((2, 3)))
     out = layer.apply(0.0, pos, vel, targets)
     assert layer.floor.tolist() == [-math.inf, 4.0 + V_GAP]
     assert layer.ceiling.tolist() == [4.0, math.inf]
     assert out.position[1, 2] == 4.0 + V_GAP
     # the lower one, asked to climb in place, steps out of the column, away from the other
-    assert out.position[0, 2] == 4.0 and out.position[0, 0] < 10.0
+    away = out.position[0, :2] - pos[0, :2]
+    assert out.position[0, 2] == 4.0 and away @ np.array(offset) < 0
     assert np.hypot(*(out.position[0, :2] - pos[1, :2])) == pytest.approx(V_STEP)
 
 
