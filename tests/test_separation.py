@@ -201,6 +201,7 @@ def test_the_layer_is_the_plain_rules_next_to_buildings_and_the_map_edge():
     for lower_xy, goal_xy in (((12.5, 13.0), (17.0, 13.0)),   # beside the box, its way on over it
                               ((1.0, 1.0), (1.2, 1.0)),       # in a corner of the map, climbing in place
                               ((39.0, 15.0), (39.0, 15.5)),   # at the east edge
+                              ((20.0, 29.2), (20.3, 29.2)),   # at the north edge
                               ((21.5, 13.0), (21.6, 13.0)),   # just east of the box
                               ((25.0, 20.0), (28.0, 20.0))):  # beside the triangle, its way on over it
         for dz in (1.0, 2.5):
@@ -292,6 +293,22 @@ def test_the_upper_drone_of_a_stack_keeps_its_gap_and_the_lower_may_not_climb(of
     away = out.position[0, :2] - pos[0, :2]
     assert out.position[0, 2] == 4.0 and away @ np.array(offset) < 0
     assert np.hypot(*(out.position[0, :2] - pos[1, :2])) == pytest.approx(V_STEP)
+
+
+def test_a_lower_drone_asked_to_hold_its_altitude_under_another_stays_put():
+    layer = _layer(2)
+    pos = np.array([[10.0, 10.0, 4.0], [10.3, 10.2, 6.0]])
+    tpos = np.array([[10.2, 10.0, 4.0], [10.3, 10.2, 6.0]])   # exactly at its own altitude, its ceiling
+    out = layer.apply(0.0, pos, np.zeros((2, 3)), Targets(position=tpos.copy(), velocity=np.zeros((2, 3))))
+    assert layer.ceiling[0] == 4.0 and out.position[0, 2] == 4.0
+    assert np.hypot(*(out.position[0, :2] - pos[0, :2])) < 1.0   # pushed a little at most, not stepped aside
+
+
+def test_the_layers_defaults_are_the_documented_ones():
+    layer = sep.Separation()
+    assert (layer.radius, layer.contact, layer.dz_band, layer.horizon) == (3.0, CONTACT, DZ_BAND, HORIZON)
+    assert (layer.gain, layer.side, layer.yaw, layer.keep_out) == (GAIN, SIDE, 0.0, None)
+    assert sep.Separation(radius=1.5).contact == pytest.approx(0.9 * 1.5)
 
 
 def separation_under_boundscheck():
