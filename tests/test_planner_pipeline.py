@@ -130,6 +130,7 @@ def test_plan_hands_the_core_contiguous_floats_then_each_layer_in_order():
     log = []
     planner = LayeredPlanner("recorded", PlannerConfig(), _Recording(log, "core"),
                              [_Recording(log, "first"), _Recording(log, "second")])
+    assert planner.n_agents == 0                                              # no team until reset
     starts = np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]])
     planner.reset(SPEC, starts, np.random.default_rng(0))
     assert planner.n_agents == 2 and planner.spec is SPEC
