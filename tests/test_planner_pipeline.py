@@ -4,10 +4,13 @@ bounds layer, what `plan` hands the core and the layers, and the report."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from planners import AvoidanceConfig, FlyoverConfig, LayeredPlanner, PlannerConfig, make_planner, planner_names
+from planners import (PLANNERS, AvoidanceConfig, FlyoverConfig, LayeredPlanner, PlannerConfig, make_planner,
+                      planner_names)
 from planners.base import HoldsGoals, MapBounds, hold_goals, standard_layers
 from planners.ergodic import AvoidanceGuard
 from planners.flyover import FlyOver
@@ -44,6 +47,12 @@ def test_avoiding_ergodic_flies_bounds_separation_bounds_guard_bounds():
     assert planner.layer(Separation).keep_out is None
     assert _kinds(make_planner("avoiding-ergodic", separation=False).layers) == ["MapBounds", "AvoidanceGuard",
                                                                                    "MapBounds"]
+
+
+def test_a_registered_entry_cannot_be_changed_in_place():
+    entry = PLANNERS.get("voronoi")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        entry.summary = "something else"
 
 
 def test_the_standard_layers_without_an_obstacle_layer():
