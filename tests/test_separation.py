@@ -93,7 +93,7 @@ def plain_separation(layer, pos, vel, tpos, tvel, spec=SPEC):
             ai = -((tpos[i, :2] - pos[i, :2]) @ e)
             aj = (tpos[j, :2] - pos[j, :2]) @ e
             if ai > 0 and aj > 0:                      # head on: both keep right
-                nudge = SIDE * w * min(ai, aj)
+                nudge = layer.side * w * min(ai, aj)
                 dm[i] += nudge * right
                 dm[j] -= nudge * right
             body = np.array([c * off[0] + s * off[1], -s * off[0] + c * off[1]])
@@ -113,7 +113,7 @@ def plain_separation(layer, pos, vel, tpos, tvel, spec=SPEC):
                             change = change - toward * weight * closing_part * f
                     acc[k] += change
             if d < radius:                             # repulsion, shared equally
-                push = 0.5 * GAIN * (radius - d)
+                push = 0.5 * layer.gain * (radius - d)
                 dm[i] += push * e
                 dm[j] -= push * e
     for i in range(n):
@@ -178,15 +178,20 @@ def _crowd(rng, n, centre, spread):
     return pos, vel, tpos, tvel
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", range(8))
 def test_the_layer_is_the_plain_rules_on_a_crowded_team(seed):
     rng = np.random.default_rng(seed)
     n = 14
-    pos, vel, tpos, tvel = _crowd(rng, n, (8.0 + 3 * seed, 8.0 + 2 * seed), 2.0)
-    keep_out = _keep_out() if seed % 2 else None
+    # crowds in the open, over buildings, and beside them (pushed into their keep-outs)
+    centre = (12.2, 13.0) if seed == 6 else (24.8, 20.0) if seed == 7 else (8.0 + 3 * seed, 8.0 + 2 * seed)
+    pos, vel, tpos, tvel = _crowd(rng, n, centre, 1.5 if seed >= 6 else 2.0)
+    pos[5] = pos[4]                           # a coincident pair, neither of them drone 0
+    keep_out = _keep_out() if seed % 2 or seed == 6 else None
     # radii from the smallest allowed (3 half-widths, where the contact distance shrinks to
-    # 0.9 of it) up
-    layer = _layer(n, keep_out=keep_out, yaw=rng.uniform(-math.pi, math.pi), radius=1.5 if seed == 0 else 2.5 + 0.5 * seed)
+    # 0.9 of it) up; one layer with a stronger push and a weaker nudge than the defaults
+    options = dict(gain=2.0, side=0.5) if seed == 3 else {}
+    layer = _layer(n, keep_out=keep_out, yaw=rng.uniform(-math.pi, math.pi),
+                   radius=1.5 if seed == 0 else 2.5 + 0.5 * seed, **options)
     tpos_out, tvel_out, floor, ceiling = _check(layer, pos, vel, tpos, tvel)
     assert np.isfinite(floor).any() and np.isfinite(ceiling).any()   # stacked pairs among them
     assert not np.allclose(tpos_out[:, :2], tpos[:, :2])              # and close ones
@@ -238,6 +243,23 @@ def test_a_blocked_drone_does_not_step_across_a_narrow_keep_out(across):
         np.testing.assert_allclose(out.position, want[0], rtol=0, atol=1e-9)
         k = 0 if across == "x" else 1
         assert out.position[0, k] < footprint[0][k] - 0.25  # not across the wall
+
+
+@pytest.mark.parametrize("edge", ["west", "east", "south", "north"])
+def test_a_blocked_drone_at_the_map_edge_steps_aside_along_it_or_waits(edge):
+    # a lower drone on each edge of the map box climbing in place under another that lies in
+    # every direction around it: the step away, else either turn, must end inside the box
+    box = map_box(SPEC)
+    x = {"west": box[0] + 0.3, "east": box[2] - 0.3}.get(edge, 20.0)
+    y = {"south": box[1] + 0.3, "north": box[3] - 0.3}.get(edge, 15.0)
+    layer = _layer(2)
+    for angle in np.linspace(0.0, 2 * math.pi, 12, endpoint=False):
+        lower = np.array([x, y, 4.0])
+        upper = lower + (0.8 * math.cos(angle), 0.8 * math.sin(angle), 2.0)
+        pos = np.array([lower, upper])
+        tpos = np.array([lower + (0.1, 0.0, 3.0), upper])
+        got = _check(layer, pos, np.zeros((2, 3)), tpos, np.zeros((2, 3)))[0]
+        assert box[0] <= got[0, 0] <= box[2] and box[1] <= got[0, 1] <= box[3]
 
 
 def test_the_layer_is_the_plain_rules_at_the_edges_of_its_rules():
