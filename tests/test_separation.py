@@ -169,24 +169,25 @@ def _check(layer, pos, vel, tpos, tvel):
     return got
 
 
-def _crowd(rng, n, centre, spread):
+def _crowd(rng, n, centre, spread, base=4.0):
     pos = np.column_stack([centre[0] + rng.normal(0, spread, n), centre[1] + rng.normal(0, spread, n),
-                           4.0 + rng.choice([0.0, 0.0, 0.2, -0.2, 0.8, 1.2, -1.4, 2.0, 3.5, -4.5, 6.0], n)])
+                           base + rng.choice([0.0, 0.0, 0.2, -0.2, 0.8, 1.2, -1.4, 2.0, 3.5, -4.5, 6.0], n)])
     vel = rng.normal(0, 1.5, (n, 3))
     tpos = pos + np.column_stack([rng.normal(0, 2.0, (n, 2)), rng.normal(0, 0.5, n)])
     tvel = rng.normal(0, 1.5, (n, 3))
     return pos, vel, tpos, tvel
 
 
-@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("seed", range(9))
 def test_the_layer_is_the_plain_rules_on_a_crowded_team(seed):
     rng = np.random.default_rng(seed)
     n = 14
     # crowds in the open, over buildings, and beside them (pushed into their keep-outs)
-    centre = (12.2, 13.0) if seed == 6 else (24.8, 20.0) if seed == 7 else (8.0 + 3 * seed, 8.0 + 2 * seed)
-    pos, vel, tpos, tvel = _crowd(rng, n, centre, 1.5 if seed >= 6 else 2.0)
+    # (the last about as high as the box's required 14 m, within the tolerance of it)
+    centre = (12.2, 13.0) if seed in (6, 8) else (24.8, 20.0) if seed == 7 else (8.0 + 3 * seed, 8.0 + 2 * seed)
+    pos, vel, tpos, tvel = _crowd(rng, n, centre, 1.5 if seed >= 6 else 2.0, base=13.7 if seed == 8 else 4.0)
     pos[5] = pos[4]                           # a coincident pair, neither of them drone 0
-    keep_out = _keep_out() if seed % 2 or seed == 6 else None
+    keep_out = _keep_out() if seed % 2 or seed in (6, 8) else None
     # radii from the smallest allowed (3 half-widths, where the contact distance shrinks to
     # 0.9 of it) up; one layer with a stronger push and a weaker nudge than the defaults
     options = dict(gain=2.0, side=0.5) if seed == 3 else {}
