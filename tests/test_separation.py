@@ -318,6 +318,21 @@ def test_the_upper_drone_of_a_stack_keeps_its_gap_and_the_lower_may_not_climb(of
     assert np.hypot(*(out.position[0, :2] - pos[1, :2])) == pytest.approx(V_STEP)
 
 
+@pytest.mark.parametrize("altitude", [13.8, 13.2])
+def test_a_push_into_a_keep_out_moves_a_drone_near_its_height_and_stops_a_lower_one(altitude):
+    # two drones side by side west of the box (its keep-out from about 13 m, 14 m high):
+    # the push moves the eastern one's target into it; within KEEP_OUT_TOLERANCE of 14 m it
+    # goes there, raised to 14 m; lower, it waits where it is
+    layer = _layer(2, keep_out=_keep_out())
+    pos = np.array([[12.3, 13.0, altitude], [10.9, 13.0, altitude]])
+    tpos = pos.copy()
+    out = _check(layer, pos, np.zeros((2, 3)), tpos, np.zeros((2, 3)))[0]
+    if altitude > 14.0 - KEEP_OUT_TOLERANCE:
+        assert out[0, 0] > 13.0 and out[0, 2] == 14.0
+    else:
+        assert out[0, 0] == 12.3 and out[0, 2] == altitude
+
+
 def test_a_lower_drone_asked_to_hold_its_altitude_under_another_stays_put():
     layer = _layer(2)
     pos = np.array([[10.0, 10.0, 4.0], [10.3, 10.2, 6.0]])
