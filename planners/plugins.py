@@ -211,8 +211,10 @@ def complete_targets(name: str, targets: Any, n: int, yaw: float) -> Targets:
     if not isinstance(targets, Targets):
         raise PlannerContractError(name, f"plan() must return urbansim.protocols.Targets, got {type(targets).__name__}")
 
-    def field(value: Any, shape: tuple[int, ...], label: str, default: Any, dtype: type = float) -> np.ndarray:
+    def field(value: Any, shape: tuple[int, ...], label: str, default: Any = None, dtype: type = float) -> np.ndarray:
         if value is None:
+            if default is None:   # a field the contract requires
+                raise PlannerContractError(name, f"returned no targets.{label}; the contract is {shape}")
             return np.full(shape, default, dtype=dtype)
         a = np.asarray(value)
         if a.shape != shape:
@@ -226,10 +228,9 @@ def complete_targets(name: str, targets: Any, n: int, yaw: float) -> Targets:
                                              f"the contract is finite {dtype.__name__}s in SI units")
         return np.array(a, dtype=float)
 
-    position = field(targets.position, (n, 3), "position", 0.0)
-    return Targets(position=position,
+    return Targets(position=field(targets.position, (n, 3), "position"),
                    velocity=field(targets.velocity, (n, 3), "velocity", 0.0),
                    acceleration=None if targets.acceleration is None else
-                   field(targets.acceleration, (n, 3), "acceleration", 0.0),
+                   field(targets.acceleration, (n, 3), "acceleration"),
                    yaw=field(targets.yaw, (n,), "yaw", yaw),
                    observing=field(targets.observing, (n,), "observing", True, bool))
