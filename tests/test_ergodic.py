@@ -48,6 +48,36 @@ def test_the_module_keeps_the_documented_numbers():
         3.5, 0.5, False, 0.5, 2.0, 3.0)
 
 
+# every option's range as the module documents it: (low, high, low open)
+RANGES = {"K": (1, 64, False), "lookahead": (0.0, 5.0, False), "accel": (0.0, 100.0, True),
+          "leash": (0.0, 10.0, False), "quadrature": (0.005, 1.0, False), "influence": (0.5, 50.0, False),
+          "wall_margin": (0.0, 5.0, False), "vanish": (0.0, 1.0, False), "stuck_time": (0.1, 600.0, False),
+          "escape_time": (0.1, 600.0, False)}
+
+
+@pytest.mark.parametrize("name", RANGES)
+def test_each_option_takes_its_documented_range_and_nothing_past_it(name):
+    low, high, low_open = RANGES[name]
+    spec = MissionSpec(city=CITY)
+    small = 1 if name == "K" else 1e-9 * max(1.0, abs(high))
+
+    def make(value):
+        options = {name: value}
+        if name in ("influence", "wall_margin"):   # the influence must stay beyond the wall distance
+            options.setdefault("influence", 50.0)
+            options.setdefault("wall_margin", 0.0)
+        return erg.AvoidingErgodicConfig(**options).validate()
+
+    make(high)
+    if not low_open:
+        make(low)
+    for bad in (high + small, low - small) + ((low,) if low_open else ()):
+        with pytest.raises(ConfigError) as err:
+            make(bad)
+        assert err.value.field.endswith(name), err.value.field
+    assert spec is not None
+
+
 # -- Fourier terms against quadrature ----------------------------------------------------
 def test_wavenumbers_normalisers_and_weights_are_the_documented_formulas():
     extent, K = (40.0, 30.0), 5
@@ -102,6 +132,23 @@ def test_footprint_integrals_match_adaptive_quadrature(which):
             # exact for a box; midpoint quadrature on a 2 cm grid otherwise
             assert got[a, b] == pytest.approx(want, rel=1e-12 if exact else 2e-3, abs=1e-11 if exact else 0.02)
     assert got[0, 0] == pytest.approx(building.polygon.area, rel=1e-12 if exact else 2e-3)
+
+
+@pytest.mark.parametrize("step", [0.5, 0.3])
+def test_a_footprint_that_is_no_box_is_integrated_by_the_midpoint_rule_on_its_bounds_grid(step):
+    building = CITY.buildings[1]   # the triangle
+    city = City("one", CITY.extent, (building,))
+    K = 3
+    k1, k2 = erg.wavenumbers(city.extent, K)
+    x0, y0, x1, y1 = building.bounds
+    want = np.zeros((K, K))
+    for x in np.arange(x0 + step / 2, x1, step):   # the cells' midpoints
+        for y in np.arange(y0 + step / 2, y1, step):
+            if building.polygon.contains(shapely.Point(x, y)):
+                want += np.outer(np.cos(k1 * x), np.cos(k2 * y)) * step * step
+    assert np.allclose(erg.footprint_integrals(city, K, quadrature=step), want, rtol=1e-12, atol=1e-12)
+    assert np.array_equal(erg.footprint_integrals(city, K), erg.footprint_integrals(city, K, 0.05))
+    assert np.array_equal(erg.target_coefficients(city, K, "free"), erg.target_coefficients(city, K, "free", 0.05))
 
 
 def test_target_coefficients_are_the_density_projected_on_the_basis():
@@ -300,6 +347,8 @@ def test_the_blend_edges():
     vel[3:, 0] = 2.0
     core.escape[:] = [0.0, 0.0, 0.0, 0.0, 0.05, 0.2]
     core.stuck[:] = [0.0, 1.95, 0.0, 0.0, 0.0, 0.0]
+    vel[2, :2] = (0.0, STUCK_SPEED)   # exactly the stuck speed: not stuck
+    core.stuck[2] = 1.95
     want, side, stuck, escape = plain_blend(core, xy, vel, V, 0.1)
     out = np.zeros((6, 2))
     o = core.obstacles
@@ -312,6 +361,7 @@ def test_the_blend_edges():
     # the law straight into the field at half strength cancels it: the tangent on the side the
     # drone would escape to; at a wall the field alone, straight out
     assert np.allclose(out[0], [-core.side[0], 0.0], atol=1e-12) and np.allclose(out[1], [1.0, 0.0])
+    assert core.stuck[2] == 0.0 and core.escape[2] == 0.0
 
 
 # -- avoidance: the hard guard --------------------------------------------------------------

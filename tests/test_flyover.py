@@ -384,8 +384,14 @@ EDGE_STATES = {
     "free, drifting ff in y only": dict(goal=(10.0, 18.0, 4.0), goal_v=(0.0, 5e-7, 0.0)),
     "free, creeping ff in x only": dict(goal=(14.0, 18.0, 4.0), goal_v=(5e-7, 0.0, 0.0)),
     "free, creeping ff, at the goal": dict(goal=(10.2, 13.0, 4.0), goal_v=(2e-6, 0.0, 0.0)),
+    "free, ff of exactly 1e-6 in x, at the goal": dict(goal=(10.2, 13.0, 4.0), goal_v=(1e-6, 0.0, 0.0)),
+    "free, ff of exactly 1e-6 in y, at the goal": dict(goal=(10.2, 13.0, 4.0), goal_v=(0.0, -1e-6, 0.0)),
     "free, creeping ff y, at the goal": dict(goal=(10.2, 13.0, 4.0), goal_v=(0.0, 2e-6, 0.0)),
     "over the low block": dict(p=(7.0, 22.0, 4.0), goal=(9.0, 22.0, 4.0), goal_v=(1.0, 0.0, 0.0)),
+    # hold -> cross -> descend -> free, which the way ahead blocks: four phase steps, none
+    # settled; the drone is held where it is, its feed-forward stopped
+    "four phase steps": dict(mode=HOLD, p=(12.5, 13.0, 4.4), latch=(12.5, 13.0), direction=(-1.0, 0.0), zc=4.5,
+                             goal=(13.5, 13.0, 4.0), goal_v=(2.0, 0.0, 0.0)),
     "past the map's low corner": dict(p=(-0.5, -0.5, 4.0), goal=(1.0, 1.0, 4.0), v=(1.0, 1.0, 0.0)),
     "past the map's high corner": dict(p=(40.5, 30.5, 4.0), goal=(39.0, 29.0, 4.0), v=(-1.0, -1.0, 0.0)),
 }
@@ -512,13 +518,15 @@ LOOPS = {
     "across the tall block": np.array([[2.0, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0], [2.0, 12.0]]),
     "through the gap and the triangle": np.array([[24.0, 2.0], [37.5, 2.0], [37.5, 29.0], [24.0, 29.0],
                                                   [24.0, 2.0]]),
-    "beside two raised blocks 3.7 m apart": np.array([[2.0, 9.0], [38.0, 9.0], [38.0, 9.4], [2.0, 9.4],
+    "beside two keep-outs 4 m apart": np.array([[2.0, 9.0], [38.0, 9.0], [38.0, 9.4], [2.0, 9.4],
                                                       [2.0, 9.0]]),
     "all in the open": np.array([[1.0, 1.0], [10.0, 6.0], [10.0, 1.0], [1.0, 1.0]]),
     "from a keep-out's edge": np.array([[12.8, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0], [2.0, 12.0],
                                         [12.8, 12.0]]),
     "to a keep-out's edge": np.array([[12.7, 12.0], [2.0, 12.0], [2.0, 14.0], [38.0, 14.0], [38.0, 12.0],
                                       [12.7, 12.0]]),
+    "just before a keep-out": np.array([[12.7, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0], [2.0, 12.0],
+                                        [12.7, 12.0]]),
     "with a repeated corner": np.array([[2.0, 12.0], [38.0, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0],
                                         [2.0, 12.0]]),
     "all raised": np.array([[15.0, 11.0], [19.0, 11.0], [19.0, 15.0], [15.0, 11.0]]),
@@ -550,9 +558,39 @@ def test_the_repaired_path_flies_the_window_maximum_with_short_gaps_filled(loop,
     assert np.array_equal(_flown(path, midpoints)[legs_of_length], want[legs_of_length])
 
 
+@pytest.mark.parametrize("ahead, gap_fill", [(0.0, 0.0), (0.3, 0.0), (0.0, 1.0)])
+def test_a_single_raised_cell_is_climbed_over_and_left(ahead, gap_fill):
+    """One sample of the path in a raised cell (a spike the repair must climb and descend
+    at once), then two more cells a sample apart."""
+    raster = AltitudeRaster(City("open", (40.0, 30.0), ()), SPEC.altitude, SPEC.clearance, 1.0, RES)
+    raster.z[50, 25] = 9.0                   # x 10.0-10.2, y 5.0-5.2
+    raster.z[75, 25] = raster.z[77, 25] = 7.0
+    raster.z[5, 26] = 8.0                    # under the loop's last sample, (1.05, 5.3)
+    xy = np.array([[1.05, 5.1], [30.05, 5.1], [30.05, 8.1], [1.05, 8.1], [1.05, 5.1]])
+    path = fo.repair_path(xy, raster, SPEC.altitude, ahead, behind=0.0, gap_fill=gap_fill, step=0.2)
+    pts, want = plain_repair_profile(xy, raster, SPEC.altitude, ahead, 0.0, gap_fill, 0.2)
+    assert (raster.lookup(pts) == 9.0).sum() == 1 and raster.lookup(pts[-1:])[0] == 8.0
+    midpoints = (pts + np.roll(pts, -1, axis=0)) / 2
+    assert np.array_equal(_flown(path, midpoints), want)
+    legs = np.diff(path, axis=0)
+    assert ((legs[:, 2] == 0.0) ^ (np.hypot(legs[:, 0], legs[:, 1]) == 0.0)).all()
+    assert max(path[:, 2]) == 9.0 and np.array_equal(path[0], path[-1])
+
+
+def test_a_window_all_but_one_sample_long_still_reaches_the_sample_before_the_seam():
+    raster = AltitudeRaster(City("open", (40.0, 30.0), ()), SPEC.altitude, SPEC.clearance, 1.0, RES)
+    raster.z[5, 27] = 9.5                    # under the loop's last sample but one, (1.05, 5.5)
+    raster.z[50, 25] = 9.0
+    xy = np.array([[1.05, 5.1], [30.05, 5.1], [30.05, 8.1], [1.05, 8.1], [1.05, 5.1]])   # 64 m round
+    path = fo.repair_path(xy, raster, SPEC.altitude, 63.95, behind=0.0, gap_fill=0.0, step=0.2)
+    pts, want = plain_repair_profile(xy, raster, SPEC.altitude, 63.95, 0.0, 0.0, 0.2)
+    assert raster.lookup(pts[-2:-1])[0] == 9.5 and set(want) == {9.5}
+    assert np.array_equal(_flown(path, (pts + np.roll(pts, -1, axis=0)) / 2), want)
+
+
 def test_the_loops_reach_a_gap_filled_and_one_left_low():
     raster = AltitudeRaster(CITY, SPEC.altitude, SPEC.clearance, 1.0, RES)
-    xy = LOOPS["beside two raised blocks 3.7 m apart"]
+    xy = LOOPS["beside two keep-outs 4 m apart"]
     _, unfilled = plain_repair_profile(xy, raster, SPEC.altitude, 0.0, 0.0, 0.0, 0.1)
     _, filled = plain_repair_profile(xy, raster, SPEC.altitude, 0.0, 0.0, 6.0, 0.1)
     _, short = plain_repair_profile(xy, raster, SPEC.altitude, 0.0, 0.0, 3.0, 0.1)
@@ -577,6 +615,10 @@ def test_gap_filling_raises_only_short_low_runs_to_the_lower_side():
     # one raised sample: the low run round the seam is between it and itself
     assert list(fo._fill_gaps(np.array([4.0, 9.0, 4.0, 4.0]), gaps[:4], 4.0, 2.1)) == [9.0] * 4
     assert list(fo._fill_gaps(np.array([4.0, 9.0, 4.0, 4.0]), gaps[:4], 4.0, 2.0)) == [4.0, 9.0, 4.0, 4.0]
+    # the scan starts at the first raised sample: the run round the seam is three gaps long
+    seam = np.array([4.0, 9.0, 4.0, 4.0, 4.0, 7.0, 4.0])
+    assert list(fo._fill_gaps(seam, gaps[:7], 4.0, 1.2)) == list(seam)
+    assert list(fo._fill_gaps(seam, gaps[:7], 4.0, 1.6)) == [7.0, 9.0, 4.0, 4.0, 4.0, 7.0, 7.0]
     flat = np.full(5, 4.0)
     assert fo._fill_gaps(flat, gaps[:5], 4.0, 9.0) is flat
     high = np.full(5, 6.0)
@@ -589,6 +631,9 @@ def test_collinear_and_repeated_points_are_dropped_and_reversals_kept():
     out = fo._drop_collinear(path)
     assert out.tolist() == [[0, 0, 4], [2, 0, 4], [2, 0, 8], [3, 0, 8], [1, 0, 8], [1, 0, 4], [0, 0, 4]]
     assert fo._drop_collinear(np.array([[0, 0, 4.0], [0, 0, 4.0], [1, 0, 4.0]])).tolist() == [[0, 0, 4], [1, 0, 4]]
+    # points a hundred-thousandth of their size apart are one point
+    near = np.array([[0, 0, 4.0], [10, 0, 4.0], [10 + 1e-5, 0, 4.0 + 1e-5], [20, 0, 4.0], [20, 5, 4.0]])
+    assert fo._drop_collinear(near).tolist() == [[0, 0, 4], [20, 0, 4], [20, 5, 4]]
     # a reversal is a corner however short its legs
     short = np.array([[0, 0, 4.0], [0.5, 0, 4.0], [0.2, 0, 4.0]])
     assert fo._drop_collinear(short).tolist() == short.tolist()
@@ -597,13 +642,23 @@ def test_collinear_and_repeated_points_are_dropped_and_reversals_kept():
     assert fo._drop_collinear(bent).tolist() == [[0, 0, 4], [2, 0, 4]]
     kinked = np.array([[0, 0, 4.0], [1, 1e-6, 4.0], [2, 0, 4.0]])
     assert len(fo._drop_collinear(kinked)) == 3
+    # straightness is an angle: a microradian's kink between legs of a centimetre is kept
+    short_kink = np.array([[0, 0, 4.0], [0.01, 0, 4.0], [0.02, 1e-8, 4.0]])
+    assert len(fo._drop_collinear(short_kink)) == 3
 
 
 def test_the_repairs_defaults_are_the_documented_window_and_gap():
     raster = AltitudeRaster(CITY, SPEC.altitude, SPEC.clearance, 1.0, RES)
     for xy in LOOPS.values():
-        assert np.array_equal(fo.repair_path(xy, raster, SPEC.altitude, 2.0),
-                              fo.repair_path(xy, raster, SPEC.altitude, 2.0, behind=0.5, gap_fill=3.0, step=0.1))
+        for ahead in (0.0, 1.0, 2.0):
+            assert np.array_equal(fo.repair_path(xy, raster, SPEC.altitude, ahead),
+                                  fo.repair_path(xy, raster, SPEC.altitude, ahead, behind=0.5, gap_fill=3.0, step=0.1))
+    # across the tall block the lane's low gap is 3.2 m with no window ahead, 2.2 m with 1 m:
+    # the default fills the one and not the other
+    xy = LOOPS["across the tall block"]
+    for ahead, other in ((0.0, 4.0), (1.0, 2.0)):
+        assert not np.array_equal(fo.repair_path(xy, raster, SPEC.altitude, ahead),
+                                  fo.repair_path(xy, raster, SPEC.altitude, ahead, gap_fill=other))
 
 
 def test_the_pipeline_has_the_layer_unless_it_is_switched_off():
