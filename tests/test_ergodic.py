@@ -27,11 +27,15 @@ def _box(x0, y0, x1, y1, h):
     return Building(((x0, y0), (x1, y0), (x1, y1), (x0, y1)), h)
 
 
-# a tall box, a tall triangle, a tall rotated square, and a low box the law may pass over
+# a tall box, a tall triangle, a tall rotated square, a low box the law may pass over, and
+# three small tall boxes under a metre apart (their vertex mean within a metre of their
+# walls; gaps narrower than the guard keeps, where projecting out of one lands in another)
 CITY = City("ergodic", (40.0, 30.0), (_box(10.0, 8.0, 16.0, 14.0, 12.0),
                                       Building(((24.0, 6.0), (31.0, 7.0), (27.0, 13.0)), 9.0),
                                       Building(((26.0, 18.0), (30.0, 21.0), (27.0, 25.0), (23.0, 22.0)), 15.0),
-                                      _box(5.0, 20.0, 9.0, 24.0, 1.0)))
+                                      _box(5.0, 20.0, 9.0, 24.0, 1.0),
+                                      _box(33.0, 3.0, 34.5, 4.5, 10.0), _box(35.5, 3.0, 37.0, 4.5, 10.0),
+                                      _box(34.0, 5.2, 36.0, 6.7, 10.0)))
 SPEC = MissionSpec(city=CITY)
 
 # the documented numbers, written out so that a changed constant shows
@@ -364,6 +368,32 @@ def test_the_blend_edges():
     assert core.stuck[2] == 0.0 and core.escape[2] == 0.0
 
 
+def test_the_paper_blend_that_cancels_exactly_turns_along_the_wall():
+    """With no fill-in, the law straight into the field at half strength leaves nothing:
+    the drone is sent along the field's tangent on its escape side."""
+    core = _avoiding_core(2, paper_blend=True)
+    halfway = (core.config.influence + core.d_wall) / 2
+    xy = np.array([[13.0, 14.0 + halfway], [13.0, 8.0 - halfway]])
+    V = np.array([[0.0, -1.0], [0.0, 1.0]])
+    vel = np.full((2, 3), 2.0)
+    want, *_ = plain_blend(core, xy, vel, V, 0.1)
+    out = np.zeros((2, 2))
+    o = core.obstacles
+    erg._avoid_blend(xy, vel, V, o.vertices, o.counts, o.bounds, core.d_wall, core.config.influence, core.extent,
+                     core._edge, core._vanish, 0.1, STUCK_SPEED, core._stuck_time, core.config.escape_time,
+                     core.side, core.stuck, core.escape, out)
+    assert np.array_equal(out, want)
+    assert out.tolist() == [[-core.side[0], 0.0], [core.side[1], 0.0]]
+
+
+def test_the_starting_headings_and_escape_sides_are_drawn_over_all_there_is():
+    core = _avoiding_core(400)
+    angles = np.mod(np.arctan2(core.direction[:, 1], core.direction[:, 0]), 2 * math.pi)
+    per_octant = np.bincount((angles // (math.pi / 4)).astype(int), minlength=8)
+    assert len(per_octant) == 8 and per_octant.min() >= 25 and per_octant.max() <= 75, per_octant
+    assert 150 <= (core.side > 0).sum() <= 250 and set(core.side) == {-1.0, 1.0}
+
+
 # -- avoidance: the hard guard --------------------------------------------------------------
 def plain_guard(guard, pos, vel, targets):
     """The guard's limits toward each obstacle and projection out of the inflated footprints."""
@@ -430,6 +460,26 @@ def test_the_guard_matches_the_plain_rules(seed):
     assert np.allclose(got.velocity, want.velocity, rtol=1e-9, atol=1e-9)
     assert np.array_equal(got.mode, want.mode)
     assert (want.mode == BRAKING_MODE).any() and (want.mode != BRAKING_MODE).any()
+
+
+def test_the_guard_at_its_edges():
+    """A target between two footprints closer than twice the guard's gap (projected out of
+    one into the other, three passes), a drone on a small footprint's wall, a request of
+    exactly 0.5 m/s stopped at a wall (not counted as braking), and one just faster."""
+    guard = _guard()
+    wall = guard.d_wall
+    pos = np.array([[35.0, 3.75, 4.0], [34.5, 3.75, 4.0], [13.0, 14.0 + wall, 4.0], [13.0, 14.0 + wall, 4.0],
+                    [33.75, 4.5, 4.0], [35.1, 5.3, 4.0]])
+    target_p = np.array([[35.0, 3.75, 4.0], [34.6, 3.75, 4.0], [13.0, 14.0 + wall, 4.0], [13.0, 14.0 + wall, 4.0],
+                         [33.75, 4.6, 4.0], [35.1, 5.3, 4.0]])
+    target_v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, -0.5, 0.0], [0.0, -0.5001, 0.0],
+                         [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
+    targets = Targets(position=target_p, velocity=target_v, mode=np.zeros(6, dtype=np.int64))
+    want = plain_guard(guard, pos, np.zeros((6, 3)), targets)
+    got = guard.apply(0.0, pos, np.zeros((6, 3)), targets.copy())
+    assert np.allclose(got.position, want.position, rtol=0, atol=1e-12)
+    assert np.allclose(got.velocity, want.velocity, rtol=0, atol=1e-12)
+    assert got.mode.tolist() == want.mode.tolist() and want.mode[2:4].tolist() == [0, BRAKING_MODE]
 
 
 def test_the_guards_reach_and_wall_distance_and_an_empty_city():
@@ -514,6 +564,7 @@ def test_a_tick_of_the_core_is_the_law_then_the_blend_or_the_edge_then_the_comma
     for k, t in enumerate(times):
         vel = rng.uniform(-2.0, 2.0, (n, 3))
         pos[:, :2] = np.clip(pos[:, :2] + rng.uniform(-0.4, 0.4, (n, 2)), 0.5, 39.5)
+        pos[:3, 2] = (SPEC.altitude + SPEC.band, SPEC.altitude - SPEC.band, SPEC.altitude + SPEC.band + 1e-9)
         before = {key: getattr(core, key).copy() for key in ("C", "direction", "velocity", "reference")}
         escape_state = None
         if core.avoid:
@@ -560,7 +611,7 @@ def test_the_metric_before_any_tick_is_infinite_and_the_first_tick_is_one_tick_l
 
 def test_the_avoiding_core_reads_its_obstacles_and_the_paper_blend_switches_the_departures_off():
     core = _avoiding_core(4, wall_margin=0.25, influence=4.0)
-    assert core.obstacles.size == 3 and core.d_wall == SPEC.half_width + 0.25
+    assert core.obstacles.size == 6 and core.d_wall == SPEC.half_width + 0.25
     assert core._edge == SPEC.edge_margin - core.d_wall and core._vanish == 0.5 and core._stuck_time == 2.0
     assert set(core.side) <= {-1.0, 1.0} and not core.stuck.any() and not core.escape.any()
     assert np.array_equal(core.extent, [40.0, 30.0])

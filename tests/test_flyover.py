@@ -344,6 +344,8 @@ EDGE_STATES = {
     "cross at the longest": dict(mode=CROSS, p=(16.0, 13.0, 14.0), tr=40.0, goal=(30.0, 13.0, 4.0)),
     "cross past the longest": dict(mode=CROSS, p=(16.0, 13.0, 14.0), tr=40.0001, goal=(30.0, 13.0, 4.0)),
     "cross, goal 0.3 ahead": dict(mode=CROSS, p=(16.0, 13.0, 14.0), goal=(16.3, 13.0, 4.0)),
+    "cross, goal exactly 0.3 along": dict(mode=CROSS, p=(16.0, 13.0, 14.0), goal=(16.5, 13.0, 4.0),
+                                          direction=(0.6, 0.8)),   # 0.5 x 0.6 is 0.3 in floating point too
     "cross, goal just past 0.3": dict(mode=CROSS, p=(16.0, 13.0, 14.0), goal=(16.3001, 13.0, 4.0)),
     "cross, goal behind": dict(mode=CROSS, p=(16.0, 13.0, 14.0), goal=(10.0, 13.0, 4.0)),
     "cross on a trajectory": dict(mode=CROSS, p=(16.0, 13.0, 14.0), goal=(10.0, 13.0, 4.0), goal_v=(-1.0, 0, 0)),
@@ -527,6 +529,8 @@ LOOPS = {
                                       [12.7, 12.0]]),
     "just before a keep-out": np.array([[12.7, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0], [2.0, 12.0],
                                         [12.7, 12.0]]),
+    "out of a keep-out": np.array([[21.0, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0], [2.0, 12.0],
+                                   [21.0, 12.0]]),
     "with a repeated corner": np.array([[2.0, 12.0], [38.0, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0],
                                         [2.0, 12.0]]),
     "all raised": np.array([[15.0, 11.0], [19.0, 11.0], [19.0, 15.0], [15.0, 11.0]]),
