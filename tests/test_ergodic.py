@@ -469,14 +469,19 @@ def test_the_guard_at_its_edges():
     guard = _guard()
     wall = guard.d_wall
     pos = np.array([[35.0, 3.75, 4.0], [34.5, 3.75, 4.0], [13.0, 14.0 + wall, 4.0], [13.0, 14.0 + wall, 4.0],
-                    [33.75, 4.5, 4.0], [35.1, 5.3, 4.0]])
+                    [33.75, 4.5, 4.0], [35.1, 5.3, 4.0], [34.4, 9.2, 4.0]])
     target_p = np.array([[35.0, 3.75, 4.0], [34.6, 3.75, 4.0], [13.0, 14.0 + wall, 4.0], [13.0, 14.0 + wall, 4.0],
-                         [33.75, 4.6, 4.0], [35.1, 5.3, 4.0]])
+                         [33.75, 4.6, 4.0], [35.1, 5.3, 4.0], [34.4, 8.0, 4.0]])
+    # the last: within the triangle's bounding box reach but not its own, and within the
+    # reach of a footprint listed after it
     target_v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, -0.5, 0.0], [0.0, -0.5001, 0.0],
-                         [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
-    targets = Targets(position=target_p, velocity=target_v, mode=np.zeros(6, dtype=np.int64))
-    want = plain_guard(guard, pos, np.zeros((6, 3)), targets)
-    got = guard.apply(0.0, pos, np.zeros((6, 3)), targets.copy())
+                         [0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, -3.0, 0.0]])
+    targets = Targets(position=target_p, velocity=target_v, mode=np.zeros(7, dtype=np.int64))
+    vel = np.zeros((7, 3))
+    vel[6] = (0.0, -2.0, 0.0)
+    want = plain_guard(guard, pos, vel, targets)
+    got = guard.apply(0.0, pos, vel, targets.copy())
+    assert np.linalg.norm(got.velocity[6]) < 3.0
     assert np.allclose(got.position, want.position, rtol=0, atol=1e-12)
     assert np.allclose(got.velocity, want.velocity, rtol=0, atol=1e-12)
     assert got.mode.tolist() == want.mode.tolist() and want.mode[2:4].tolist() == [0, BRAKING_MODE]

@@ -355,6 +355,8 @@ EDGE_STATES = {
     "cross, clear ahead": dict(mode=CROSS, p=(21.5, 13.0, 14.0), goal=(26.0, 13.0, 4.0)),
     "cross, clear but over the roof": dict(mode=CROSS, p=(19.5, 13.0, 14.0), goal=(26.0, 13.0, 4.0)),
     "cross toward the map edge": dict(mode=CROSS, p=(39.6, 13.0, 14.0), direction=(0.8, 0.6), goal=(39, 20, 4)),
+    "cross at the edge, 0.3 of it along": dict(mode=CROSS, p=(39.6, 13.0, 14.0), direction=(math.sqrt(0.91), 0.3),
+                                               goal=(39.0, 20.0, 4.0)),
     "cross toward a corner": dict(mode=CROSS, p=(39.6, 29.6, 14.0), direction=(0.6, 0.8), goal=(39, 20, 4)),
     "cross nearly out along the edge": dict(mode=CROSS, p=(0.4, 13.0, 14.0), direction=(-0.96, 0.28),
                                             goal=(5.0, 20.0, 4.0)),
