@@ -341,20 +341,21 @@ def test_the_blend_matches_the_plain_rules(seed, options):
 def test_the_blend_edges():
     """A law that exactly cancels the field, a drone at a wall with the law along it, the
     map's edge line, a drone far from everything, and an escape ending."""
-    core = _avoiding_core(6)
+    core = _avoiding_core(7)
     wall = core.d_wall
     halfway = (core.config.influence + wall) / 2   # the field at half strength: alpha = 1/2
     xy = np.array([[13.0, 14.0 + halfway], [16.0 + wall, 11.0], [core._edge + wall, 15.0], [20.0, 16.0],
-                   [13.0, 14.0 + 2.0], [20.0, 16.0]])
-    V = np.array([[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [0.6, 0.8], [0.0, -1.0], [0.6, 0.8]])
-    vel = np.zeros((6, 3))
-    vel[3:, 0] = 2.0
-    core.escape[:] = [0.0, 0.0, 0.0, 0.0, 0.05, 0.2]
-    core.stuck[:] = [0.0, 1.95, 0.0, 0.0, 0.0, 0.0]
+                   [13.0, 14.0 + 2.0], [20.0, 16.0], [35.0, 3.75]])
+    V = np.array([[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [0.6, 0.8], [0.0, -1.0], [0.6, 0.8], [1.0, 0.0]])
+    vel = np.zeros((7, 3))
+    vel[3:6, 0] = 2.0
+    core.escape[:] = [0.0, 0.0, 0.0, 0.0, 0.05, 0.2, 0.0]
+    # the last: stuck midway between two footprints, the nearer wall a tie: the first one's
+    core.stuck[:] = [0.0, 1.95, 0.0, 0.0, 0.0, 0.0, 1.95]
     vel[2, :2] = (0.0, STUCK_SPEED)   # exactly the stuck speed: not stuck
     core.stuck[2] = 1.95
     want, side, stuck, escape = plain_blend(core, xy, vel, V, 0.1)
-    out = np.zeros((6, 2))
+    out = np.zeros((7, 2))
     o = core.obstacles
     erg._avoid_blend(xy, vel, V, o.vertices, o.counts, o.bounds, core.d_wall, core.config.influence, core.extent,
                      core._edge, core._vanish, 0.1, STUCK_SPEED, core._stuck_time, core.config.escape_time,
@@ -366,6 +367,7 @@ def test_the_blend_edges():
     # drone would escape to; at a wall the field alone, straight out
     assert np.allclose(out[0], [-core.side[0], 0.0], atol=1e-12) and np.allclose(out[1], [1.0, 0.0])
     assert core.stuck[2] == 0.0 and core.escape[2] == 0.0
+    assert core.escape[6] == 3.0   # its escape began (along the first wall, as the reference picks)
 
 
 def test_the_paper_blend_that_cancels_exactly_turns_along_the_wall():
@@ -564,6 +566,11 @@ def test_a_tick_of_the_core_is_the_law_then_the_blend_or_the_edge_then_the_comma
     starts = np.column_stack([rng.uniform(1.2, 38.8, n), rng.uniform(1.2, 28.8, n), rng.uniform(3.0, 5.0, n)])
     planner.reset(SPEC, starts, np.random.default_rng(1))
     assert core.mu.shape == (10, 10) and np.array_equal(core.reference, starts[:, :2])
+    k1, k2 = erg.wavenumbers(SPEC.city.extent, 10)
+    assert np.array_equal(core.k1, k1) and np.array_equal(core.k2, k2)
+    assert np.array_equal(core.inv_h, 1.0 / erg.normalisers(SPEC.city.extent, 10))
+    assert np.array_equal(core.lam, erg.sobolev_weights(SPEC.city.extent, 10))
+    assert np.array_equal(core.mu, erg.target_coefficients(SPEC.city, 10, core.density))
     times = [0.0, 0.1, 0.2, 0.2, 0.15, 0.45]    # a repeated and a backward time add nothing
     pos = starts.copy()
     for k, t in enumerate(times):
