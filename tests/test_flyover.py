@@ -329,6 +329,9 @@ def _one(mode=FREE, p=(10.0, 13.0, 4.0), v=(0.0, 0.0, 0.0), goal=(12.0, 13.0, 4.
 EDGE_STATES = {
     "at rest speed": dict(v=(0.1, 0.0, 0.0)),
     "just below rest speed": dict(v=(0.0999, 0.0, 0.0)),
+    "at rest speed beside a keep-out": dict(p=(12.3, 13.0, 4.0), v=(0.1, 0.0, 0.0), goal=(12.3, 11.0, 4.0)),
+    "just below rest speed beside a keep-out": dict(p=(12.3, 13.0, 4.0), v=(0.0999, 0.0, 0.0),
+                                                    goal=(12.3, 11.0, 4.0)),
     "feed-forward at 0.1": dict(goal_v=(0.1, 0.0, 0.0)),
     "feed-forward just above 0.1": dict(goal_v=(0.1001, 0.0, 0.0)),
     "feed-forward of exactly 0.1 across the goal": dict(p=(12.2, 13.0, 4.0), goal=(13.5, 13.0, 4.0),
