@@ -29,13 +29,14 @@ def _box(x0, y0, x1, y1, h):
 
 # a tall box, a tall triangle, a tall rotated square, a low box the law may pass over, and
 # three small tall boxes under a metre apart (their vertex mean within a metre of their
-# walls; gaps narrower than the guard keeps, where projecting out of one lands in another)
+# walls; gaps narrower than the guard keeps, where projecting out of one lands in another),
+# and a box whose x bound is below its y bound
 CITY = City("ergodic", (40.0, 30.0), (_box(10.0, 8.0, 16.0, 14.0, 12.0),
                                       Building(((24.0, 6.0), (31.0, 7.0), (27.0, 13.0)), 9.0),
                                       Building(((26.0, 18.0), (30.0, 21.0), (27.0, 25.0), (23.0, 22.0)), 15.0),
                                       _box(5.0, 20.0, 9.0, 24.0, 1.0),
                                       _box(33.0, 3.0, 34.5, 4.5, 10.0), _box(35.5, 3.0, 37.0, 4.5, 10.0),
-                                      _box(34.0, 5.2, 36.0, 6.7, 10.0)))
+                                      _box(34.0, 5.2, 36.0, 6.7, 10.0), _box(2.0, 10.0, 6.0, 16.0, 8.0)))
 SPEC = MissionSpec(city=CITY)
 
 # the documented numbers, written out so that a changed constant shows
@@ -623,7 +624,7 @@ def test_the_metric_before_any_tick_is_infinite_and_the_first_tick_is_one_tick_l
 
 def test_the_avoiding_core_reads_its_obstacles_and_the_paper_blend_switches_the_departures_off():
     core = _avoiding_core(4, wall_margin=0.25, influence=4.0)
-    assert core.obstacles.size == 6 and core.d_wall == SPEC.half_width + 0.25
+    assert core.obstacles.size == 7 and core.d_wall == SPEC.half_width + 0.25
     assert core._edge == SPEC.edge_margin - core.d_wall and core._vanish == 0.5 and core._stuck_time == 2.0
     assert set(core.side) <= {-1.0, 1.0} and not core.stuck.any() and not core.escape.any()
     assert np.array_equal(core.extent, [40.0, 30.0])
