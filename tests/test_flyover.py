@@ -538,10 +538,10 @@ LOOPS = {
                                         [12.8, 12.0]]),
     "to a keep-out's edge": np.array([[12.7, 12.0], [2.0, 12.0], [2.0, 14.0], [38.0, 14.0], [38.0, 12.0],
                                       [12.7, 12.0]]),
-    "just before a keep-out": np.array([[12.7, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0], [2.0, 12.0],
-                                        [12.7, 12.0]]),
-    "out of a keep-out": np.array([[21.0, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0], [2.0, 12.0],
-                                   [21.0, 12.0]]),
+    "just before a keep-out": np.array([[12.75, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0], [2.0, 12.0],
+                                        [12.75, 12.0]]),
+    "out of a keep-out": np.array([[21.15, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0], [2.0, 12.0],
+                                   [21.15, 12.0]]),
     "with a repeated corner": np.array([[2.0, 12.0], [38.0, 12.0], [38.0, 12.0], [38.0, 14.0], [2.0, 14.0],
                                         [2.0, 12.0]]),
     "all raised": np.array([[15.0, 11.0], [19.0, 11.0], [19.0, 15.0], [15.0, 11.0]]),
@@ -599,7 +599,7 @@ def test_a_window_all_but_one_sample_long_still_reaches_the_sample_before_the_se
     xy = np.array([[1.05, 5.1], [30.05, 5.1], [30.05, 8.1], [1.05, 8.1], [1.05, 5.1]])   # 64 m round
     path = fo.repair_path(xy, raster, SPEC.altitude, 63.95, behind=0.0, gap_fill=0.0, step=0.2)
     pts, want = plain_repair_profile(xy, raster, SPEC.altitude, 63.95, 0.0, 0.0, 0.2)
-    assert raster.lookup(pts[-2:-1])[0] == 9.5 and set(want) == {9.5}
+    assert raster.lookup(pts[-2:-1])[0] == 9.5 and set(want) == {9.5} and set(path[:, 2]) == {9.5}
     assert np.array_equal(_flown(path, (pts + np.roll(pts, -1, axis=0)) / 2), want)
 
 
