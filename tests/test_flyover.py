@@ -573,18 +573,26 @@ def test_the_repaired_path_flies_the_window_maximum_with_short_gaps_filled(loop,
     assert np.array_equal(_flown(path, midpoints)[legs_of_length], want[legs_of_length])
 
 
+SPIKES = {
+    # one sample in a raised cell (climbed and left at once), two more a sample apart, and
+    # one under the loop's last sample, (1.05, 5.3)
+    "mid-loop and last": {(50, 25): 9.0, (75, 25): 7.0, (77, 25): 7.0, (5, 26): 8.0},
+    # one under the loop's first sample alone, (1.05, 5.1)
+    "first": {(5, 25): 8.5, (50, 25): 9.0},
+}
+
+
+@pytest.mark.parametrize("spikes", SPIKES, ids=list(SPIKES))
 @pytest.mark.parametrize("ahead, gap_fill", [(0.0, 0.0), (0.3, 0.0), (0.0, 1.0)])
-def test_a_single_raised_cell_is_climbed_over_and_left(ahead, gap_fill):
-    """One sample of the path in a raised cell (a spike the repair must climb and descend
-    at once), then two more cells a sample apart."""
+def test_a_single_raised_cell_is_climbed_over_and_left(ahead, gap_fill, spikes):
     raster = AltitudeRaster(City("open", (40.0, 30.0), ()), SPEC.altitude, SPEC.clearance, 1.0, RES)
-    raster.z[50, 25] = 9.0                   # x 10.0-10.2, y 5.0-5.2
-    raster.z[75, 25] = raster.z[77, 25] = 7.0
-    raster.z[5, 26] = 8.0                    # under the loop's last sample, (1.05, 5.3)
+    for cell, height in SPIKES[spikes].items():
+        raster.z[cell] = height
     xy = np.array([[1.05, 5.1], [30.05, 5.1], [30.05, 8.1], [1.05, 8.1], [1.05, 5.1]])
     path = fo.repair_path(xy, raster, SPEC.altitude, ahead, behind=0.0, gap_fill=gap_fill, step=0.2)
     pts, want = plain_repair_profile(xy, raster, SPEC.altitude, ahead, 0.0, gap_fill, 0.2)
-    assert (raster.lookup(pts) == 9.0).sum() == 1 and raster.lookup(pts[-1:])[0] == 8.0
+    cells = list(zip((pts[:, 0] / RES).astype(int), (pts[:, 1] / RES).astype(int)))
+    assert all(cells.count(cell) == 1 for cell in SPIKES[spikes])   # one sample in each
     midpoints = (pts + np.roll(pts, -1, axis=0)) / 2
     assert np.array_equal(_flown(path, midpoints), want)
     legs = np.diff(path, axis=0)
