@@ -30,13 +30,15 @@ def _box(x0, y0, x1, y1, h):
 # a tall box, a tall triangle, a tall rotated square, a low box the law may pass over, and
 # three small tall boxes under a metre apart (their vertex mean within a metre of their
 # walls; gaps narrower than the guard keeps, where projecting out of one lands in another),
-# and a box whose x bound is below its y bound
+# a box whose x bound is below its y bound, and one 4 m tall (too tall to pass over at the
+# sensing altitude of 4 m with 2 m clearance, lower than altitude + clearance)
 CITY = City("ergodic", (40.0, 30.0), (_box(10.0, 8.0, 16.0, 14.0, 12.0),
                                       Building(((24.0, 6.0), (31.0, 7.0), (27.0, 13.0)), 9.0),
                                       Building(((26.0, 18.0), (30.0, 21.0), (27.0, 25.0), (23.0, 22.0)), 15.0),
                                       _box(5.0, 20.0, 9.0, 24.0, 1.0),
                                       _box(33.0, 3.0, 34.5, 4.5, 10.0), _box(35.5, 3.0, 37.0, 4.5, 10.0),
-                                      _box(34.0, 5.2, 36.0, 6.7, 10.0), _box(2.0, 10.0, 6.0, 16.0, 8.0)))
+                                      _box(34.0, 5.2, 36.0, 6.7, 10.0), _box(2.0, 10.0, 6.0, 16.0, 8.0),
+                                      _box(18.0, 2.0, 21.0, 4.0, 4.0)))
 SPEC = MissionSpec(city=CITY)
 
 # the documented numbers, written out so that a changed constant shows
@@ -342,21 +344,21 @@ def test_the_blend_matches_the_plain_rules(seed, options):
 def test_the_blend_edges():
     """A law that exactly cancels the field, a drone at a wall with the law along it, the
     map's edge line, a drone far from everything, and an escape ending."""
-    core = _avoiding_core(7)
+    core = _avoiding_core(8)
     wall = core.d_wall
     halfway = (core.config.influence + wall) / 2   # the field at half strength: alpha = 1/2
     xy = np.array([[13.0, 14.0 + halfway], [16.0 + wall, 11.0], [core._edge + wall, 15.0], [20.0, 16.0],
-                   [13.0, 14.0 + 2.0], [20.0, 16.0], [35.0, 3.75]])
-    V = np.array([[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [0.6, 0.8], [0.0, -1.0], [0.6, 0.8], [1.0, 0.0]])
-    vel = np.zeros((7, 3))
+                   [13.0, 14.0 + 2.0], [20.0, 16.0], [35.0, 3.75], [13.0, 14.0 + wall]])
+    V = np.array([[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [0.6, 0.8], [0.0, -1.0], [0.6, 0.8], [1.0, 0.0], [1.0, 0.0]])
+    vel = np.zeros((8, 3))
     vel[3:6, 0] = 2.0
-    core.escape[:] = [0.0, 0.0, 0.0, 0.0, 0.05, 0.2, 0.0]
+    core.escape[:] = [0.0, 0.0, 0.0, 0.0, 0.05, 0.2, 0.0, 0.0]
     # the last: stuck midway between two footprints, the nearer wall a tie: the first one's
-    core.stuck[:] = [0.0, 1.95, 0.0, 0.0, 0.0, 0.0, 1.95]
+    core.stuck[:] = [0.0, 1.95, 0.0, 0.0, 0.0, 0.0, 1.95, 1.9]   # the last reaches the time exactly
     vel[2, :2] = (0.0, STUCK_SPEED)   # exactly the stuck speed: not stuck
     core.stuck[2] = 1.95
     want, side, stuck, escape = plain_blend(core, xy, vel, V, 0.1)
-    out = np.zeros((7, 2))
+    out = np.zeros((8, 2))
     o = core.obstacles
     erg._avoid_blend(xy, vel, V, o.vertices, o.counts, o.bounds, core.d_wall, core.config.influence, core.extent,
                      core._edge, core._vanish, 0.1, STUCK_SPEED, core._stuck_time, core.config.escape_time,
@@ -369,24 +371,30 @@ def test_the_blend_edges():
     assert np.allclose(out[0], [-core.side[0], 0.0], atol=1e-12) and np.allclose(out[1], [1.0, 0.0])
     assert core.stuck[2] == 0.0 and core.escape[2] == 0.0
     assert core.escape[6] == 3.0   # its escape began (along the first wall, as the reference picks)
+    assert core.escape[7] == 3.0 and core.stuck[7] == 0.0
 
 
 def test_the_paper_blend_that_cancels_exactly_turns_along_the_wall():
     """With no fill-in, the law straight into the field at half strength leaves nothing:
     the drone is sent along the field's tangent on its escape side."""
-    core = _avoiding_core(2, paper_blend=True)
+    core = _avoiding_core(3, paper_blend=True)
     halfway = (core.config.influence + core.d_wall) / 2
-    xy = np.array([[13.0, 14.0 + halfway], [13.0, 8.0 - halfway]])
-    V = np.array([[0.0, -1.0], [0.0, 1.0]])
-    vel = np.full((2, 3), 2.0)
+    # the last: off the box's corner along its diagonal (the cancellation exact to rounding)
+    corner = np.array([16.0, 14.0])
+    diagonal = corner + halfway * np.array([1.0, 1.0]) / math.sqrt(2.0)
+    away = (diagonal - corner) / np.linalg.norm(diagonal - corner)
+    xy = np.array([[13.0, 14.0 + halfway], [13.0, 8.0 - halfway], diagonal])
+    V = np.array([[0.0, -1.0], [0.0, 1.0], -away])
+    vel = np.full((3, 3), 2.0)
     want, *_ = plain_blend(core, xy, vel, V, 0.1)
-    out = np.zeros((2, 2))
+    out = np.zeros((3, 2))
     o = core.obstacles
     erg._avoid_blend(xy, vel, V, o.vertices, o.counts, o.bounds, core.d_wall, core.config.influence, core.extent,
                      core._edge, core._vanish, 0.1, STUCK_SPEED, core._stuck_time, core.config.escape_time,
                      core.side, core.stuck, core.escape, out)
-    assert np.array_equal(out, want)
-    assert out.tolist() == [[-core.side[0], 0.0], [core.side[1], 0.0]]
+    assert np.allclose(out, want, rtol=0, atol=1e-12)
+    assert out[:2].tolist() == [[-core.side[0], 0.0], [core.side[1], 0.0]]
+    assert np.allclose(out[2], core.side[2] * np.array([-away[1], away[0]]), atol=1e-12)
 
 
 def test_the_starting_headings_and_escape_sides_are_drawn_over_all_there_is():
@@ -624,7 +632,7 @@ def test_the_metric_before_any_tick_is_infinite_and_the_first_tick_is_one_tick_l
 
 def test_the_avoiding_core_reads_its_obstacles_and_the_paper_blend_switches_the_departures_off():
     core = _avoiding_core(4, wall_margin=0.25, influence=4.0)
-    assert core.obstacles.size == 7 and core.d_wall == SPEC.half_width + 0.25
+    assert core.obstacles.size == 8 and core.d_wall == SPEC.half_width + 0.25
     assert core._edge == SPEC.edge_margin - core.d_wall and core._vanish == 0.5 and core._stuck_time == 2.0
     assert set(core.side) <= {-1.0, 1.0} and not core.stuck.any() and not core.escape.any()
     assert np.array_equal(core.extent, [40.0, 30.0])
