@@ -76,8 +76,7 @@ def test_each_option_takes_its_documented_range_and_nothing_past_it(name):
         return erg.AvoidingErgodicConfig(**options).validate()
 
     make(high)
-    if not low_open:
-        make(low)
+    make(low + small if low_open else low)
     for bad in (high + small, low - small) + ((low,) if low_open else ()):
         with pytest.raises(ConfigError) as err:
             make(bad)
@@ -539,6 +538,8 @@ def test_the_command_matches_the_plain_rules(limit, leash):
     direction = np.column_stack([np.cos(angle), np.sin(angle)])
     velocity = rng.uniform(-3, 3, (n, 2))
     velocity[:3] = 3.0 * direction[:3]   # already there: no turn
+    # under a metre per second from it: the turn is cut to the limit only past it
+    velocity[4:9] = 3.0 * direction[4:9] + np.array([[0.3, 0.0], [0.0, -0.45], [0.5, 0.5], [-0.2, 0.1], [0.7, 0.0]])
     xy = rng.uniform(0, 30, (n, 2))
     reference = xy + rng.uniform(-0.5, 0.5, (n, 2))
     reference[3] = xy[3]
