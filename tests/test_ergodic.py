@@ -31,14 +31,22 @@ def _box(x0, y0, x1, y1, h):
 # three small tall boxes under a metre apart (their vertex mean within a metre of their
 # walls; gaps narrower than the guard keeps, where projecting out of one lands in another),
 # a box whose x bound is below its y bound, and one 4 m tall (too tall to pass over at the
-# sensing altitude of 4 m with 2 m clearance, lower than altitude + clearance)
+# sensing altitude of 4 m with 2 m clearance, lower than altitude + clearance), and two thin
+# arms meeting at 30 degrees (a target between them is projected off one, then the other, a
+# little further up each pass)
 CITY = City("ergodic", (40.0, 30.0), (_box(10.0, 8.0, 16.0, 14.0, 12.0),
                                       Building(((24.0, 6.0), (31.0, 7.0), (27.0, 13.0)), 9.0),
                                       Building(((26.0, 18.0), (30.0, 21.0), (27.0, 25.0), (23.0, 22.0)), 15.0),
                                       _box(5.0, 20.0, 9.0, 24.0, 1.0),
                                       _box(33.0, 3.0, 34.5, 4.5, 10.0), _box(35.5, 3.0, 37.0, 4.5, 10.0),
                                       _box(34.0, 5.2, 36.0, 6.7, 10.0), _box(2.0, 10.0, 6.0, 16.0, 8.0),
-                                      _box(18.0, 2.0, 21.0, 4.0, 4.0)))
+                                      _box(18.0, 2.0, 21.0, 4.0, 4.0),
+                                      Building(((20.0, 24.5), (18.964723819589917, 28.363703305156275),
+                                                (18.385168323816476, 28.20841187809476),
+                                                (19.42044450422656, 24.344708572938487)), 10.0),
+                                      Building(((20.57955549577344, 24.344708572938487),
+                                                (21.614831676183524, 28.20841187809476),
+                                                (21.035276180410083, 28.363703305156275), (20.0, 24.5)), 10.0)))
 SPEC = MissionSpec(city=CITY)
 
 # the documented numbers, written out so that a changed constant shows
@@ -347,12 +355,12 @@ def test_the_blend_edges():
     wall = core.d_wall
     halfway = (core.config.influence + wall) / 2   # the field at half strength: alpha = 1/2
     xy = np.array([[13.0, 14.0 + halfway], [16.0 + wall, 11.0], [core._edge + wall, 15.0], [20.0, 16.0],
-                   [13.0, 14.0 + 2.0], [20.0, 16.0], [35.0, 3.75], [13.0, 14.0 + wall]])
+                   [13.0, 14.0 + 2.0], [20.0, 16.0], [35.0, 2.5], [13.0, 14.0 + wall]])
     V = np.array([[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [0.6, 0.8], [0.0, -1.0], [0.6, 0.8], [1.0, 0.0], [1.0, 0.0]])
     vel = np.zeros((8, 3))
     vel[3:6, 0] = 2.0
     core.escape[:] = [0.0, 0.0, 0.0, 0.0, 0.05, 0.2, 0.0, 0.0]
-    # the last: stuck midway between two footprints, the nearer wall a tie: the first one's
+    # the seventh: stuck below the middle of two footprints, the nearer corners a tie: the first one's
     core.stuck[:] = [0.0, 1.95, 0.0, 0.0, 0.0, 0.0, 1.95, 1.9]   # the last reaches the time exactly
     vel[2, :2] = (0.0, STUCK_SPEED)   # exactly the stuck speed: not stuck
     core.stuck[2] = 1.95
@@ -479,15 +487,15 @@ def test_the_guard_at_its_edges():
     guard = _guard()
     wall = guard.d_wall
     pos = np.array([[35.0, 3.75, 4.0], [34.5, 3.75, 4.0], [13.0, 14.0 + wall, 4.0], [13.0, 14.0 + wall, 4.0],
-                    [33.75, 4.5, 4.0], [35.1, 5.3, 4.0], [34.4, 9.2, 4.0]])
+                    [33.75, 4.5, 4.0], [35.1, 5.3, 4.0], [34.4, 9.2, 4.0], [19.9, 26.0, 4.0]])
     target_p = np.array([[35.0, 3.75, 4.0], [34.6, 3.75, 4.0], [13.0, 14.0 + wall, 4.0], [13.0, 14.0 + wall, 4.0],
-                         [33.75, 4.6, 4.0], [35.1, 5.3, 4.0], [34.4, 8.0, 4.0]])
+                         [33.75, 4.6, 4.0], [35.1, 5.3, 4.0], [34.4, 8.0, 4.0], [19.9, 26.0, 4.0]])
     # the last: within the triangle's bounding box reach but not its own, and within the
     # reach of a footprint listed after it
     target_v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, -0.5, 0.0], [0.0, -0.5001, 0.0],
-                         [0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, -3.0, 0.0]])
-    targets = Targets(position=target_p, velocity=target_v, mode=np.zeros(7, dtype=np.int64))
-    vel = np.zeros((7, 3))
+                         [0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.0, -3.0, 0.0], [0.0, 0.0, 0.0]])
+    targets = Targets(position=target_p, velocity=target_v, mode=np.zeros(8, dtype=np.int64))
+    vel = np.zeros((8, 3))
     vel[6] = (0.0, -2.0, 0.0)
     want = plain_guard(guard, pos, vel, targets)
     got = guard.apply(0.0, pos, vel, targets.copy())
@@ -633,7 +641,7 @@ def test_the_metric_before_any_tick_is_infinite_and_the_first_tick_is_one_tick_l
 
 def test_the_avoiding_core_reads_its_obstacles_and_the_paper_blend_switches_the_departures_off():
     core = _avoiding_core(4, wall_margin=0.25, influence=4.0)
-    assert core.obstacles.size == 8 and core.d_wall == SPEC.half_width + 0.25
+    assert core.obstacles.size == 10 and core.d_wall == SPEC.half_width + 0.25
     assert core._edge == SPEC.edge_margin - core.d_wall and core._vanish == 0.5 and core._stuck_time == 2.0
     assert set(core.side) <= {-1.0, 1.0} and not core.stuck.any() and not core.escape.any()
     assert np.array_equal(core.extent, [40.0, 30.0])

@@ -693,4 +693,5 @@ def test_the_pipeline_has_the_layer_unless_it_is_switched_off():
     off = fo.flying_over("x", FlyoverConfig(flyover=False), core=None)
     assert [type(layer) for layer in off.layers] == [MapBounds, Separation, MapBounds]
     raster = fo.required_altitude_raster(SPEC, FlyoverConfig(flyover_margin=2.0))
-    assert raster.margin == 2.0 and raster.res == RES and np.array_equal(raster.z, _layer(1, SPEC, flyover_margin=2.0).raster.z)
+    assert raster.margin == 2.0 and raster.res == RES
+    assert np.array_equal(raster.z, _layer(1, SPEC, flyover_margin=2.0).raster.z)
