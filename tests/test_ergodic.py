@@ -355,12 +355,12 @@ def test_the_blend_edges():
     wall = core.d_wall
     halfway = (core.config.influence + wall) / 2   # the field at half strength: alpha = 1/2
     xy = np.array([[13.0, 14.0 + halfway], [16.0 + wall, 11.0], [core._edge + wall, 15.0], [20.0, 16.0],
-                   [13.0, 14.0 + 2.0], [20.0, 16.0], [35.0, 2.5], [13.0, 14.0 + wall]])
+                   [13.0, 14.0 + 2.0], [20.0, 16.0], [35.0, 1.6], [13.0, 14.0 + wall]])
     V = np.array([[0.0, -1.0], [0.0, 1.0], [1.0, 0.0], [0.6, 0.8], [0.0, -1.0], [0.6, 0.8], [1.0, 0.0], [1.0, 0.0]])
     vel = np.zeros((8, 3))
     vel[3:6, 0] = 2.0
     core.escape[:] = [0.0, 0.0, 0.0, 0.0, 0.05, 0.2, 0.0, 0.0]
-    # the seventh: stuck below the middle of two footprints, the nearer corners a tie: the first one's
+    # the seventh: stuck below two footprints, their corners equally near (the first one's counts)
     core.stuck[:] = [0.0, 1.95, 0.0, 0.0, 0.0, 0.0, 1.95, 1.9]   # the last reaches the time exactly
     vel[2, :2] = (0.0, STUCK_SPEED)   # exactly the stuck speed: not stuck
     core.stuck[2] = 1.95
