@@ -6,8 +6,9 @@ import shapely
 
 from controllers import CascadeController
 from urbansim.city import Building, City
-from urbansim.clearance import (A_MAX, GROUND_EFFECT_MAX, NEAR, SLACK, ClearanceField, bodies_within_reach,
-                                clear_of_contact, max_acceleration, static_body_boxes)
+from urbansim.clearance import (A_MAX, GROUND_EFFECT_MAX, MAX_CELLS, NEAR, SLACK, ClearanceField,
+                                bodies_within_reach, clear_of_contact, max_acceleration, pairs_within_reach,
+                                static_body_boxes)
 from urbansim.disturbance import DisturbanceSpec, ground_effect_ratio
 from urbansim.protocols import Targets
 from urbansim.sim import Simulation
@@ -284,3 +285,133 @@ def test_close_pairs_are_never_clear():
     out = np.zeros(2, dtype=bool)
     clear_of_contact(pos, vel, TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX, np.zeros((len(out), 6)), 0.306, np.empty(len(out)))
     assert not out.any()
+
+
+# -- the kernels against the rules written out --------------------------------------------
+G = 9.81
+
+
+def test_the_documented_numbers_and_the_acceleration_bound():
+    assert (SLACK, NEAR, MAX_CELLS) == (0.05, 3.0, 1_000_000) and A_MAX == 3.0 * G
+    assert GROUND_EFFECT_MAX == pytest.approx(4.0 / 3.0, rel=1e-15)   # at half a rotor radius
+    assert max_acceleration(2.0) == 3.0 * G and max_acceleration(3.5) == 4.5 * G
+    assert max_acceleration(2.0, DisturbanceSpec(ground_effect=True)) == pytest.approx((2.0 * 4.0 / 3.0 + 1.0) * G)
+    assert max_acceleration(2.0, DisturbanceSpec(ground_effect=False, wind_speed=5.0)) == 3.0 * G
+
+
+@pytest.mark.parametrize("res", [0.5, 1.3])
+def test_the_field_bounds_every_point_of_each_cell_by_brute_force(res):
+    city = City("three", (20.0, 14.0), (
+        Building(((3.0, 3.0), (7.0, 3.0), (7.0, 6.0), (3.0, 6.0)), 9.0),
+        Building(((11.0, 2.0), (15.0, 4.0), (12.0, 8.0)), 5.0),
+        Building(((4.0, 9.0), (8.0, 9.0), (8.0, 12.5), (4.0, 12.5)), 14.0)))
+    field = ClearanceField(city, res=res)
+    nx, ny = field.distance.shape
+    assert (nx, ny) == (int(np.ceil(20.0 / res)), int(np.ceil(14.0 / res))) and field.res == res
+    half_diag = res * np.sqrt(0.5)
+    for i in range(nx):
+        for j in range(ny):
+            centre = shapely.Point((i + 0.5) * res, (j + 0.5) * res)
+            near = [b.height for b in city.buildings if b.polygon.distance(centre) <= NEAR + half_diag]
+            distance = min(b.polygon.distance(centre) for b in city.buildings) - half_diag
+            assert field.distance[i, j] == pytest.approx(distance, abs=1e-12)
+            assert field.tallest[i, j] == max(near, default=0.0)
+    empty = ClearanceField(City("empty", (20.0, 14.0), ()), res=res)
+    assert np.isinf(empty.distance).all() and not empty.tallest.any()
+    # a map of more cells than MAX_CELLS gets cells just large enough
+    big = ClearanceField(City("big", (3000.0, 2000.0), ()), res=0.5)
+    assert big.res == pytest.approx(np.sqrt(3000.0 * 2000.0 / MAX_CELLS)) and big.distance.size <= MAX_CELLS + 4000
+
+
+def plain_clear(pos, vel, wind, sphere, field, a_max, k, tick=TICK):
+    """Each drone's reach (the still-air reach, plus the smallest of the three wind bounds,
+    integrated numerically) and whether it is clear: off the ground, on the map, beside every
+    footprint or above every roof within NEAR, and off every other drone's grown sphere."""
+    by_wind, by_drag, by_speed = pushed(vel, wind, a_max, k)
+    by_speed = np.where(wind[:, 5] > 0.0, by_speed, np.inf)
+    reach = (sphere + np.linalg.norm(vel, axis=1) * tick + 0.5 * a_max * tick ** 2 + SLACK
+             + np.minimum(np.minimum(by_wind, by_drag), by_speed))
+    nx, ny = field.distance.shape
+    clear = np.zeros(len(pos), dtype=bool)
+    for i, (x, y, z) in enumerate(pos):
+        cx, cy = (int(x / field.res) if x > 0 else -1), (int(y / field.res) if y > 0 else -1)
+        if z - reach[i] > 0 and 0 <= cx < nx and 0 <= cy < ny:
+            clear[i] = field.distance[cx, cy] > reach[i] or (reach[i] <= NEAR
+                                                              and z - reach[i] > field.tallest[cx, cy])
+    gap = np.linalg.norm(pos[:, None] - pos[None], axis=2) - reach[:, None] - reach[None]
+    np.fill_diagonal(gap, np.inf)
+    return reach, clear & (gap > 0).all(axis=1)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_kernel_is_the_documented_rule(seed):
+    city = two_towers()
+    field = ClearanceField(city)
+    rng = np.random.default_rng(seed)
+    n = 300
+    pos = np.column_stack([rng.uniform(-1, 41, n), rng.uniform(-1, 31, n), rng.uniform(-0.5, 16, n)])
+    vel = rng.normal(0.0, 3.0, (n, 3)) * rng.uniform(0.0, 1.0, (n, 1))
+    w0 = rng.normal(0.0, 3.0, (n, 3))
+    jumps = rng.exponential(1.0, n)
+    largest = np.linalg.norm(w0, axis=1) + rng.exponential(1.0, n)
+    wind = np.column_stack([w0, np.linalg.norm(w0, axis=1) + largest + jumps, jumps, largest])
+    wind[: n // 4] = 0.0
+    wind[n // 4: n // 3, 5] = 0.0                     # a largest wind of 0: no ground-speed bound
+    pos[:4] = [[12.0, 12.0, 14.0], [16.0, 12.0, 14.5], [12.0, 18.0, 15.0], [16.0, 18.0, 13.6]]   # over the roof
+    vel[:4] = 0.0
+    sphere, k, a_max = 0.73, [0.306, 0.05, 2.0][seed % 3], A_MAX * [1.0, 1.4][seed % 2]
+    want_reach, want_clear = plain_clear(pos, vel, wind, sphere, field, a_max, k)
+    clear, reach = np.zeros(n, dtype=bool), np.empty(n)
+    clear_of_contact(pos, vel, TICK, sphere, field.distance, field.tallest, field.res, NEAR, clear, a_max, wind, k,
+                     reach)
+    assert np.allclose(reach, want_reach, rtol=1e-7, atol=0)
+    assert np.array_equal(clear, want_clear), np.flatnonzero(clear != want_clear)
+    assert 0.1 < clear.mean() < 0.9 and clear[:4].any()   # some clear above the roof
+
+
+def test_a_reach_that_is_not_finite_is_never_clear_and_off_the_map_is_never_clear():
+    field = ClearanceField(City("empty", (40.0, 30.0), ()))
+    pos = np.array([[20.0, 15.0, 10.0], [-0.2, 15.0, 10.0], [40.2, 15.0, 10.0], [20.0, -0.1, 10.0],
+                    [20.0, 30.1, 10.0], [0.0, 15.0, 10.0], [20.0, 0.0, 10.0]])
+    out, reach = np.zeros(7, dtype=bool), np.empty(7)
+    clear_of_contact(pos, np.zeros((7, 3)), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX,
+                     np.zeros((7, 6)), 0.306, reach)
+    assert out.tolist() == [True, False, False, False, False, False, False]
+    clear_of_contact(pos[:1], np.full((1, 3), np.inf), TICK, 0.73, field.distance, field.tallest, field.res, NEAR,
+                     out[:1], A_MAX, np.zeros((1, 6)), 0.306, reach[:1])
+    assert not out[0] and np.isinf(reach[0])
+
+
+def _box_distance(p, lo, hi):
+    return np.linalg.norm(np.maximum(np.maximum(lo - p, 0.0), p - hi))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_pairs_and_bodies_within_reach_are_counted_by_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    n, m = 30, 25
+    pos = rng.uniform(0.0, 20.0, (n, 3))
+    reach = rng.uniform(0.5, 3.0, n)
+    if seed == 2:
+        reach[[3, 17]] = np.inf
+    collide = rng.random(n) < 0.7
+    lo = rng.uniform(0.0, 18.0, (m, 3))
+    hi = lo + rng.uniform(0.2, 4.0, (m, 3))
+    pairs = 0
+    for i in np.flatnonzero(collide):
+        pairs += sum(1 for j in np.flatnonzero(collide) if j > i
+                     and not np.linalg.norm(pos[i] - pos[j]) > reach[i] + reach[j])
+        pairs += m if np.isinf(reach[i]) else sum(_box_distance(pos[i], lo[g], hi[g]) <= reach[i] for g in range(m))
+    assert pairs_within_reach(pos, reach, collide, lo, hi) == pairs
+    out = np.zeros(m, dtype=bool)
+    bodies_within_reach(pos, reach, collide, lo, hi, out)
+    if np.isinf(reach[collide]).any():
+        assert out.all()
+    else:
+        want = [any(_box_distance(pos[i], lo[b], hi[b]) <= reach[i] for i in np.flatnonzero(collide)) for b in range(m)]
+        assert out.tolist() == want and 0 < sum(want) < m
+    # a drone inside a box is at distance 0 from it, and one exactly at its reach counts
+    inside = np.array([[1.0, 1.0, 1.0], [5.0, 0.5, 0.5]])
+    boxes_lo, boxes_hi = np.zeros((1, 3)), np.full((1, 3), 2.0)
+    assert pairs_within_reach(inside, np.array([0.1, 3.0]), np.array([True, True]), boxes_lo, boxes_hi) == 2
+    assert pairs_within_reach(inside[1:], np.array([2.9]), np.array([True]), boxes_lo, boxes_hi) == 0
