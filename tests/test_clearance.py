@@ -415,3 +415,78 @@ def test_pairs_and_bodies_within_reach_are_counted_by_brute_force(seed):
     boxes_lo, boxes_hi = np.zeros((1, 3)), np.full((1, 3), 2.0)
     assert pairs_within_reach(inside, np.array([0.1, 3.0]), np.array([True, True]), boxes_lo, boxes_hi) == 2
     assert pairs_within_reach(inside[1:], np.array([2.9]), np.array([True]), boxes_lo, boxes_hi) == 0
+
+
+STATIC_XML = """
+<mujoco>
+  <worldbody>
+    <geom name="ground" type="plane" size="50 50 0.1"/>
+    <body name="tower" pos="5 5 0">
+      <geom name="wall" type="box" size="1 2 3" pos="0 0 3" margin="0.1"/>
+      <geom name="roof_mark" type="box" size="0.5 0.5 0.1" pos="0 0 6.2" contype="0" conaffinity="0"/>
+      <geom name="sign" type="box" size="0.2 0.2 0.2" pos="2 0 1" contype="0" conaffinity="2"/>
+    </body>
+    <body name="slab" pos="12 0 0" euler="0 0 90">
+      <geom name="slab_geom" type="box" size="3 1 0.5" pos="1 0 0.5" contype="2" conaffinity="0"/>
+    </body>
+    <body name="ghost" pos="20 0 0">
+      <geom name="ghost_geom" type="box" size="1 1 1" contype="0" conaffinity="0"/>
+    </body>
+    <body name="crane" mocap="true" pos="30 0 5">
+      <geom name="hook" type="box" size="0.5 0.5 0.5"/>
+    </body>
+    <body name="drone" pos="0 20 4">
+      <freejoint/>
+      <geom name="hull" type="box" size="0.5 0.5 0.15"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_static_boxes_are_the_colliding_geoms_of_the_bodies_welded_to_the_world():
+    import mujoco
+
+    from urbansim.clearance import static_geom_boxes
+
+    model = mujoco.MjModel.from_xml_string(STATIC_XML)
+
+    def geom(name):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+    def body(name):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name)
+
+    geoms, lo, hi = static_geom_boxes(model)
+    # the wall and the sign (either flag set) and the slab; not the ground, the mark, the
+    # ghost body, the mocap crane or the drone
+    assert geoms.tolist() == [geom("wall"), geom("sign"), geom("slab_geom")]
+    # the wall: centred (5, 5, 3), half sizes (1, 2, 3) grown by its 0.1 m margin; the slab
+    # turned a quarter about z: its local x offset of 1 m lies along world y
+    assert np.allclose(lo, [[3.9, 2.9, -0.1], [6.8, 4.8, 0.8], [11.0, -2.0, 0.0]], atol=1e-9)
+    assert np.allclose(hi, [[6.1, 7.1, 6.1], [7.2, 5.2, 1.2], [13.0, 4.0, 1.0]], atol=1e-9)
+    bodies, blo, bhi = static_body_boxes(model)
+    assert bodies.tolist() == [body("tower"), body("slab")]
+    # a body's box covers its colliding geoms only (not the roof mark)
+    assert np.allclose(blo, [[3.9, 2.9, -0.1], [11.0, -2.0, 0.0]], atol=1e-9)
+    assert np.allclose(bhi, [[7.2, 7.1, 6.1], [13.0, 4.0, 1.0]], atol=1e-9)
+
+
+def test_a_gate_assumes_a_two_to_one_drone_in_still_air_unless_told_and_writes_what_changed():
+    from urbansim.clearance import ContactGate
+
+    spec = MissionSpec(city=two_towers())
+    world = build_world(spec, WorldConfig(n_agents=3, seed=1, building_tile=12.0))
+    gate = ContactGate(world.model, world.city, world.drone_body_ids, world.drone_geom_ids, TICK)
+    assert gate.a_max == 3.0 * G and gate.drag_per_mass == np.inf and len(gate.static_ids) >= 2
+    gate.reset(True)
+    tiles = world.model.body_contype[gate.static_ids].copy()
+    assert tiles.all()
+    # only one tile needed: the other is switched out, and switched back when needed again
+    gate.static_needed[:] = False
+    gate.static_needed[0] = True
+    gate._write_static()
+    assert world.model.body_contype[gate.static_ids].tolist() == [tiles[0]] + [0] * (len(tiles) - 1)
+    gate.static_needed[:] = True
+    gate._write_static()
+    assert np.array_equal(world.model.body_contype[gate.static_ids], tiles)
