@@ -371,8 +371,8 @@ def test_the_kernel_is_the_documented_rule(seed):
 
 def test_a_reach_that_is_not_finite_is_never_clear_and_off_the_map_is_never_clear():
     field = ClearanceField(City("empty", (40.0, 30.0), ()))
-    pos = np.array([[20.0, 15.0, 10.0], [-0.2, 15.0, 10.0], [40.2, 15.0, 10.0], [20.0, -0.1, 10.0],
-                    [20.0, 30.1, 10.0], [0.0, 15.0, 10.0], [20.0, 0.0, 10.0]])
+    pos = np.array([[20.0, 15.0, 10.0], [-0.2, 5.0, 10.0], [40.2, 15.0, 10.0], [10.0, -0.1, 10.0],
+                    [20.0, 30.1, 10.0], [0.0, 25.0, 10.0], [30.0, 0.0, 10.0]])   # each far from the others
     out, reach = np.zeros(7, dtype=bool), np.empty(7)
     clear_of_contact(pos, np.zeros((7, 3)), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX,
                      np.zeros((7, 6)), 0.306, reach)
@@ -415,6 +415,26 @@ def test_pairs_and_bodies_within_reach_are_counted_by_brute_force(seed):
     boxes_lo, boxes_hi = np.zeros((1, 3)), np.full((1, 3), 2.0)
     assert pairs_within_reach(inside, np.array([0.1, 3.0]), np.array([True, True]), boxes_lo, boxes_hi) == 2
     assert pairs_within_reach(inside[1:], np.array([2.9]), np.array([True]), boxes_lo, boxes_hi) == 0
+    touched = np.zeros(1, dtype=bool)
+    bodies_within_reach(inside[1:], np.array([3.0]), np.array([True]), boxes_lo, boxes_hi, touched)
+    assert touched[0]
+    bodies_within_reach(inside[1:], np.array([2.9]), np.array([True]), boxes_lo, boxes_hi, touched)
+    assert not touched[0]
+
+
+def test_a_drone_exactly_at_its_reach_from_a_footprint_or_a_roof_is_not_clear():
+    """The rule's two building tests are strict: with a reach of exactly 0.5 m (a 0.45 m
+    sphere, still, no acceleration), a cell 0.5 m from every footprint, or a roof 0.5 m below
+    the drone less the reach, leaves the drone in."""
+    distance = np.full((8, 8), 0.5)
+    tallest = np.full((8, 8), 12.0)
+    pos = np.array([[1.0, 1.0, 12.5], [3.0, 3.0, 12.5000001], [5.0, 5.0, 20.0], [7.0, 7.0, 12.5]])
+    out, reach = np.zeros(4, dtype=bool), np.empty(4)
+    distance[7, 7] = 0.5000001
+    clear_of_contact(pos, np.zeros((4, 3)), TICK, 0.45, distance, tallest, 1.0, NEAR, out, 0.0, np.zeros((4, 6)),
+                     0.306, reach)
+    assert reach.tolist() == [0.5] * 4
+    assert out.tolist() == [False, True, True, True]
 
 
 STATIC_XML = """
