@@ -439,6 +439,9 @@ def test_a_drone_exactly_at_its_reach_from_a_footprint_or_a_roof_is_not_clear():
 
 STATIC_XML = """
 <mujoco>
+  <asset>
+    <mesh name="prism" vertex="0 0 0  3 0 0  0 3 0  0 0 2  3 0 2  0 3 2"/>
+  </asset>
   <worldbody>
     <geom name="ground" type="plane" size="50 50 0.1"/>
     <body name="tower" pos="5 5 0">
@@ -448,6 +451,9 @@ STATIC_XML = """
     </body>
     <body name="slab" pos="12 0 0" euler="0 0 90">
       <geom name="slab_geom" type="box" size="3 1 0.5" pos="1 0 0.5" contype="2" conaffinity="0"/>
+    </body>
+    <body name="wedge" pos="40 10 0">
+      <geom name="wedge_geom" type="mesh" mesh="prism"/>
     </body>
     <body name="ghost" pos="20 0 0">
       <geom name="ghost_geom" type="box" size="1 1 1" contype="0" conaffinity="0"/>
@@ -480,16 +486,26 @@ def test_static_boxes_are_the_colliding_geoms_of_the_bodies_welded_to_the_world(
     geoms, lo, hi = static_geom_boxes(model)
     # the wall and the sign (either flag set) and the slab; not the ground, the mark, the
     # ghost body, the mocap crane or the drone
-    assert geoms.tolist() == [geom("wall"), geom("sign"), geom("slab_geom")]
+    assert geoms.tolist() == [geom("wall"), geom("sign"), geom("slab_geom"), geom("wedge_geom")]
+    # the wedge: MuJoCo holds a mesh in its inertia frame, turned, with its box off centre;
+    # the world box of that box's eight corners, which holds the prism [40, 43] x [10, 13] x [0, 2]
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    w = geom("wedge_geom")
+    centre, half = model.geom_aabb[w, :3], model.geom_aabb[w, 3:]
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    corners = data.geom_xpos[w] + (centre + signs * half) @ data.geom_xmat[w].reshape(3, 3).T
+    wedge_lo, wedge_hi = corners.min(axis=0), corners.max(axis=0)
+    assert (wedge_lo <= [40.0, 10.0, 1e-9]).all() and (wedge_hi >= [43.0 - 1e-6, 13.0 - 1e-6, 2.0 - 1e-9]).all()
     # the wall: centred (5, 5, 3), half sizes (1, 2, 3) grown by its 0.1 m margin; the slab
     # turned a quarter about z: its local x offset of 1 m lies along world y
-    assert np.allclose(lo, [[3.9, 2.9, -0.1], [6.8, 4.8, 0.8], [11.0, -2.0, 0.0]], atol=1e-9)
-    assert np.allclose(hi, [[6.1, 7.1, 6.1], [7.2, 5.2, 1.2], [13.0, 4.0, 1.0]], atol=1e-9)
+    assert np.allclose(lo, [[3.9, 2.9, -0.1], [6.8, 4.8, 0.8], [11.0, -2.0, 0.0], wedge_lo], atol=1e-9)
+    assert np.allclose(hi, [[6.1, 7.1, 6.1], [7.2, 5.2, 1.2], [13.0, 4.0, 1.0], wedge_hi], atol=1e-9)
     bodies, blo, bhi = static_body_boxes(model)
-    assert bodies.tolist() == [body("tower"), body("slab")]
+    assert bodies.tolist() == [body("tower"), body("slab"), body("wedge")]
     # a body's box covers its colliding geoms only (not the roof mark)
-    assert np.allclose(blo, [[3.9, 2.9, -0.1], [11.0, -2.0, 0.0]], atol=1e-9)
-    assert np.allclose(bhi, [[7.2, 7.1, 6.1], [13.0, 4.0, 1.0]], atol=1e-9)
+    assert np.allclose(blo, [[3.9, 2.9, -0.1], [11.0, -2.0, 0.0], wedge_lo], atol=1e-9)
+    assert np.allclose(bhi, [[7.2, 7.1, 6.1], [13.0, 4.0, 1.0], wedge_hi], atol=1e-9)
 
 
 def test_a_gate_assumes_a_two_to_one_drone_in_still_air_unless_told_and_writes_what_changed():
@@ -510,3 +526,76 @@ def test_a_gate_assumes_a_two_to_one_drone_in_still_air_unless_told_and_writes_w
     gate.static_needed[:] = True
     gate._write_static()
     assert np.array_equal(world.model.body_contype[gate.static_ids], tiles)
+    assert np.array_equal(world.model.body_conaffinity[gate.static_ids], tiles)
+    gate.static_needed[:] = False
+    gate._write_static()
+    assert not world.model.body_contype[gate.static_ids].any()
+    assert not world.model.body_conaffinity[gate.static_ids].any()
+    assert gate.field.res == 0.5   # the field's default cell
+
+
+def test_a_gate_switches_hulls_out_and_back_and_counts_the_pairs_that_can_touch():
+    from urbansim.clearance import ContactGate, static_geom_boxes
+
+    spec = MissionSpec(city=two_towers())
+    world = build_world(spec, WorldConfig(n_agents=3, seed=1, building_tile=12.0))
+    model = world.model
+    gate = ContactGate(model, world.city, world.drone_body_ids, world.drone_geom_ids, TICK)
+    assert gate.possible_pairs() == 0
+    gate.reset(True)
+    hulls = world.drone_geom_ids
+    static_geoms = len(static_geom_boxes(model)[0])
+    # no wind known: every drone stays in, and every pair can touch
+    still = np.array([[5.0, 25.0, 8.0], [20.0, 27.0, 8.0], [35.0, 25.0, 8.0]])
+    gate.update(still, np.zeros((3, 3)), None)
+    assert not gate.clear.any() and model.geom_contype[hulls].all() and model.body_contype[world.drone_body_ids].all()
+    assert gate.possible_pairs() == 3 * 1 + 3 + 3 * static_geoms   # the ground, each pair, each static geom
+    assert not model.opt.disableflags & int(mujoco_contact_bit())
+    # still air, far apart, high above the open: all out, and the collision pass off
+    gate.update(still, np.zeros((3, 3)), np.zeros((3, 6)))
+    assert gate.clear.all() and gate.possible_pairs() == 0
+    assert not model.geom_contype[hulls].any() and not model.geom_conaffinity[hulls].any()
+    assert not model.body_contype[world.drone_body_ids].any()
+    assert model.opt.disableflags & int(mujoco_contact_bit())
+    # one drone down by the tall tower's wall: it alone is back in, with the ground and what
+    # is within its reach
+    near = still.copy()
+    near[0] = (9.5, 15.0, 4.0)
+    gate.update(near, np.zeros((3, 3)), np.zeros((3, 6)))
+    assert gate.clear.tolist() == [False, True, True]
+    assert model.geom_contype[hulls].tolist() == [1, 0, 0]
+    assert model.body_conaffinity[world.drone_body_ids].tolist() == [1, 0, 0]
+    _, lo, hi = static_geom_boxes(model)
+    within = sum(np.linalg.norm(np.maximum(np.maximum(lo[g] - near[0], 0.0), near[0] - hi[g])) <= gate.reach[0]
+                 for g in range(len(lo)))
+    assert gate.possible_pairs() == 1 + within and within >= 1
+    assert not model.opt.disableflags & int(mujoco_contact_bit())
+    # a drone released for good stays out
+    gate.release(np.array([True, False, False]))
+    assert model.geom_contype[hulls].tolist() == [0, 0, 0]
+
+
+def mujoco_contact_bit():
+    import mujoco
+
+    return mujoco.mjtDisableBit.mjDSBL_CONTACT
+
+
+def _clearance_under_boundscheck():
+    """The kernels on drones on, at and past every edge of the map, for run_under_boundscheck."""
+    field = ClearanceField(two_towers())
+    pos = np.array([[20.0, 15.0, 8.0], [39.9, 29.9, 8.0], [40.0, 15.0, 8.0], [20.0, 30.0, 8.0], [40.3, 30.3, 8.0],
+                    [-0.3, 15.0, 8.0], [20.0, -0.3, 8.0], [0.0, 0.0, 8.0]])
+    out, reach = np.zeros(len(pos), dtype=bool), np.empty(len(pos))
+    clear_of_contact(pos, np.zeros_like(pos), TICK, 0.73, field.distance, field.tallest, field.res, NEAR, out, A_MAX,
+                     np.zeros((len(pos), 6)), 0.306, reach)
+    lo, hi = np.zeros((2, 3)), np.ones((2, 3))
+    touched = np.zeros(2, dtype=bool)
+    bodies_within_reach(pos, reach, ~out, lo, hi, touched)
+    return [out.tolist(), int(pairs_within_reach(pos, reach, ~out, lo, hi)), touched.tolist()]
+
+
+def test_the_kernels_index_in_bounds_at_the_maps_edges():
+    from tests.helpers import run_under_boundscheck
+
+    assert run_under_boundscheck("test_clearance", "_clearance_under_boundscheck") == _clearance_under_boundscheck()
