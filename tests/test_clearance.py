@@ -435,6 +435,17 @@ def test_a_drone_exactly_at_its_reach_from_a_footprint_or_a_roof_is_not_clear():
                      0.306, reach)
     assert reach.tolist() == [0.5] * 4
     assert out.tolist() == [False, True, True, True]
+    # and the ground and the pair tests: exactly its reach above the ground, exactly the two
+    # reaches apart, is in
+    distance[:] = 10.0
+    pos = np.array([[1.5, 1.5, 0.5], [1.5, 4.5, 0.5000001], [4.5, 4.5, 9.0], [5.5, 4.5, 9.0], [7.5, 7.5, 9.0]])
+    out, reach = np.zeros(5, dtype=bool), np.empty(5)
+    clear_of_contact(pos, np.zeros((5, 3)), TICK, 0.45, distance, tallest, 1.0, NEAR, out, 0.0, np.zeros((5, 6)),
+                     0.306, reach)
+    assert out.tolist() == [False, True, False, False, True]
+    two = np.array([[0.0, 0.0, 5.0], [3.0, 0.0, 5.0]])
+    assert pairs_within_reach(two, np.array([1.0, 2.0]), np.array([True, True]), np.zeros((0, 3)),
+                              np.zeros((0, 3))) == 1
 
 
 STATIC_XML = """
