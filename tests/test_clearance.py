@@ -542,6 +542,12 @@ def test_a_gate_assumes_a_two_to_one_drone_in_still_air_unless_told_and_writes_w
     gate._write_static()
     assert not world.model.body_contype[gate.static_ids].any()
     assert not world.model.body_conaffinity[gate.static_ids].any()
+    # a reset puts every tile back, whatever the last episode left out; a drone released
+    # before the first update leaves alone
+    gate.reset(True)
+    assert np.array_equal(world.model.body_contype[gate.static_ids], tiles)
+    gate.release(np.array([True, False, False]))
+    assert world.model.geom_contype[world.drone_geom_ids].tolist() == [0, 1, 1]
     assert gate.field.res == 0.5   # the field's default cell
 
 
@@ -549,7 +555,8 @@ def test_a_gate_switches_hulls_out_and_back_and_counts_the_pairs_that_can_touch(
     from urbansim.clearance import ContactGate, static_geom_boxes
 
     spec = MissionSpec(city=two_towers())
-    world = build_world(spec, WorldConfig(n_agents=3, seed=1, building_tile=12.0))
+    # one tile for both towers: the world's first body after it holds two geoms, the world one
+    world = build_world(spec, WorldConfig(n_agents=3, seed=1, building_tile=50.0))
     model = world.model
     gate = ContactGate(model, world.city, world.drone_body_ids, world.drone_geom_ids, TICK)
     assert gate.possible_pairs() == 0
